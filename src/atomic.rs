@@ -1,0 +1,106 @@
+//! Crash-safe output files: write under a temporary name, fsync, rename.
+//!
+//! Nothing half-written may ever look complete (`DESIGN.md`, invariants). An [`AtomicFile`]
+//! writes to a hidden sibling `.NAME.partial-PID` that no glob for `*.parquet` matches;
+//! [`AtomicFile::commit`] syncs it, renames it over the final name and syncs the directory.
+//! Dropping it uncommitted (an error, a panic) removes the temporary.
+
+use crate::error::{Error, Result};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+/// An output file that appears under its final name only once complete.
+#[derive(Debug)]
+pub struct AtomicFile {
+    tmp: PathBuf,
+    dest: PathBuf,
+    file: Option<File>,
+}
+
+impl AtomicFile {
+    /// Creates the temporary beside `dest`.
+    pub fn create(dest: &Path) -> Result<Self> {
+        let name = dest
+            .file_name()
+            .ok_or_else(|| Error::Usage(format!("{}: not a file name", dest.display())))?;
+        let tmp = dest.with_file_name(format!(
+            ".{}.partial-{}",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, "cannot create", e))?;
+        Ok(AtomicFile {
+            tmp,
+            dest: dest.to_path_buf(),
+            file: Some(file),
+        })
+    }
+
+    /// The temporary path being written.
+    pub fn temp_path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// A handle to write through (a clone of the open file).
+    pub fn handle(&self) -> Result<File> {
+        self.file
+            .as_ref()
+            .ok_or_else(|| Error::Usage("atomic file already committed".into()))?
+            .try_clone()
+            .map_err(|e| Error::io(&self.tmp, "cannot duplicate handle of", e))
+    }
+
+    /// Syncs the data, renames the temporary to the final name and syncs the directory.
+    pub fn commit(mut self) -> Result<()> {
+        if let Some(f) = self.file.take() {
+            f.sync_all()
+                .map_err(|e| Error::io(&self.tmp, "cannot sync", e))?;
+        }
+        std::fs::rename(&self.tmp, &self.dest)
+            .map_err(|e| Error::io(&self.dest, "cannot rename the finished output to", e))?;
+        let dir = match self.dest.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        // A directory fsync makes the rename durable; some filesystems refuse it, which
+        // costs durability only, so it is not an error.
+        if let Ok(d) = File::open(dir) {
+            let _ = d.sync_all();
+        }
+        self.tmp.clear();
+        Ok(())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if !self.tmp.as_os_str().is_empty() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    #[test]
+    fn commit_renames_and_drop_removes() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("a.parquet");
+        let f = AtomicFile::create(&dest).unwrap();
+        f.handle().unwrap().write_all(b"abc").unwrap();
+        assert!(!dest.exists());
+        f.commit().unwrap();
+        assert_eq!(std::fs::read(&dest).unwrap(), b"abc");
+
+        let dest2 = dir.path().join("b.parquet");
+        let f = AtomicFile::create(&dest2).unwrap();
+        let tmp = f.temp_path().to_path_buf();
+        assert!(tmp.exists());
+        drop(f);
+        assert!(!tmp.exists() && !dest2.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+}

@@ -1,0 +1,160 @@
+//! The `patchdict` command line: parses arguments, wires the library together, prints.
+//!
+//! Exit codes: 0 success, 2 bad input or bad usage, 1 internal or I/O failure. Errors go to
+//! stderr as `error: ...`, naming the file and what is wrong.
+
+mod info;
+
+use crate::error::{Error, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Learn a dictionary of local surface shapes from huge LAS/LAZ/PLY scans.
+///
+/// Every stage streams with bounded memory, so files far larger than RAM work.
+#[derive(Debug, Parser)]
+#[command(name = "patchdict", version, about, long_about = None)]
+#[command(after_help = "Examples:\n  \
+    patchdict info scan.laz\n  \
+    patchdict info --verify --json bunny.ply\n  \
+    patchdict convert scan.laz --out points.parquet")]
+pub struct Cli {
+    /// No progress bars.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Show what a LAS, LAZ or PLY file holds: format, version, point count, bounds, CRS,
+    /// attributes, VLRs.
+    #[command(
+        after_help = "The format is detected from the file's first bytes, not its name.\n\n\
+        Examples:\n  \
+        patchdict info simple.laz\n  \
+        patchdict info --json --verify scan.las   # stream every point, report the real bounds"
+    )]
+    Info {
+        /// The LAS, LAZ or PLY file.
+        file: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Also stream every point: adds `points_read` and the actual bounds, and fails
+        /// (exit 2) on a truncated or corrupt file.
+        #[arg(long)]
+        verify: bool,
+    },
+    /// Stream a file's points to Parquet (zstd, row groups of 128Ki rows).
+    #[command(
+        after_help = "Columns: x, y, z (f64); when present nx, ny, nz (f32), intensity (u16),\n\
+        classification (u8), red, green, blue (u16). A mesh without normals gets area-weighted\n\
+        normals from its faces. File metadata: patchdict.source, patchdict.format, patchdict.crs.\n\
+        The output appears only when complete.\n\n\
+        Example:\n  \
+        patchdict convert autzen.laz --out autzen.parquet\n  \
+        duckdb -c \"select count(*), avg(z) from 'autzen.parquet'\""
+    )]
+    Convert {
+        /// The LAS, LAZ or PLY file.
+        file: PathBuf,
+        /// The Parquet file to write.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Points per chunk read (memory grows with it).
+        #[arg(long, default_value_t = 1 << 19, value_parser = clap::value_parser!(u64).range(1..))]
+        chunk_points: u64,
+    },
+}
+
+/// Runs the command line and returns the process exit code.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // clap prints help and version itself; usage errors exit 2.
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(if e.is_input_error() { 2 } else { 1 })
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info { file, json, verify } => info::run(&file, json, verify, cli.quiet),
+        Command::Convert {
+            file,
+            out,
+            chunk_points,
+        } => convert(&file, &out, chunk_points, cli.quiet),
+    }
+}
+
+fn convert(
+    file: &std::path::Path,
+    out: &std::path::Path,
+    chunk_points: u64,
+    quiet: bool,
+) -> Result<()> {
+    let options = crate::points::ReadOptions {
+        chunk_points: usize::try_from(chunk_points)
+            .map_err(|_| Error::Usage(format!("--chunk-points {chunk_points} is too large")))?,
+        ..Default::default()
+    };
+    let mut reader = crate::points::open_with(file, &options)?;
+    warn_all(&reader.info().warnings);
+    let bar = progress_bar(reader.info().points, quiet, "converting");
+    let report = crate::points::convert::convert(&mut reader, out, &mut |n| bar.set_position(n))?;
+    bar.finish_and_clear();
+    if report.dropped > 0 {
+        eprintln!(
+            "warning: {}: dropped {} points with NaN or infinite coordinates",
+            file.display(),
+            report.dropped
+        );
+    }
+    if !quiet {
+        eprintln!(
+            "wrote {} points in {} row groups to {}",
+            report.points_written,
+            report.row_groups,
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+fn warn_all(warnings: &[String]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
+}
+
+/// A points/s progress bar on stderr, hidden when stderr is not a terminal or under
+/// `--quiet`.
+pub(crate) fn progress_bar(total: u64, quiet: bool, what: &'static str) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+    if let Ok(style) = ProgressStyle::with_template(
+        "{msg} [{bar:30}] {human_pos}/{human_len} points, {per_sec}, ETA {eta}",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(what);
+    bar
+}

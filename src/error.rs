@@ -1,0 +1,149 @@
+//! The crate's one error type.
+//!
+//! Every input error names the file and, where it has one, the byte offset or record index,
+//! and says what was expected (see `STYLE.md`: errors carry the values that explain them).
+//! [`Error::is_input_error`] splits them into bad input (exit code 2) and internal or I/O
+//! failures (exit code 1) for the binary.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Result alias used across the crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Where in a file an error was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Location {
+    /// Nowhere more precise than the file itself.
+    File,
+    /// A byte offset from the start of the file.
+    Byte(u64),
+    /// A 1-based line number (ASCII formats).
+    Line(u64),
+    /// A 0-based record index (point, vertex or face number) within a named element.
+    Record {
+        /// What is being counted: "point", "vertex", "face", ...
+        what: &'static str,
+        /// The 0-based index.
+        index: u64,
+    },
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Location::File => Ok(()),
+            Location::Byte(b) => write!(f, " at byte {b}"),
+            Location::Line(l) => write!(f, " at line {l}"),
+            Location::Record { what, index } => write!(f, " at {what} {index}"),
+        }
+    }
+}
+
+/// Everything that can go wrong in patchdict.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// The file could not be opened, read or written.
+    #[error("{}: {what}: {source}", path.display())]
+    Io {
+        /// The file involved.
+        path: PathBuf,
+        /// What was being done ("cannot open", "cannot read", ...).
+        what: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// The input is not what its format requires.
+    #[error("{}{at}: {what}", path.display())]
+    Malformed {
+        /// The file involved.
+        path: PathBuf,
+        /// Where the problem was found.
+        at: Location,
+        /// What is wrong, and what was expected.
+        what: String,
+    },
+
+    /// The data ended before the header's point count was reached.
+    #[error(
+        "{}: truncated: read {read} of {expected} {what}s the header promises{}",
+        path.display(),
+        detail.as_deref().map(|d| format!(" ({d})")).unwrap_or_default()
+    )]
+    Truncated {
+        /// The file involved.
+        path: PathBuf,
+        /// What is counted ("point", "vertex", "face").
+        what: &'static str,
+        /// How many were read before the data ended.
+        read: u64,
+        /// How many the header claims.
+        expected: u64,
+        /// Any more precise cause, e.g. the decoder's message.
+        detail: Option<String>,
+    },
+
+    /// The `las` crate rejected the file (header, VLRs or LAZ stream).
+    #[error("{}: invalid LAS/LAZ data: {source}", path.display())]
+    Las {
+        /// The file involved.
+        path: PathBuf,
+        /// The decoder's error.
+        #[source]
+        source: las::Error,
+    },
+
+    /// Writing a Parquet or Arrow output failed.
+    #[error("{}: writing Parquet: {what}", path.display())]
+    Parquet {
+        /// The output file.
+        path: PathBuf,
+        /// The writer's message.
+        what: String,
+    },
+
+    /// A command-line argument or parameter is invalid.
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl Error {
+    /// True when the error is the user's input (exit code 2), false for internal or I/O
+    /// failures (exit code 1).
+    pub fn is_input_error(&self) -> bool {
+        match self {
+            Error::Io { source, .. } => matches!(
+                source.kind(),
+                std::io::ErrorKind::NotFound
+                    | std::io::ErrorKind::IsADirectory
+                    | std::io::ErrorKind::PermissionDenied
+                    | std::io::ErrorKind::UnexpectedEof
+                    | std::io::ErrorKind::InvalidData
+            ),
+            Error::Malformed { .. } | Error::Truncated { .. } | Error::Las { .. } => true,
+            Error::Usage(_) => true,
+            Error::Parquet { .. } => false,
+        }
+    }
+
+    /// Shorthand for an I/O error on `path`.
+    pub fn io(path: &Path, what: &'static str, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.to_path_buf(),
+            what,
+            source,
+        }
+    }
+
+    /// Shorthand for a malformed-input error on `path`.
+    pub fn malformed(path: &Path, at: Location, what: impl Into<String>) -> Self {
+        Error::Malformed {
+            path: path.to_path_buf(),
+            at,
+            what: what.into(),
+        }
+    }
+}

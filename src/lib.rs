@@ -1,0 +1,33 @@
+//! # patchdict
+//!
+//! Turns huge LAS, LAZ and PLY scans into a learned dictionary of local surface shapes,
+//! following Yoon et al., "Geometry Representations for Big Geometry Data with Unsupervised
+//! Feature Learning" (`../shared/paper.txt`). Nothing is ever loaded whole: every stage
+//! streams, with memory fixed by configuration.
+//!
+//! The modules follow the data flow (see `ARCHITECTURE.md`):
+//!
+//! - [`points`]: streaming readers for LAS 1.0–1.4 (point formats 0–10), LAZ and PLY, and
+//!   `convert` to Parquet.
+//! - [`cli`]: the `patchdict` command line, a thin layer over the library.
+//!
+//! Reading a file in bounded chunks:
+//!
+//! ```no_run
+//! use patchdict::points::{open_with, PointChunk, ReadOptions};
+//! let options = ReadOptions { chunk_points: 100_000, ..Default::default() };
+//! let mut reader = open_with("scan.las".as_ref(), &options)?;
+//! println!("{} points claimed, CRS {:?}", reader.info().points, reader.info().crs);
+//! let mut chunk = PointChunk::default();
+//! while reader.read_chunk(&mut chunk)? > 0 {
+//!     assert!(chunk.len() <= 100_000);
+//! }
+//! # Ok::<(), patchdict::Error>(())
+//! ```
+
+pub mod atomic;
+pub mod cli;
+pub mod error;
+pub mod points;
+
+pub use error::{Error, Result};

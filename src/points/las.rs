@@ -1,0 +1,480 @@
+//! LAS and LAZ: the header, VLRs and CRS through the `las` crate; the point records through
+//! one raw-byte decoder shared by both.
+//!
+//! Uncompressed records are parsed straight from a `memmap2` window over the file: the
+//! window covers one chunk and is unmapped before the next, so the pages of a multi-GB
+//! file never pile up in the resident set. LAZ goes through `las`'s parallel decoder into a
+//! reused `PointData` buffer whose raw bytes the same decoder parses. Decoding to `las::Point`
+//! structs is avoided: measured at ~10 M pts/s against ~40 M pts/s for raw bytes.
+
+use super::{Attributes, Bounds, FileInfo, Format, Inner, PointChunk, VlrInfo};
+use crate::error::{Error, Location, Result};
+use las::point::Format as LasFormat;
+use std::fs::File;
+use std::io::{BufReader, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// Where the fields patchdict reads sit in one point record.
+#[derive(Debug, Clone, Copy)]
+struct RecordLayout {
+    /// Bytes per record, extra bytes included.
+    len: usize,
+    /// Offset of the classification byte.
+    class_offset: usize,
+    /// Mask applied to the classification byte (formats 0–5 keep flags in the top 3 bits).
+    class_mask: u8,
+    /// Offset of red (green and blue follow), when the format has colour.
+    rgb_offset: Option<usize>,
+    /// Scale and offset per axis.
+    transforms: [(f64, f64); 3],
+}
+
+impl RecordLayout {
+    fn new(path: &Path, format: u8, record_len: u16, transforms: [(f64, f64); 3]) -> Result<Self> {
+        // ASPRS LAS 1.4 R15, tables 7–17: the fixed part of each point data record format.
+        let (min_len, rgb_offset) = match format {
+            0 => (20, None),
+            1 => (28, None),
+            2 => (26, Some(20)),
+            3 => (34, Some(28)),
+            4 => (57, None),
+            5 => (63, Some(28)),
+            6 => (30, None),
+            7 => (36, Some(30)),
+            8 => (38, Some(30)),
+            9 => (59, None),
+            10 => (67, Some(30)),
+            n => {
+                return Err(Error::malformed(
+                    path,
+                    Location::Byte(104),
+                    format!("point data record format {n} is not defined, expected 0 to 10"),
+                ))
+            }
+        };
+        if usize::from(record_len) < min_len {
+            return Err(Error::malformed(
+                path,
+                Location::Byte(105),
+                format!(
+                    "point record length {record_len} is shorter than the {min_len} bytes point format {format} needs"
+                ),
+            ));
+        }
+        let (class_offset, class_mask) = if format >= 6 { (16, 0xFF) } else { (15, 0x1F) };
+        Ok(RecordLayout {
+            len: usize::from(record_len),
+            class_offset,
+            class_mask,
+            rgb_offset,
+            transforms,
+        })
+    }
+
+    /// Appends the records in `bytes` (a whole number of records) to `out`.
+    ///
+    /// This is the hot path of every LAS/LAZ read: plain indexed loops over fixed offsets,
+    /// one column at a time, which the compiler keeps branch-free.
+    fn decode(&self, bytes: &[u8], out: &mut PointChunk) {
+        let n = bytes.len() / self.len;
+        let recs = || bytes.chunks_exact(self.len);
+        for (axis, col) in [&mut out.x, &mut out.y, &mut out.z].into_iter().enumerate() {
+            let (scale, offset) = self.transforms[axis];
+            let at = axis * 4;
+            col.reserve(n);
+            col.extend(recs().map(|r| {
+                let raw = i32::from_le_bytes([r[at], r[at + 1], r[at + 2], r[at + 3]]);
+                f64::from(raw) * scale + offset
+            }));
+        }
+        out.intensity
+            .extend(recs().map(|r| u16::from_le_bytes([r[12], r[13]])));
+        let (co, cm) = (self.class_offset, self.class_mask);
+        out.classification.extend(recs().map(|r| r[co] & cm));
+        if let Some(o) = self.rgb_offset {
+            for (k, col) in [&mut out.red, &mut out.green, &mut out.blue]
+                .into_iter()
+                .enumerate()
+            {
+                let at = o + 2 * k;
+                col.extend(recs().map(|r| u16::from_le_bytes([r[at], r[at + 1]])));
+            }
+        }
+    }
+}
+
+/// Uncompressed LAS records read through a sliding memory map.
+pub(super) struct LasStream {
+    path: PathBuf,
+    file: File,
+    layout: RecordLayout,
+    data_offset: u64,
+    total: u64,
+    /// Whole records present in the file (less than `total` for a truncated file).
+    available: u64,
+    next: u64,
+}
+
+impl LasStream {
+    pub(super) fn read_chunk(&mut self, max: usize, out: &mut PointChunk) -> Result<usize> {
+        if self.next >= self.total {
+            return Ok(0);
+        }
+        if self.next >= self.available {
+            return Err(Error::Truncated {
+                path: self.path.clone(),
+                what: "point",
+                read: self.next,
+                expected: self.total,
+                detail: Some(format!(
+                    "the point data holds {} whole records of {} bytes",
+                    self.available, self.layout.len
+                )),
+            });
+        }
+        let n = (max as u64).min(self.available - self.next);
+        let start = self.data_offset + self.next * self.layout.len as u64;
+        let aligned = start - start % page_size();
+        let skip = (start - aligned) as usize;
+        let len = skip + n as usize * self.layout.len;
+        // SAFETY: the map is read-only and lives only for this call. It covers bytes that
+        // were inside the file when it was opened (`available` was computed from its length).
+        // If another process truncates the file while we read, touching the lost pages
+        // raises SIGBUS: the documented risk of mapping files (as in ripgrep), accepted
+        // because scans are inputs nobody edits while we read them.
+        let map = unsafe {
+            memmap2::MmapOptions::new()
+                .offset(aligned)
+                .len(len)
+                .map(&self.file)
+        }
+        .map_err(|e| Error::io(&self.path, "cannot map point data", e))?;
+        // Sequential access: let the kernel read ahead and drop pages behind us.
+        let _ = map.advise(memmap2::Advice::Sequential);
+        self.layout.decode(&map[skip..], out);
+        self.next += n;
+        Ok(n as usize)
+    }
+}
+
+/// LAZ records through `las`'s parallel decoder.
+pub(super) struct LazStream {
+    path: PathBuf,
+    reader: las::Reader,
+    layout: RecordLayout,
+    buffer: las::PointData,
+    total: u64,
+    next: u64,
+}
+
+impl LazStream {
+    pub(super) fn read_chunk(&mut self, max: usize, out: &mut PointChunk) -> Result<usize> {
+        if self.next >= self.total {
+            return Ok(0);
+        }
+        let want = (max as u64).min(self.total - self.next);
+        let truncated = |next: u64, detail: Option<String>| Error::Truncated {
+            path: self.path.clone(),
+            what: "point",
+            read: next,
+            expected: self.total,
+            detail,
+        };
+        // The LAZ decoder panics on some corrupt streams rather than returning an error;
+        // a panic on input is a bug for us, so it becomes the error it should have been.
+        let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.reader.fill_points(want, &mut self.buffer)
+        }));
+        let got = match got {
+            Ok(Ok(n)) => n,
+            Ok(Err(e)) => return Err(truncated(self.next, Some(e.to_string()))),
+            Err(_) => {
+                return Err(truncated(
+                    self.next,
+                    Some("the LAZ decoder failed on corrupt data".into()),
+                ))
+            }
+        };
+        if got == 0 {
+            return Err(truncated(self.next, None));
+        }
+        let bytes = self.buffer.raw_bytes();
+        if bytes.len() != got as usize * self.layout.len {
+            return Err(Error::malformed(
+                &self.path,
+                Location::Record {
+                    what: "point",
+                    index: self.next,
+                },
+                format!(
+                    "the LAZ decoder returned {} bytes for {got} records of {} bytes",
+                    bytes.len(),
+                    self.layout.len
+                ),
+            ));
+        }
+        self.layout.decode(bytes, out);
+        self.next += got;
+        Ok(got as usize)
+    }
+}
+
+fn page_size() -> u64 {
+    // 64 KiB is a multiple of every page size Linux uses on x86-64 and aarch64 (4, 16 and
+    // 64 KiB), so an offset aligned to it is always a valid map offset.
+    64 * 1024
+}
+
+/// Opens a LAS or LAZ file: parses the header, VLRs, EVLRs and CRS, and sets up the stream.
+pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
+    let las_err = |source: las::Error| Error::Las {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = File::open(path).map_err(|e| Error::io(path, "cannot open", e))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| Error::io(path, "cannot stat", e))?
+        .len();
+    let mut read = BufReader::new(file);
+    // The raw header keeps what `las::Header` normalises away: the version as written and
+    // the record length and data offset we map by.
+    let raw = las::raw::Header::read_from(&mut read).map_err(|e| match e {
+        las::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => Error::malformed(
+            path,
+            Location::File,
+            format!(
+                "truncated header: the file has {file_len} bytes, a LAS header needs at least 227"
+            ),
+        ),
+        other => las_err(other),
+    })?;
+    read.seek(SeekFrom::Start(0))
+        .map_err(|e| Error::io(path, "cannot seek", e))?;
+    let header = las::Header::new(&mut read).map_err(las_err)?;
+    let format: &LasFormat = header.point_format();
+    let format_number = format.to_u8().map_err(las_err)?;
+    let compressed = format.is_compressed;
+    let transforms = header.transforms();
+    let t = [
+        (transforms.x.scale, transforms.x.offset),
+        (transforms.y.scale, transforms.y.offset),
+        (transforms.z.scale, transforms.z.offset),
+    ];
+    for (axis, (scale, offset)) in ["x", "y", "z"].iter().zip(t) {
+        if !(scale.is_finite() && scale != 0.0 && offset.is_finite()) {
+            return Err(Error::malformed(
+                path,
+                Location::Byte(131),
+                format!("{axis} scale {scale} / offset {offset}: expected a finite non-zero scale and a finite offset"),
+            ));
+        }
+    }
+    let layout = RecordLayout::new(path, format_number, raw.point_data_record_length, t)?;
+    let total = header.number_of_points();
+    let data_offset = u64::from(raw.offset_to_point_data);
+
+    let info = file_info(path, &raw, &header, format_number, compressed, total)?;
+    let inner = if compressed {
+        read.seek(SeekFrom::Start(0))
+            .map_err(|e| Error::io(path, "cannot seek", e))?;
+        let reader =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| las::Reader::new(read)))
+                .map_err(|_| {
+                    Error::malformed(
+                        path,
+                        Location::File,
+                        "the LAZ decoder failed on its set-up data",
+                    )
+                })?
+                .map_err(las_err)?;
+        let buffer = las::PointDataBuilder::new()
+            .for_header(reader.header())
+            .build();
+        Inner::Laz(LazStream {
+            path: path.to_path_buf(),
+            reader,
+            layout,
+            buffer,
+            total,
+            next: 0,
+        })
+    } else {
+        let end = match header.evlrs().first().and(raw.evlr.as_ref()) {
+            Some(e) if e.start_of_first_evlr > data_offset => e.start_of_first_evlr.min(file_len),
+            _ => file_len,
+        };
+        let available = end.saturating_sub(data_offset) / layout.len as u64;
+        Inner::Las(LasStream {
+            path: path.to_path_buf(),
+            file: read.into_inner(),
+            layout,
+            data_offset,
+            total,
+            available,
+            next: 0,
+        })
+    };
+    Ok((info, inner))
+}
+
+fn file_info(
+    path: &Path,
+    raw: &las::raw::Header,
+    header: &las::Header,
+    format_number: u8,
+    compressed: bool,
+    total: u64,
+) -> Result<FileInfo> {
+    let b = header.bounds();
+    let t = header.transforms();
+    let mut warnings = Vec::new();
+    let vlrs = header
+        .vlrs()
+        .iter()
+        .map(|v| (v, false))
+        .chain(header.evlrs().iter().map(|v| (v, true)))
+        .map(|(v, extended)| VlrInfo {
+            user_id: v.user_id.clone(),
+            record_id: v.record_id,
+            description: v.description.clone(),
+            bytes: v.data.len(),
+            extended,
+        })
+        .collect();
+    let crs = crs(header, &mut warnings);
+    let format = header.point_format();
+    Ok(FileInfo {
+        path: path.to_path_buf(),
+        format: if compressed { Format::Laz } else { Format::Las },
+        version: format!("{}.{}", raw.version.major, raw.version.minor),
+        point_format: Some(format_number),
+        record_length: Some(raw.point_data_record_length),
+        points: total,
+        bounds: Some(Bounds {
+            min: [b.min.x, b.min.y, b.min.z],
+            max: [b.max.x, b.max.y, b.max.z],
+        }),
+        scale: Some([t.x.scale, t.y.scale, t.z.scale]),
+        offset: Some([t.x.offset, t.y.offset, t.z.offset]),
+        crs,
+        attributes: Attributes {
+            normals: false,
+            intensity: true,
+            classification: true,
+            color: format.has_color,
+        },
+        vlrs,
+        extra_bytes: extra_bytes_names(header),
+        ply: None,
+        warnings,
+    })
+}
+
+/// The CRS as the issue asks for it: the OGC WKT from a `LASF_Projection` 2112 record, else
+/// `EPSG:n` from the GeoTIFF keys, else the WKT that old liblas wrote under its own user id.
+fn crs(header: &las::Header, warnings: &mut Vec<String>) -> Option<String> {
+    let text = |bytes: &[u8]| {
+        let s = String::from_utf8_lossy(bytes);
+        let s = s.trim_end_matches('\0').trim();
+        (!s.is_empty()).then(|| s.to_string())
+    };
+    if let Some(wkt) = header.get_wkt_crs_bytes().and_then(text) {
+        return Some(wkt);
+    }
+    match header.get_geotiff_crs() {
+        Ok(Some(g)) => {
+            let code = g
+                .get_projected_crs_geo_key_value()
+                .or_else(|| g.get_geodetic_crs_geo_key_value())
+                .filter(|&c| c != 0 && c != 32767);
+            if let Some(code) = code {
+                return Some(format!("EPSG:{code}"));
+            }
+        }
+        Ok(None) => {}
+        Err(e) => warnings.push(format!("GeoTIFF CRS keys could not be read: {e}")),
+    }
+    header
+        .all_vlrs()
+        .find(|v| v.user_id.eq_ignore_ascii_case("liblas") && v.record_id == 2112)
+        .and_then(|v| text(&v.data))
+}
+
+/// Names from the extra-bytes VLR (`LASF_Spec` 4): 192-byte descriptors with the name at
+/// bytes 4..36 (LAS 1.4 R15, table 24).
+fn extra_bytes_names(header: &las::Header) -> Vec<String> {
+    header
+        .all_vlrs()
+        .filter(|v| v.user_id.eq_ignore_ascii_case("LASF_Spec") && v.record_id == 4)
+        .flat_map(|v| v.data.chunks_exact(192))
+        .map(|d| {
+            String::from_utf8_lossy(&d[4..36])
+                .trim_end_matches('\0')
+                .trim()
+                .to_string()
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(format: u8, len: usize, xyz: [i32; 3], intensity: u16, class: u8) -> Vec<u8> {
+        let mut r = vec![0u8; len];
+        for (k, v) in xyz.iter().enumerate() {
+            r[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        r[12..14].copy_from_slice(&intensity.to_le_bytes());
+        if format >= 6 {
+            r[16] = class;
+        } else {
+            r[15] = class;
+        }
+        r
+    }
+
+    #[test]
+    fn decode_applies_scale_offset_and_masks_legacy_classification() {
+        let t = [(0.01, 100.0), (0.5, 0.0), (1.0, -3.0)];
+        let layout = RecordLayout::new(Path::new("t.las"), 1, 30, t).unwrap();
+        let mut bytes = record(1, 30, [150, -2, 7], 900, 0b1110_0010);
+        bytes.extend(record(1, 30, [0, 4, 0], 1, 5));
+        let mut out = PointChunk::default();
+        layout.decode(&bytes, &mut out);
+        assert_eq!(out.x, vec![101.5, 100.0]);
+        assert_eq!(out.y, vec![-1.0, 2.0]);
+        assert_eq!(out.z, vec![4.0, -3.0]);
+        assert_eq!(out.intensity, vec![900, 1]);
+        assert_eq!(
+            out.classification,
+            vec![2, 5],
+            "flags in the top bits are masked"
+        );
+        assert!(out.red.is_empty());
+    }
+
+    #[test]
+    fn decode_reads_full_classification_byte_and_rgb_for_format_7() {
+        let t = [(1.0, 0.0); 3];
+        let layout = RecordLayout::new(Path::new("t.las"), 7, 36, t).unwrap();
+        let mut r = record(7, 36, [1, 2, 3], 0, 200);
+        r[30..32].copy_from_slice(&65535u16.to_le_bytes());
+        r[32..34].copy_from_slice(&2u16.to_le_bytes());
+        r[34..36].copy_from_slice(&3u16.to_le_bytes());
+        let mut out = PointChunk::default();
+        layout.decode(&r, &mut out);
+        assert_eq!(out.classification, vec![200]);
+        assert_eq!((out.red[0], out.green[0], out.blue[0]), (65535, 2, 3));
+    }
+
+    #[test]
+    fn short_record_length_and_unknown_format_are_rejected() {
+        let t = [(1.0, 0.0); 3];
+        let e = RecordLayout::new(Path::new("a.las"), 3, 20, t).unwrap_err();
+        assert!(e.to_string().contains("shorter than the 34 bytes"), "{e}");
+        let e = RecordLayout::new(Path::new("a.las"), 11, 80, t).unwrap_err();
+        assert!(e.to_string().contains("format 11"), "{e}");
+    }
+}
