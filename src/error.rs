@@ -69,8 +69,9 @@ pub enum Error {
 
     /// The data ended before the header's point count was reached.
     #[error(
-        "{}: truncated: read {read} of {expected} {what}s the header promises{}",
+        "{}: truncated: read {read} of the {expected} {} the header promises{}",
         path.display(),
+        plural(what),
         detail.as_deref().map(|d| format!(" ({d})")).unwrap_or_default()
     )]
     Truncated {
@@ -108,6 +109,13 @@ pub enum Error {
     /// A command-line argument or parameter is invalid.
     #[error("{0}")]
     Usage(String),
+}
+
+fn plural(what: &str) -> String {
+    match what {
+        "vertex" => "vertices".into(),
+        w => format!("{w}s"),
+    }
 }
 
 impl Error {

@@ -62,6 +62,20 @@ impl Scalar {
         }
     }
 
+    /// The PLY 1.0 name of the type, for messages.
+    fn name(self) -> &'static str {
+        match self {
+            Scalar::I8 => "char",
+            Scalar::U8 => "uchar",
+            Scalar::I16 => "short",
+            Scalar::U16 => "ushort",
+            Scalar::I32 => "int",
+            Scalar::U32 => "uint",
+            Scalar::F32 => "float",
+            Scalar::F64 => "double",
+        }
+    }
+
     fn is_integer(self) -> bool {
         !matches!(self, Scalar::F32 | Scalar::F64)
     }
@@ -489,8 +503,9 @@ impl Body {
                     &self.path,
                     at,
                     format!(
-                        "`{}` is not a valid {kind:?} value",
-                        String::from_utf8_lossy(&self.token)
+                        "`{}` is not a valid {} value",
+                        String::from_utf8_lossy(&self.token),
+                        kind.name()
                     ),
                 )
             });

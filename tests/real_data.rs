@@ -1,0 +1,235 @@
+//! End-to-end over the real third-party files in `$PATCHDICT_REAL_DATA` (default
+//! `../shared/data/real`). Files the folder's README marks MALFORMED must fail `info
+//! --verify` with exit code 2 and a message naming the file; every other file must read in
+//! full, with the header's point count and (for LAS) within the header's bounds.
+//!
+//! When the folder is absent the tests say so and pass, unless
+//! `PATCHDICT_REQUIRE_REAL_DATA=1` (as `.ci/run` sets), which makes that a failure.
+
+use patchdict::points::{open, PointChunk};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("PATCHDICT_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"));
+    if dir.join("README.md").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("PATCHDICT_REQUIRE_REAL_DATA").as_deref() == Ok("1") {
+        panic!(
+            "PATCHDICT_REQUIRE_REAL_DATA=1 but {} has no README.md: set PATCHDICT_REAL_DATA",
+            dir.display()
+        );
+    }
+    eprintln!("skipping: no real data at {} (set PATCHDICT_REAL_DATA)", dir.display());
+    None
+}
+
+/// The file names in the README's tables whose row says MALFORMED.
+fn malformed(dir: &Path) -> Vec<String> {
+    let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    readme
+        .lines()
+        .filter(|l| l.starts_with("| ") && l.contains("MALFORMED"))
+        .filter_map(|l| l.split('|').nth(1).map(|c| c.trim().to_string()))
+        .collect()
+}
+
+fn scans(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            matches!(
+                p.extension().and_then(|e| e.to_str()),
+                Some("las" | "laz" | "ply")
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+fn info(args: &[&str], file: &Path) -> (i32, serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args)
+        .arg(file)
+        .output()
+        .unwrap();
+    let json = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    (
+        out.status.code().unwrap_or(-1),
+        json,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn every_real_file_reads_or_fails_cleanly() {
+    let Some(dir) = data_dir() else { return };
+    let bad = malformed(&dir);
+    assert!(bad.len() >= 2, "README lists MALFORMED files: {bad:?}");
+    let files = scans(&dir);
+    assert!(files.len() >= 20, "expected the shared set, found {}", files.len());
+    for f in &files {
+        let name = f.file_name().unwrap().to_string_lossy().into_owned();
+        let (code, json, stderr) = info(&["info", "--json", "--verify"], f);
+        if bad.contains(&name) {
+            assert_eq!(code, 2, "{name}: MALFORMED must exit 2, stderr: {stderr}");
+            assert!(
+                stderr.starts_with("error: ") && stderr.contains(&name),
+                "{name}: the error must name the file: {stderr}"
+            );
+            continue;
+        }
+        assert_eq!(code, 0, "{name}: {stderr}");
+        let claimed = json["points"].as_u64().unwrap();
+        assert_eq!(json["points_read"].as_u64(), Some(claimed), "{name}");
+        assert_eq!(json["dropped"].as_u64(), Some(0), "{name}");
+        assert!(json["version"].is_string() && json["has_normals"].is_boolean(), "{name}");
+        if json["format"] != "ply" {
+            let scale: Vec<f64> = serde_json::from_value(json["scale"].clone()).unwrap();
+            for (axis, s) in scale.iter().enumerate() {
+                let hmin = json["bounds"]["min"][axis].as_f64().unwrap();
+                let hmax = json["bounds"]["max"][axis].as_f64().unwrap();
+                let amin = json["actual_bounds"]["min"][axis].as_f64().unwrap();
+                let amax = json["actual_bounds"]["max"][axis].as_f64().unwrap();
+                // The header stores bounds as doubles; points are integers times the scale.
+                let tol = s.abs() + 1e-9 * hmax.abs().max(1.0);
+                assert!(
+                    amin >= hmin - tol && amax <= hmax + tol,
+                    "{name} axis {axis}: points span [{amin}, {amax}], header [{hmin}, {hmax}]"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn header_only_info_succeeds_on_a_truncated_file_with_a_sound_header() {
+    let Some(dir) = data_dir() else { return };
+    let f = dir.join("1.2-with-color-clipped.las");
+    let (code, json, stderr) = info(&["info", "--json"], &f);
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(json["points"].as_u64(), Some(1065));
+    let (code, _, stderr) = info(&["info", "--verify"], &f);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("read 1064 of the 1065 points"), "{stderr}");
+}
+
+fn all_points(path: &Path) -> PointChunk {
+    let mut r = open(path).unwrap();
+    let (mut all, mut c) = (PointChunk::default(), PointChunk::default());
+    while r.read_chunk(&mut c).unwrap() > 0 {
+        all.x.extend(&c.x);
+        all.y.extend(&c.y);
+        all.z.extend(&c.z);
+        all.intensity.extend(&c.intensity);
+        all.classification.extend(&c.classification);
+        all.red.extend(&c.red);
+        all.green.extend(&c.green);
+        all.blue.extend(&c.blue);
+    }
+    all
+}
+
+#[test]
+fn simple_las_and_simple_laz_give_identical_points() {
+    let Some(dir) = data_dir() else { return };
+    let las = all_points(&dir.join("simple.las"));
+    let laz = all_points(&dir.join("simple.laz"));
+    assert_eq!(las.len(), 1065);
+    assert_eq!(las, laz);
+}
+
+#[test]
+fn crs_comes_from_wkt_or_geotiff_keys() {
+    let Some(dir) = data_dir() else { return };
+    let crs = |f: &str| open(&dir.join(f)).unwrap().info().crs.clone();
+    assert_eq!(crs("epsg_4326.las").as_deref(), Some("EPSG:4326"));
+    assert!(crs("test1_4.las").unwrap().starts_with("PROJCS["));
+    assert!(crs("1_4_w_evlr.laz").unwrap().contains("New Mexico"));
+    assert_eq!(crs("simple.las"), None);
+    let evlr = open(&dir.join("1_4_w_evlr.laz")).unwrap();
+    assert!(evlr.info().vlrs.iter().any(|v| v.extended && v.record_id == 42));
+    let eb = open(&dir.join("extrabytes.las")).unwrap();
+    assert_eq!(eb.info().extra_bytes.len(), 5, "{:?}", eb.info().extra_bytes);
+}
+
+#[test]
+fn meshes_without_normals_get_unit_normals_from_faces() {
+    let Some(dir) = data_dir() else { return };
+    // A vertex that no face with area touches gets a zero normal. The counts of vertices with
+    // a non-zero area sum were computed independently (Python over the face lists):
+    // Laurana50k references 25,126 of its 27,861 vertices; bunny references 8,146 of 8,171,
+    // 22 of them only through zero-area faces.
+    for (name, with_area) in [("bunny.ply", 8124), ("screwdriver.ply", 6789), ("Laurana50k.ply", 25126)] {
+        let mut r = open(&dir.join(name)).unwrap();
+        assert!(r.info().ply.as_ref().unwrap().normals_from_faces, "{name}");
+        let mut c = PointChunk::default();
+        let mut unit = 0usize;
+        while r.read_chunk(&mut c).unwrap() > 0 {
+            for i in 0..c.len() {
+                let l = (c.nx[i].powi(2) + c.ny[i].powi(2) + c.nz[i].powi(2)).sqrt();
+                assert!(l == 0.0 || (l - 1.0).abs() < 1e-5, "{name}: vertex normal of length {l}");
+                unit += usize::from(l > 0.0);
+            }
+        }
+        assert_eq!(unit, with_area, "{name}");
+    }
+}
+
+#[test]
+fn convert_writes_readable_parquet_with_metadata_and_leaves_no_temp() {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let Some(dir) = data_dir() else { return };
+    let work = tempfile::tempdir().unwrap();
+    for (name, n) in [("autzen_trim.laz", 110_000i64), ("featuretype.ply", 5096)] {
+        let out = work.path().join(format!("{name}.parquet"));
+        let status = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(["convert", "--quiet"])
+            .arg(dir.join(name))
+            .arg("--out")
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(status.success(), "{name}");
+        let reader = SerializedFileReader::new(std::fs::File::open(&out).unwrap()).unwrap();
+        let meta = reader.metadata().file_metadata();
+        assert_eq!(meta.num_rows(), n, "{name}");
+        let kv = meta.key_value_metadata().unwrap();
+        let get = |k: &str| kv.iter().find(|e| e.key == k).and_then(|e| e.value.clone());
+        assert!(get("patchdict.source").unwrap().ends_with(name));
+        let cols: Vec<String> = meta
+            .schema_descr()
+            .columns()
+            .iter()
+            .map(|c| c.name().to_string())
+            .collect();
+        if name.ends_with(".laz") {
+            assert_eq!(get("patchdict.format").as_deref(), Some("laz"));
+            assert!(get("patchdict.crs").unwrap().starts_with("PROJCS"));
+            assert_eq!(cols, ["x", "y", "z", "intensity", "classification", "red", "green", "blue"]);
+            assert!(reader.metadata().num_row_groups() >= 1);
+        } else {
+            assert_eq!(cols, ["x", "y", "z", "nx", "ny", "nz"]);
+        }
+    }
+    // A failed conversion leaves nothing behind.
+    let out = work.path().join("bad.parquet");
+    let status = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .arg("convert")
+        .arg(dir.join("1.2-with-color-clipped.las"))
+        .args(["--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert_eq!(status.code(), Some(2));
+    let left: Vec<_> = std::fs::read_dir(work.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(left.len(), 2, "{left:?}");
+}
