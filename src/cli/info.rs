@@ -2,7 +2,7 @@
 
 use super::{progress_bar, warn_all};
 use crate::error::Result;
-use crate::points::{self, Bounds, FileInfo, PointChunk};
+use crate::points::{self, Bounds, FileInfo, PointChunk, ReadOptions};
 use serde::Serialize;
 use std::path::Path;
 
@@ -21,8 +21,14 @@ struct InfoJson<'a> {
     actual_bounds: Option<Bounds>,
 }
 
-pub(super) fn run(file: &Path, json: bool, verify: bool, quiet: bool) -> Result<()> {
-    let mut reader = points::open(file)?;
+pub(super) fn run(
+    file: &Path,
+    json: bool,
+    verify: bool,
+    options: ReadOptions,
+    quiet: bool,
+) -> Result<()> {
+    let mut reader = points::open_with(file, &options)?;
     let mut verified = None;
     if verify {
         let bar = progress_bar(reader.info().points, quiet, "verifying");

@@ -6,6 +6,7 @@
 mod info;
 
 use crate::error::{Error, Result};
+use crate::points::ReadOptions;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -50,6 +51,9 @@ enum Command {
         /// (exit 2) on a truncated or corrupt file.
         #[arg(long)]
         verify: bool,
+        /// Points per chunk read under --verify (memory grows with it).
+        #[arg(long, default_value_t = 1 << 19, value_parser = clap::value_parser!(u64).range(1..))]
+        chunk_points: u64,
     },
     /// Stream a file's points to Parquet (zstd, row groups of 128Ki rows).
     #[command(
@@ -94,7 +98,12 @@ pub fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Info { file, json, verify } => info::run(&file, json, verify, cli.quiet),
+        Command::Info {
+            file,
+            json,
+            verify,
+            chunk_points,
+        } => info::run(&file, json, verify, read_options(chunk_points)?, cli.quiet),
         Command::Convert {
             file,
             out,
@@ -109,12 +118,7 @@ fn convert(
     chunk_points: u64,
     quiet: bool,
 ) -> Result<()> {
-    let options = crate::points::ReadOptions {
-        chunk_points: usize::try_from(chunk_points)
-            .map_err(|_| Error::Usage(format!("--chunk-points {chunk_points} is too large")))?,
-        ..Default::default()
-    };
-    let mut reader = crate::points::open_with(file, &options)?;
+    let mut reader = crate::points::open_with(file, &read_options(chunk_points)?)?;
     warn_all(&reader.info().warnings);
     let bar = progress_bar(reader.info().points, quiet, "converting");
     let report = crate::points::convert::convert(&mut reader, out, &mut |n| bar.set_position(n))?;
@@ -135,6 +139,14 @@ fn convert(
         );
     }
     Ok(())
+}
+
+fn read_options(chunk_points: u64) -> Result<ReadOptions> {
+    Ok(ReadOptions {
+        chunk_points: usize::try_from(chunk_points)
+            .map_err(|_| Error::Usage(format!("--chunk-points {chunk_points} is too large")))?,
+        ..Default::default()
+    })
 }
 
 fn warn_all(warnings: &[String]) {
