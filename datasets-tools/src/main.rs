@@ -1,0 +1,292 @@
+//! `datasets-tools`: deterministic test data for patchdict (same arguments, same bytes).
+//!
+//! The CLI only parses arguments and wires the generators to files; the shapes live in
+//! [`surface`], [`cloud`] and [`mesh`], the LiDAR tile in [`terrain`], the PLY encoder in
+//! [`ply`].
+
+mod cloud;
+mod error;
+mod geometry;
+mod mesh;
+mod ply;
+mod rng;
+mod surface;
+mod terrain;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use cloud::Cloud;
+use error::Error;
+use mesh::UvSphere;
+use ply::Encoding;
+use std::fs::File;
+use std::io::{self, BufWriter};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use surface::{BumpySphere, Surface};
+use terrain::TerrainParams;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "datasets-tools",
+    version,
+    about = "Deterministic test data for patchdict: spheres, bumpy spheres, meshes, LiDAR tiles",
+    long_about = "Deterministic test data for patchdict. The same arguments always give the \
+                  same bytes; --seed (default 1) picks a different but equally reproducible \
+                  dataset.",
+    after_help = "Example:\n  datasets-tools sphere --points 5500 --out sphere.ply\n  \
+                  datasets-tools terrain --points 1000000 --out tile.laz"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Unit sphere point cloud with outward unit normals (PLY).
+    ///
+    /// Points lie on a Fibonacci lattice (equal-area bands, longitudes advancing by the golden
+    /// angle), written as float x y z nx ny nz. The seed rotates the whole lattice by a random
+    /// rotation; --seed 0 keeps the canonical lattice with its poles on ±z.
+    #[command(
+        after_help = "Example:\n  datasets-tools sphere --points 5500 --out sphere.ply \
+                            --encoding ascii"
+    )]
+    Sphere(CloudArgs),
+
+    /// Sphere with Gaussian bumps, as a point cloud with outward unit normals (PLY).
+    ///
+    /// Same lattice as `sphere` (unrotated), radius r(u) = 1 + Σₖ aₖ·exp(−θₖ²/(2wₖ²)),
+    /// θₖ the angle between u and bump direction dₖ, for 16 bumps with dₖ uniform on the
+    /// sphere, height aₖ uniform in [0.10, 0.15) and width wₖ uniform in [0.20, 0.30) rad,
+    /// drawn from the seed. Normals are analytic: the normalised u − ∇r/r.
+    #[command(
+        after_help = "Example:\n  datasets-tools bumpy-sphere --points 5500 --seed 3 \
+                            --out bumpy.ply"
+    )]
+    BumpySphere(CloudArgs),
+
+    /// Synthetic aerial LiDAR tile: LAS 1.4, point format 6 (LAZ if the name ends in .laz).
+    ///
+    /// A square tile of side √(points/density) metres in EPSG:32610 (WKT CRS), south-west
+    /// corner at (500000, 5000000), scale 0.001. Ground (class 2) with rolling relief and
+    /// hills, buildings (class 6) with flat or gabled roofs and sharp edges, some trees
+    /// (class 5), 4 cm vertical noise, intensity, return 1 of 1, increasing GPS time. Points
+    /// are in scan-line order (jittered grid, rows in zig-zag) and streamed in batches, so any
+    /// --points fits in constant memory. Prints a one-line summary on stderr.
+    #[command(after_help = "Example:\n  datasets-tools terrain --points 10000000 --out tile.laz")]
+    Terrain(TerrainArgs),
+
+    /// Triangle or polygon mesh of a sphere or bumpy sphere, without normals (PLY).
+    ///
+    /// A latitude/longitude grid (n rings of about 2n vertices plus the poles, close to --points):
+    /// float x y z, then `element face` with `property list uchar int vertex_indices`, wound
+    /// counter-clockwise seen from outside so area-weighted face normals point outward. With
+    /// --quads the body faces are quads and the pole caps triangles. --shape bumpy uses the
+    /// same surface as `bumpy-sphere` with the same seed; --shape sphere ignores the seed.
+    #[command(
+        after_help = "Example:\n  datasets-tools mesh --shape bumpy --points 5500 --quads \
+                            --out bumpy-mesh.ply"
+    )]
+    Mesh(MeshArgs),
+}
+
+#[derive(Args, Debug)]
+struct CloudArgs {
+    /// Number of points (the paper's sphere has 5,500 vertices).
+    #[arg(long, default_value_t = 5500, value_parser = clap::value_parser!(u64).range(1..))]
+    points: u64,
+    /// Output PLY file.
+    #[arg(long)]
+    out: PathBuf,
+    /// PLY body encoding.
+    #[arg(long, value_enum, default_value_t = Encoding::BinaryLittleEndian)]
+    encoding: Encoding,
+    /// Seed of the random choices (see the subcommand's description).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(Args, Debug)]
+struct TerrainArgs {
+    /// Number of points.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    points: u64,
+    /// Output file: .las, or .laz for LAZ compression.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the scene (hills, buildings, trees) and of the noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Points per square metre.
+    #[arg(long, default_value_t = 10.0, value_parser = positive_f64)]
+    density: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Shape {
+    Sphere,
+    Bumpy,
+}
+
+#[derive(Args, Debug)]
+struct MeshArgs {
+    #[arg(long, value_enum)]
+    shape: Shape,
+    /// Approximate number of vertices (at least 10).
+    #[arg(long, default_value_t = 5500,
+          value_parser = clap::value_parser!(u64).range(mesh::MIN_VERTICES..=mesh::MAX_VERTICES))]
+    points: u64,
+    /// Output PLY file.
+    #[arg(long)]
+    out: PathBuf,
+    /// PLY body encoding.
+    #[arg(long, value_enum, default_value_t = Encoding::BinaryLittleEndian)]
+    encoding: Encoding,
+    /// Quads for the body faces (pole caps stay triangles).
+    #[arg(long)]
+    quads: bool,
+    /// Seed of the bumps for --shape bumpy.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Parses a finite, strictly positive number.
+fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(_) => Err("must be a positive number".to_string()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli.command) {
+        Ok(summary) => {
+            eprintln!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code() as u8)
+        }
+    }
+}
+
+/// Runs one subcommand; returns the summary line.
+fn run(command: Command) -> Result<String, Error> {
+    match command {
+        Command::Sphere(a) => write_cloud(Cloud::sphere(a.points, a.seed), &a),
+        Command::BumpySphere(a) => write_cloud(Cloud::bumpy(a.points, a.seed), &a),
+        Command::Mesh(a) => write_mesh(&a),
+        Command::Terrain(a) => write_terrain(&a),
+    }
+}
+
+fn io_error(path: &Path, source: io::Error) -> Error {
+    Error::Io {
+        file: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Creates `path`, streams `body` into it through a buffer and flushes. On failure the
+/// partial file is removed, so nothing half-written passes for test data.
+fn write_output<T>(
+    path: &Path,
+    body: impl FnOnce(BufWriter<File>) -> Result<(BufWriter<File>, T), Error>,
+) -> Result<T, Error> {
+    let file = File::create(path).map_err(|e| io_error(path, e))?;
+    let result = body(BufWriter::with_capacity(1 << 20, file)).and_then(|(out, value)| {
+        // Flush explicitly: dropping a BufWriter would swallow a failed final write.
+        out.into_inner()
+            .map_err(|e| io_error(path, e.into_error()))?;
+        Ok(value)
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_file(path);
+    }
+    result
+}
+
+/// [`write_output`] for the PLY writers, which fail with plain I/O errors.
+fn write_ply(
+    path: &Path,
+    body: impl FnOnce(BufWriter<File>) -> io::Result<BufWriter<File>>,
+) -> Result<(), Error> {
+    write_output(path, |out| {
+        body(out)
+            .map(|out| (out, ()))
+            .map_err(|e| io_error(path, e))
+    })
+}
+
+fn write_cloud(cloud: Cloud, a: &CloudArgs) -> Result<String, Error> {
+    write_ply(&a.out, |out| cloud.write(out, a.encoding))?;
+    Ok(format!(
+        "{}: {} {} points, {}",
+        a.out.display(),
+        cloud.kind,
+        a.points,
+        a.encoding.name()
+    ))
+}
+
+fn write_mesh(a: &MeshArgs) -> Result<String, Error> {
+    let (kind, surface) = match a.shape {
+        Shape::Sphere => ("sphere", Surface::Sphere),
+        Shape::Bumpy => ("bumpy", Surface::Bumpy(BumpySphere::from_seed(a.seed))),
+    };
+    let mesh = UvSphere::new(kind, surface, a.points, a.quads, a.seed);
+    write_ply(&a.out, |out| mesh.write(out, a.encoding))?;
+    Ok(format!(
+        "{}: {kind} mesh, {} vertices, {} faces, {}",
+        a.out.display(),
+        mesh.vertex_count(),
+        mesh.face_count(),
+        a.encoding.name()
+    ))
+}
+
+fn write_terrain(a: &TerrainArgs) -> Result<String, Error> {
+    let usage = |what: &str| Error::Usage {
+        file: a.out.clone(),
+        what: what.to_string(),
+    };
+    let ext = a
+        .out
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let compressed = match ext.as_deref() {
+        Some("las") => false,
+        Some("laz") => true,
+        _ => return Err(usage("output name must end in .las or .laz")),
+    };
+    let params = TerrainParams {
+        points: a.points,
+        density: a.density,
+        seed: a.seed,
+        compressed,
+    };
+    if !params.fits_las() {
+        return Err(usage(
+            "tile too large for LAS coordinates at 1 mm scale; raise --density",
+        ));
+    }
+    let summary = write_output(&a.out, |out| {
+        terrain::write(out, &params).map_err(|source| Error::Las {
+            file: a.out.clone(),
+            source,
+        })
+    })?;
+    Ok(format!(
+        "{}: {} points, {:.1} m square tile, z {:.2}..{:.2} m",
+        a.out.display(),
+        summary.points,
+        summary.side,
+        summary.min_z,
+        summary.max_z
+    ))
+}
