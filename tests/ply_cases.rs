@@ -119,7 +119,11 @@ fn ascii_crlf_mesh_gets_area_weighted_normals_from_quads_and_triangles() {
     let pts = read_all(f.path(), 2).unwrap();
     assert_eq!(pts.x, vec![0.0, 1.0, 1.0, 0.0, 5.0]);
     for i in 0..4 {
-        assert_eq!((pts.nx[i], pts.ny[i], pts.nz[i]), (0.0, 0.0, 1.0), "vertex {i}");
+        assert_eq!(
+            (pts.nx[i], pts.ny[i], pts.nz[i]),
+            (0.0, 0.0, 1.0),
+            "vertex {i}"
+        );
     }
     // No face touches vertex 4 and the 2-index face has no area.
     assert_eq!((pts.nx[4], pts.ny[4], pts.nz[4]), (0.0, 0.0, 0.0));
@@ -128,7 +132,12 @@ fn ascii_crlf_mesh_gets_area_weighted_normals_from_quads_and_triangles() {
 #[test]
 fn big_endian_mesh_normals_are_outward_for_ccw_faces() {
     // A tetrahedron's face (0,2,1) etc. wound counter-clockwise seen from outside.
-    let verts: [[f32; 3]; 4] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let verts: [[f32; 3]; 4] = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
     let faces: [[u32; 3]; 4] = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
     let mut b = b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list ushort uint vertex_indices\nend_header\n".to_vec();
     for v in verts {
@@ -146,7 +155,11 @@ fn big_endian_mesh_normals_are_outward_for_ccw_faces() {
     let pts = read_all(f.path(), 3).unwrap();
     let centroid = [0.25f32, 0.25, 0.25];
     for i in 0..4 {
-        let out = [pts.x[i] as f32 - centroid[0], pts.y[i] as f32 - centroid[1], pts.z[i] as f32 - centroid[2]];
+        let out = [
+            pts.x[i] as f32 - centroid[0],
+            pts.y[i] as f32 - centroid[1],
+            pts.z[i] as f32 - centroid[2],
+        ];
         let dot = out[0] * pts.nx[i] + out[1] * pts.ny[i] + out[2] * pts.nz[i];
         let len = (pts.nx[i].powi(2) + pts.ny[i].powi(2) + pts.nz[i].powi(2)).sqrt();
         assert!(dot > 0.0, "vertex {i} normal points inward");
@@ -179,7 +192,10 @@ fn err_of(bytes: &[u8]) -> Error {
         Ok(_) => panic!("expected an error"),
         Err(e) => {
             assert!(e.is_input_error(), "{e}");
-            assert!(e.to_string().contains(&f.path().display().to_string()), "{e}");
+            assert!(
+                e.to_string().contains(&f.path().display().to_string()),
+                "{e}"
+            );
             e
         }
     }
@@ -190,18 +206,28 @@ fn truncated_vertex_data_says_how_many_were_read() {
     let mut b = b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty double x\nproperty double y\nproperty double z\nend_header\n".to_vec();
     b.extend([0u8; 24 * 3 + 5]);
     let e = err_of(&b);
-    assert!(e.to_string().contains("read 3 of the 1000000000000 vertices"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("read 3 of the 1000000000000 vertices"),
+        "{e}"
+    );
 }
 
 #[test]
 fn truncated_ascii_faces_and_out_of_range_indices_fail() {
     let cut = &ASCII_QUAD_MESH[..ASCII_QUAD_MESH.len() - 12];
     let e = err_of(cut.as_bytes());
-    assert!(e.to_string().contains("truncated") && e.to_string().contains("face"), "{e}");
+    assert!(
+        e.to_string().contains("truncated") && e.to_string().contains("face"),
+        "{e}"
+    );
 
     let bad = ASCII_QUAD_MESH.replace("3 0 1 2\r\n", "3 0 1 9\r\n");
     let e = err_of(bad.as_bytes());
-    assert!(e.to_string().contains("face 1") && e.to_string().contains("out of range"), "{e}");
+    assert!(
+        e.to_string().contains("face 1") && e.to_string().contains("out of range"),
+        "{e}"
+    );
 
     // With stored normals the faces are still checked when streaming reaches them.
     let with_normals = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\nelement face 1\nproperty list uchar uint vertex_indices\nend_header\n0 0 0 0 0 1\n3 0 0 7\n";
@@ -213,20 +239,35 @@ fn truncated_ascii_faces_and_out_of_range_indices_fail() {
 fn bad_ascii_values_name_the_line() {
     let bad = ASCII_QUAD_MESH.replace("1 1 0\r\n", "1 one 0\r\n");
     let e = err_of(bad.as_bytes());
-    assert!(e.to_string().contains("line 14") && e.to_string().contains("`one`"), "{e}");
+    assert!(
+        e.to_string().contains("line 14") && e.to_string().contains("`one`"),
+        "{e}"
+    );
 }
 
 #[test]
 fn missing_xyz_and_header_garbage_fail_at_open() {
     for (bytes, needle) in [
-        (&b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n0\n"[..], "`x`, `y` and `z`"),
-        (&b"ply\nformat ascii 1.0\nelement vertex 1\nbogus line\nend_header\n"[..], "unexpected header line"),
-        (&b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x"[..], "end_header"),
+        (
+            &b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n0\n"[..],
+            "`x`, `y` and `z`",
+        ),
+        (
+            &b"ply\nformat ascii 1.0\nelement vertex 1\nbogus line\nend_header\n"[..],
+            "unexpected header line",
+        ),
+        (
+            &b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x"[..],
+            "end_header",
+        ),
         (&b"ply\n"[..], "format"),
     ] {
         let f = file(bytes);
         let e = open(f.path()).unwrap_err();
-        assert!(e.is_input_error() && e.to_string().contains(needle), "{needle}: {e}");
+        assert!(
+            e.is_input_error() && e.to_string().contains(needle),
+            "{needle}: {e}"
+        );
     }
 }
 

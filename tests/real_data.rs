@@ -23,7 +23,10 @@ fn data_dir() -> Option<PathBuf> {
             dir.display()
         );
     }
-    eprintln!("skipping: no real data at {} (set PATCHDICT_REAL_DATA)", dir.display());
+    eprintln!(
+        "skipping: no real data at {} (set PATCHDICT_REAL_DATA)",
+        dir.display()
+    );
     None
 }
 
@@ -72,7 +75,11 @@ fn every_real_file_reads_or_fails_cleanly() {
     let bad = malformed(&dir);
     assert!(bad.len() >= 2, "README lists MALFORMED files: {bad:?}");
     let files = scans(&dir);
-    assert!(files.len() >= 20, "expected the shared set, found {}", files.len());
+    assert!(
+        files.len() >= 20,
+        "expected the shared set, found {}",
+        files.len()
+    );
     for f in &files {
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         let (code, json, stderr) = info(&["info", "--json", "--verify"], f);
@@ -88,7 +95,10 @@ fn every_real_file_reads_or_fails_cleanly() {
         let claimed = json["points"].as_u64().unwrap();
         assert_eq!(json["points_read"].as_u64(), Some(claimed), "{name}");
         assert_eq!(json["dropped"].as_u64(), Some(0), "{name}");
-        assert!(json["version"].is_string() && json["has_normals"].is_boolean(), "{name}");
+        assert!(
+            json["version"].is_string() && json["has_normals"].is_boolean(),
+            "{name}"
+        );
         if json["format"] != "ply" {
             let scale: Vec<f64> = serde_json::from_value(json["scale"].clone()).unwrap();
             for (axis, s) in scale.iter().enumerate() {
@@ -153,9 +163,18 @@ fn crs_comes_from_wkt_or_geotiff_keys() {
     assert!(crs("1_4_w_evlr.laz").unwrap().contains("New Mexico"));
     assert_eq!(crs("simple.las"), None);
     let evlr = open(&dir.join("1_4_w_evlr.laz")).unwrap();
-    assert!(evlr.info().vlrs.iter().any(|v| v.extended && v.record_id == 42));
+    assert!(evlr
+        .info()
+        .vlrs
+        .iter()
+        .any(|v| v.extended && v.record_id == 42));
     let eb = open(&dir.join("extrabytes.las")).unwrap();
-    assert_eq!(eb.info().extra_bytes.len(), 5, "{:?}", eb.info().extra_bytes);
+    assert_eq!(
+        eb.info().extra_bytes.len(),
+        5,
+        "{:?}",
+        eb.info().extra_bytes
+    );
 }
 
 #[test]
@@ -165,7 +184,11 @@ fn meshes_without_normals_get_unit_normals_from_faces() {
     // a non-zero area sum were computed independently (Python over the face lists):
     // Laurana50k references 25,126 of its 27,861 vertices; bunny references 8,146 of 8,171,
     // 22 of them only through zero-area faces.
-    for (name, with_area) in [("bunny.ply", 8124), ("screwdriver.ply", 6789), ("Laurana50k.ply", 25126)] {
+    for (name, with_area) in [
+        ("bunny.ply", 8124),
+        ("screwdriver.ply", 6789),
+        ("Laurana50k.ply", 25126),
+    ] {
         let mut r = open(&dir.join(name)).unwrap();
         assert!(r.info().ply.as_ref().unwrap().normals_from_faces, "{name}");
         let mut c = PointChunk::default();
@@ -173,7 +196,10 @@ fn meshes_without_normals_get_unit_normals_from_faces() {
         while r.read_chunk(&mut c).unwrap() > 0 {
             for i in 0..c.len() {
                 let l = (c.nx[i].powi(2) + c.ny[i].powi(2) + c.nz[i].powi(2)).sqrt();
-                assert!(l == 0.0 || (l - 1.0).abs() < 1e-5, "{name}: vertex normal of length {l}");
+                assert!(
+                    l == 0.0 || (l - 1.0).abs() < 1e-5,
+                    "{name}: vertex normal of length {l}"
+                );
                 unit += usize::from(l > 0.0);
             }
         }
@@ -211,7 +237,19 @@ fn convert_writes_readable_parquet_with_metadata_and_leaves_no_temp() {
         if name.ends_with(".laz") {
             assert_eq!(get("patchdict.format").as_deref(), Some("laz"));
             assert!(get("patchdict.crs").unwrap().starts_with("PROJCS"));
-            assert_eq!(cols, ["x", "y", "z", "intensity", "classification", "red", "green", "blue"]);
+            assert_eq!(
+                cols,
+                [
+                    "x",
+                    "y",
+                    "z",
+                    "intensity",
+                    "classification",
+                    "red",
+                    "green",
+                    "blue"
+                ]
+            );
             assert!(reader.metadata().num_row_groups() >= 1);
         } else {
             assert_eq!(cols, ["x", "y", "z", "nx", "ny", "nz"]);

@@ -135,5 +135,5 @@ fn terrain_las_and_laz_hold_the_same_points() {
             a.x[i] >= b.min[0] && a.x[i] <= b.max[0] && a.z[i] >= b.min[2] && a.z[i] <= b.max[2]
         );
     }
-    assert!(a.classification.iter().any(|&c| c == 6), "has buildings");
+    assert!(a.classification.contains(&6), "has buildings");
 }
