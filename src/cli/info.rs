@@ -81,7 +81,7 @@ fn text(info: &FileInfo, verified: Option<(u64, u64, Bounds)>) -> String {
     if let Some(pf) = info.point_format {
         let _ = writeln!(
             s,
-            "point format: {pf} ({} bytes a record)",
+            "point format {pf} ({} bytes a record)",
             info.record_length.unwrap_or(0)
         );
     }
@@ -129,8 +129,8 @@ fn text(info: &FileInfo, verified: Option<(u64, u64, Bounds)>) -> String {
     for v in &info.vlrs {
         let _ = writeln!(
             s,
-            "{}:        {} {} ({} bytes) {}",
-            if v.extended { "evlr" } else { "vlr " },
+            "{:<13}{} {} ({} bytes) {}",
+            if v.extended { "evlr:" } else { "vlr:" },
             v.user_id,
             v.record_id,
             v.bytes,
@@ -142,7 +142,7 @@ fn text(info: &FileInfo, verified: Option<(u64, u64, Bounds)>) -> String {
         for (name, count) in &p.elements {
             let _ = writeln!(s, "element:     {name} {count}");
         }
-        let _ = writeln!(s, "vertex props: {}", p.vertex_properties.join(", "));
+        let _ = writeln!(s, "vertex props {}", p.vertex_properties.join(", "));
         if p.normals_from_faces {
             let _ = writeln!(
                 s,

@@ -79,6 +79,7 @@ enum Command {
 
 /// Runs the command line and returns the process exit code.
 pub fn main() -> ExitCode {
+    quiet_laz_panics();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -147,6 +148,22 @@ fn read_options(chunk_points: u64) -> Result<ReadOptions> {
             .map_err(|_| Error::Usage(format!("--chunk-points {chunk_points} is too large")))?,
         ..Default::default()
     })
+}
+
+/// The LAZ decoder panics on some corrupt streams. `points` catches those panics and turns
+/// them into input errors naming the file, so the default hook's "thread panicked at
+/// laz-…" report would only be noise before the real message. Every other panic, a bug of
+/// ours, is still reported in full.
+fn quiet_laz_panics() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let in_laz = info
+            .location()
+            .is_some_and(|l| l.file().contains("/laz-") || l.file().contains("\\laz-"));
+        if !in_laz {
+            default(info);
+        }
+    }));
 }
 
 fn warn_all(warnings: &[String]) {

@@ -187,7 +187,12 @@ impl LazStream {
         }));
         let got = match got {
             Ok(Ok(n)) => n,
-            Ok(Err(e)) => return Err(truncated(self.next, Some(e.to_string()))),
+            Ok(Err(e)) => {
+                return Err(truncated(
+                    self.next,
+                    Some(format!("the LAZ decoder stopped: {e}")),
+                ))
+            }
             Err(_) => {
                 return Err(truncated(
                     self.next,
@@ -219,6 +224,75 @@ impl LazStream {
     }
 }
 
+/// A LAZ file starts its point data with the offset of its chunk table, which is written
+/// last. When it points past the end, the file was cut short; say so, rather than letting
+/// the decoder fail with a bare "failed to fill whole buffer".
+fn check_chunk_table(path: &Path, data_offset: u64, file_len: u64) -> Result<()> {
+    use std::io::Read;
+    let mut b = [0u8; 8];
+    File::open(path)
+        .and_then(|mut f| {
+            f.seek(SeekFrom::Start(data_offset))?;
+            f.read_exact(&mut b)
+        })
+        .map_err(|_| {
+            Error::malformed(
+                path,
+                Location::Byte(data_offset),
+                format!("the file ({file_len} bytes) ends before its LAZ point data: truncated"),
+            )
+        })?;
+    // -1 marks a streamed file without a table; the decoder handles that case itself.
+    let table = i64::from_le_bytes(b);
+    if table > 0 && (table as u64).saturating_add(8) > file_len {
+        return Err(Error::malformed(
+            path,
+            Location::Byte(data_offset),
+            format!(
+                "the LAZ chunk table offset {table} lies past the end of the file ({file_len} bytes): the file is truncated"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A reader that treats seeks past the end of the file as landing at the end.
+///
+/// `las::Header::new` seeks to where the header says the points end before it looks for
+/// EVLRs. A header that claims 10^12 points puts that past the largest file ext4 allows,
+/// and the OS answers EINVAL: an error about the OS instead of about the file. Clamped,
+/// the header parses and the stream later reports how many points were really there.
+struct ClampedSeek<R> {
+    inner: R,
+    len: u64,
+    /// The virtual position, which may lie past `len`.
+    pos: u64,
+}
+
+impl<R: std::io::Read> std::io::Read for ClampedSeek<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let left = self.len.saturating_sub(self.pos);
+        let want = buf.len().min(usize::try_from(left).unwrap_or(usize::MAX));
+        let n = self.inner.read(&mut buf[..want])?;
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+impl<R: Seek> Seek for ClampedSeek<R> {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        let bad = || std::io::Error::new(std::io::ErrorKind::InvalidInput, "seek before the start");
+        let target = match to {
+            SeekFrom::Start(n) => n,
+            SeekFrom::Current(d) => self.pos.checked_add_signed(d).ok_or_else(bad)?,
+            SeekFrom::End(d) => self.len.checked_add_signed(d).ok_or_else(bad)?,
+        };
+        self.inner.seek(SeekFrom::Start(target.min(self.len)))?;
+        self.pos = target;
+        Ok(target)
+    }
+}
+
 fn page_size() -> u64 {
     // 64 KiB is a multiple of every page size Linux uses on x86-64 and aarch64 (4, 16 and
     // 64 KiB), so an offset aligned to it is always a valid map offset.
@@ -236,7 +310,11 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
         .metadata()
         .map_err(|e| Error::io(path, "cannot stat", e))?
         .len();
-    let mut read = BufReader::new(file);
+    let mut read = ClampedSeek {
+        inner: BufReader::new(file),
+        len: file_len,
+        pos: 0,
+    };
     // The raw header keeps what `las::Header` normalises away: the version as written and
     // the record length and data offset we map by.
     let raw = las::raw::Header::read_from(&mut read).map_err(|e| match e {
@@ -287,7 +365,15 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
                         "the LAZ decoder failed on its set-up data",
                     )
                 })?
-                .map_err(las_err)?;
+                .map_err(|e| {
+                    // An I/O error while setting up most often means a cut-off file: say so
+                    // when the chunk table proves it. Other decoder errors speak for themselves.
+                    let io = matches!(e, las::Error::Io(_)) || e.to_string().contains("IoError");
+                    match check_chunk_table(path, data_offset, file_len) {
+                        Err(truncated) if io => truncated,
+                        _ => las_err(e),
+                    }
+                })?;
         let buffer = las::PointDataBuilder::new()
             .for_header(reader.header())
             .build();
@@ -307,7 +393,7 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
         let available = end.saturating_sub(data_offset) / layout.len as u64;
         Inner::Las(LasStream {
             path: path.to_path_buf(),
-            file: read.into_inner(),
+            file: read.inner.into_inner(),
             layout,
             data_offset,
             total,

@@ -14,6 +14,7 @@
 use super::ply::{check_face, truncated, Body, Header, VertexLayout};
 use super::PointChunk;
 use crate::error::{Error, Result};
+use nalgebra::Vector3;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
@@ -27,31 +28,21 @@ pub(super) struct FaceNormals {
     vertices: u64,
 }
 
-fn get3(map: &[u8], at: usize) -> [f64; 3] {
+/// Reads the three little-endian f64 at byte `at`. Byte copies, not casts: no alignment or
+/// endianness assumption about the map.
+fn get3(map: &[u8], at: usize) -> Vector3<f64> {
     let f = |k: usize| {
         let mut b = [0u8; 8];
         b.copy_from_slice(&map[at + 8 * k..at + 8 * k + 8]);
         f64::from_le_bytes(b)
     };
-    [f(0), f(1), f(2)]
+    Vector3::new(f(0), f(1), f(2))
 }
 
-fn put3(map: &mut [u8], at: usize, v: [f64; 3]) {
+fn put3(map: &mut [u8], at: usize, v: &Vector3<f64>) {
     for (k, c) in v.iter().enumerate() {
         map[at + 8 * k..at + 8 * k + 8].copy_from_slice(&c.to_le_bytes());
     }
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 impl FaceNormals {
@@ -117,21 +108,14 @@ impl FaceNormals {
                 // Fan triangulation relative to the first corner: exact area vector for
                 // planar polygons, and no cancellation for coordinates far from the origin.
                 let p0 = p(items[0]);
-                let mut area = [0.0; 3];
+                let mut area = Vector3::zeros();
                 for w in items[1..].windows(2) {
-                    let c = cross(sub(p(w[0]), p0), sub(p(w[1]), p0));
-                    for k in 0..3 {
-                        area[k] += 0.5 * c[k];
-                    }
+                    area += 0.5 * (p(w[0]) - p0).cross(&(p(w[1]) - p0));
                 }
                 for &i in items {
                     let at = region + i as usize * SLOT;
-                    let s = get3(&map, at);
-                    put3(
-                        &mut map,
-                        at,
-                        [s[0] + area[0], s[1] + area[1], s[2] + area[2]],
-                    );
+                    let sum = get3(&map, at) + area;
+                    put3(&mut map, at, &sum);
                 }
                 Ok(())
             })?;
@@ -148,11 +132,11 @@ impl FaceNormals {
         let region = self.vertices as usize * SLOT;
         for i in first as usize..first as usize + n {
             let s = get3(&self.map, region + i * SLOT);
-            let len = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            let len = s.norm();
             let k = if len > 0.0 { 1.0 / len } else { 0.0 };
-            out.nx.push((s[0] * k) as f32);
-            out.ny.push((s[1] * k) as f32);
-            out.nz.push((s[2] * k) as f32);
+            out.nx.push((s.x * k) as f32);
+            out.ny.push((s.y * k) as f32);
+            out.nz.push((s.z * k) as f32);
         }
     }
 }
