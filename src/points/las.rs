@@ -73,33 +73,136 @@ impl RecordLayout {
 
     /// Appends the records in `bytes` (a whole number of records) to `out`.
     ///
-    /// This is the hot path of every LAS/LAZ read: plain indexed loops over fixed offsets,
-    /// one column at a time, which the compiler keeps branch-free.
+    /// This is the hot path of every LAS/LAZ read. The columns are sized once, then one
+    /// pass over the records fills them all (each record is touched once, while in cache),
+    /// split across the rayon pool in halves down to [`PAR_RECORDS`]: the work is pure
+    /// arithmetic on bytes already in memory, so two cores decode twice as fast. Every
+    /// point lands at its own index, so the result does not depend on the thread count.
     fn decode(&self, bytes: &[u8], out: &mut PointChunk) {
         let n = bytes.len() / self.len;
-        let recs = || bytes.chunks_exact(self.len);
-        for (axis, col) in [&mut out.x, &mut out.y, &mut out.z].into_iter().enumerate() {
-            let (scale, offset) = self.transforms[axis];
-            let at = axis * 4;
-            col.reserve(n);
-            col.extend(recs().map(|r| {
-                let raw = i32::from_le_bytes([r[at], r[at + 1], r[at + 2], r[at + 3]]);
-                f64::from(raw) * scale + offset
-            }));
+        let base = out.x.len();
+        let grow = |v: &mut Vec<u16>| v.resize(base + n, 0);
+        out.x.resize(base + n, 0.0);
+        out.y.resize(base + n, 0.0);
+        out.z.resize(base + n, 0.0);
+        grow(&mut out.intensity);
+        out.classification.resize(base + n, 0);
+        if self.rgb_offset.is_some() {
+            grow(&mut out.red);
+            grow(&mut out.green);
+            grow(&mut out.blue);
         }
-        out.intensity
-            .extend(recs().map(|r| u16::from_le_bytes([r[12], r[13]])));
+        let cols = Columns {
+            x: &mut out.x[base..],
+            y: &mut out.y[base..],
+            z: &mut out.z[base..],
+            intensity: &mut out.intensity[base..],
+            classification: &mut out.classification[base..],
+            rgb: self.rgb_offset.map(|_| {
+                (
+                    &mut out.red[base..],
+                    &mut out.green[base..],
+                    &mut out.blue[base..],
+                )
+            }),
+        };
+        self.decode_into(&bytes[..n * self.len], cols);
+    }
+
+    fn decode_into(&self, bytes: &[u8], cols: Columns<'_>) {
+        let n = cols.x.len();
+        if n > PAR_RECORDS {
+            let (left, right) = cols.split_at(n / 2);
+            let (lb, rb) = bytes.split_at(n / 2 * self.len);
+            rayon::join(
+                || self.decode_into(lb, left),
+                || self.decode_into(rb, right),
+            );
+            return;
+        }
+        let [(sx, ox), (sy, oy), (sz, oz)] = self.transforms;
         let (co, cm) = (self.class_offset, self.class_mask);
-        out.classification.extend(recs().map(|r| r[co] & cm));
-        if let Some(o) = self.rgb_offset {
-            for (k, col) in [&mut out.red, &mut out.green, &mut out.blue]
-                .into_iter()
-                .enumerate()
-            {
-                let at = o + 2 * k;
-                col.extend(recs().map(|r| u16::from_le_bytes([r[at], r[at + 1]])));
+        let i32_at = |r: &[u8; 20], at: usize| {
+            f64::from(i32::from_le_bytes([r[at], r[at + 1], r[at + 2], r[at + 3]]))
+        };
+        let Columns {
+            x,
+            y,
+            z,
+            intensity,
+            classification,
+            mut rgb,
+        } = cols;
+        for (i, rec) in bytes.chunks_exact(self.len).enumerate() {
+            // Every format's record is at least 20 bytes (checked in `new`), and the fields
+            // read here all sit in those first 20 bytes.
+            let Some(r) = rec.first_chunk::<20>() else {
+                continue;
+            };
+            x[i] = i32_at(r, 0) * sx + ox;
+            y[i] = i32_at(r, 4) * sy + oy;
+            z[i] = i32_at(r, 8) * sz + oz;
+            intensity[i] = u16::from_le_bytes([r[12], r[13]]);
+            classification[i] = r[co] & cm;
+            if let (Some((red, green, blue)), Some(o)) = (rgb.as_mut(), self.rgb_offset) {
+                if let Some(c) = rec.get(o..o + 6) {
+                    red[i] = u16::from_le_bytes([c[0], c[1]]);
+                    green[i] = u16::from_le_bytes([c[2], c[3]]);
+                    blue[i] = u16::from_le_bytes([c[4], c[5]]);
+                }
             }
         }
+    }
+}
+
+/// Below this many records a chunk is decoded on one thread: splitting further costs more
+/// than it saves.
+const PAR_RECORDS: usize = 1 << 16;
+
+/// Mutable views of the output columns for one run of records.
+struct Columns<'a> {
+    x: &'a mut [f64],
+    y: &'a mut [f64],
+    z: &'a mut [f64],
+    intensity: &'a mut [u16],
+    classification: &'a mut [u8],
+    rgb: Option<(&'a mut [u16], &'a mut [u16], &'a mut [u16])>,
+}
+
+impl<'a> Columns<'a> {
+    fn split_at(self, at: usize) -> (Columns<'a>, Columns<'a>) {
+        let (x0, x1) = self.x.split_at_mut(at);
+        let (y0, y1) = self.y.split_at_mut(at);
+        let (z0, z1) = self.z.split_at_mut(at);
+        let (i0, i1) = self.intensity.split_at_mut(at);
+        let (c0, c1) = self.classification.split_at_mut(at);
+        let (rgb0, rgb1) = match self.rgb {
+            Some((r, g, b)) => {
+                let (r0, r1) = r.split_at_mut(at);
+                let (g0, g1) = g.split_at_mut(at);
+                let (b0, b1) = b.split_at_mut(at);
+                (Some((r0, g0, b0)), Some((r1, g1, b1)))
+            }
+            None => (None, None),
+        };
+        (
+            Columns {
+                x: x0,
+                y: y0,
+                z: z0,
+                intensity: i0,
+                classification: c0,
+                rgb: rgb0,
+            },
+            Columns {
+                x: x1,
+                y: y1,
+                z: z1,
+                intensity: i1,
+                classification: c1,
+                rgb: rgb1,
+            },
+        )
     }
 }
 

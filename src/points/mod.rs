@@ -91,12 +91,25 @@ impl Bounds {
     }
 
     /// Grows the box to hold every point of `chunk`.
+    ///
+    /// Chunks hold only finite coordinates ([`PointReader::read_chunk`] drops the rest), so
+    /// plain comparisons suffice; folding eight lanes at a time lets them vectorise.
     pub fn grow(&mut self, chunk: &PointChunk) {
         for (axis, col) in [&chunk.x, &chunk.y, &chunk.z].into_iter().enumerate() {
-            for &v in col.iter() {
-                self.min[axis] = self.min[axis].min(v);
-                self.max[axis] = self.max[axis].max(v);
+            let (mut lo, mut hi) = ([self.min[axis]; 8], [self.max[axis]; 8]);
+            let lanes = col.chunks_exact(8);
+            for &v in lanes.remainder() {
+                lo[0] = if v < lo[0] { v } else { lo[0] };
+                hi[0] = if v > hi[0] { v } else { hi[0] };
             }
+            for c in lanes {
+                for k in 0..8 {
+                    lo[k] = if c[k] < lo[k] { c[k] } else { lo[k] };
+                    hi[k] = if c[k] > hi[k] { c[k] } else { hi[k] };
+                }
+            }
+            self.min[axis] = lo.iter().copied().fold(f64::INFINITY, f64::min);
+            self.max[axis] = hi.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         }
     }
 }
@@ -224,17 +237,17 @@ impl PointChunk {
     }
 
     /// Removes the points with a NaN or infinite coordinate and returns how many it removed.
+    ///
+    /// The common case, no such point, costs one vectorised counting pass per axis.
     fn retain_finite(&mut self) -> u64 {
-        let n = self.len();
-        let bad = (0..n)
-            .filter(|&i| !(self.x[i].is_finite() && self.y[i].is_finite() && self.z[i].is_finite()))
-            .count();
-        if bad == 0 {
+        let bad = |c: &[f64]| c.iter().map(|v| usize::from(!v.is_finite())).sum::<usize>();
+        if bad(&self.x) + bad(&self.y) + bad(&self.z) == 0 {
             return 0;
         }
-        let keep: Vec<bool> = (0..n)
+        let keep: Vec<bool> = (0..self.len())
             .map(|i| self.x[i].is_finite() && self.y[i].is_finite() && self.z[i].is_finite())
             .collect();
+        let removed = keep.iter().filter(|k| !**k).count();
         fn compact<T: Copy>(col: &mut Vec<T>, keep: &[bool]) {
             if col.len() == keep.len() {
                 let mut k = keep.iter();
@@ -252,7 +265,7 @@ impl PointChunk {
         compact(&mut self.red, &keep);
         compact(&mut self.green, &keep);
         compact(&mut self.blue, &keep);
-        bad as u64
+        removed as u64
     }
 }
 
