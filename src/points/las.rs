@@ -260,12 +260,17 @@ impl LasStream {
     }
 }
 
-/// LAZ records through `las`'s parallel decoder.
+/// LAZ records through `laz`'s parallel, selective decompressor.
+///
+/// `las::Reader` would decompress every field. For the layered point formats 6–10
+/// (LASzip v3) the decompressor can skip layers, and we skip what patchdict never reads:
+/// GPS time, scan angle, user data, point source, flags, NIR, wave packets and extra bytes.
+/// Skipped fields come back zeroed; x, y, z, intensity, classification and RGB are exact.
 pub(super) struct LazStream {
     path: PathBuf,
-    reader: las::Reader,
+    decompressor: laz::ParLasZipDecompressor<BufReader<File>>,
     layout: RecordLayout,
-    buffer: las::PointData,
+    buffer: Vec<u8>,
     total: u64,
     next: u64,
 }
@@ -275,56 +280,102 @@ impl LazStream {
         if self.next >= self.total {
             return Ok(0);
         }
-        let want = (max as u64).min(self.total - self.next);
-        let truncated = |next: u64, detail: Option<String>| Error::Truncated {
-            path: self.path.clone(),
-            what: "point",
-            read: next,
-            expected: self.total,
-            detail,
-        };
+        let want = (max as u64).min(self.total - self.next) as usize;
+        self.buffer.resize(want * self.layout.len, 0);
         // The LAZ decoder panics on some corrupt streams rather than returning an error;
         // a panic on input is a bug for us, so it becomes the error it should have been.
         let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            self.reader.fill_points(want, &mut self.buffer)
+            self.decompressor.decompress_many(&mut self.buffer)
         }));
-        let got = match got {
-            Ok(Ok(n)) => n,
-            Ok(Err(e)) => {
-                return Err(truncated(
-                    self.next,
-                    Some(format!("the LAZ decoder stopped: {e}")),
-                ))
-            }
-            Err(_) => {
-                return Err(truncated(
-                    self.next,
-                    Some("the LAZ decoder failed on corrupt data".into()),
-                ))
-            }
+        let detail = match got {
+            Ok(Ok(())) => None,
+            Ok(Err(e)) => Some(format!("the LAZ decoder stopped: {e}")),
+            Err(_) => Some("the LAZ decoder failed on corrupt data".to_string()),
         };
-        if got == 0 {
-            return Err(truncated(self.next, None));
+        if let Some(detail) = detail {
+            return Err(Error::Truncated {
+                path: self.path.clone(),
+                what: "point",
+                read: self.next,
+                expected: self.total,
+                detail: Some(detail),
+            });
         }
-        let bytes = self.buffer.raw_bytes();
-        if bytes.len() != got as usize * self.layout.len {
-            return Err(Error::malformed(
-                &self.path,
-                Location::Record {
-                    what: "point",
-                    index: self.next,
-                },
-                format!(
-                    "the LAZ decoder returned {} bytes for {got} records of {} bytes",
-                    bytes.len(),
-                    self.layout.len
-                ),
-            ));
-        }
-        self.layout.decode(bytes, out);
-        self.next += got;
-        Ok(got as usize)
+        self.layout.decode(&self.buffer, out);
+        self.next += want as u64;
+        Ok(want)
     }
+}
+
+/// The layers the selective decompressor must decode for the columns patchdict reads.
+fn laz_selection(has_color: bool) -> laz::DecompressionSelection {
+    use laz::DecompressionSelection as S;
+    let mut bits = S::XY_RETURNS_CHANNEL | S::Z | S::CLASSIFICATION | S::INTENSITY;
+    if has_color {
+        bits |= S::RGB;
+    }
+    S(bits)
+}
+
+/// Sets up the LAZ decompressor from the header's `laszip encoded` VLR.
+fn laz_stream(
+    path: &Path,
+    header: &las::Header,
+    layout: RecordLayout,
+    data_offset: u64,
+    file_len: u64,
+    total: u64,
+) -> Result<LazStream> {
+    let vlr = header
+        .vlrs()
+        .iter()
+        .find(|v| v.user_id == laz::LazVlr::USER_ID && v.record_id == laz::LazVlr::RECORD_ID)
+        .ok_or_else(|| {
+            Error::malformed(
+                path,
+                Location::File,
+                "the point format is compressed but there is no `laszip encoded` VLR",
+            )
+        })?;
+    let laz_err = |e: laz::LasZipError| {
+        Error::malformed(path, Location::File, format!("invalid LAZ data: {e}"))
+    };
+    let vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(laz_err)?;
+    if vlr.items_size() != layout.len as u64 {
+        return Err(Error::malformed(
+            path,
+            Location::File,
+            format!(
+                "the laszip VLR describes {}-byte points, the header {}-byte records",
+                vlr.items_size(),
+                layout.len
+            ),
+        ));
+    }
+    check_chunk_table(path, data_offset, file_len)?;
+    let mut read = BufReader::new(File::open(path).map_err(|e| Error::io(path, "cannot open", e))?);
+    read.seek(SeekFrom::Start(data_offset))
+        .map_err(|e| Error::io(path, "cannot seek", e))?;
+    let selection = laz_selection(header.point_format().has_color);
+    let decompressor = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        laz::ParLasZipDecompressor::selective(read, vlr, selection)
+    }))
+    .map_err(|_| {
+        Error::malformed(
+            path,
+            Location::File,
+            "the LAZ decoder failed on its set-up data",
+        )
+    })?
+    .map_err(laz_err)?;
+    Ok(LazStream {
+        path: path.to_path_buf(),
+        decompressor,
+        layout,
+        buffer: Vec::new(),
+        total,
+        next: 0,
+    })
 }
 
 /// A LAZ file starts its point data with the offset of its chunk table, which is written
@@ -457,37 +508,8 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
 
     let info = file_info(path, &raw, &header, format_number, compressed, total)?;
     let inner = if compressed {
-        read.seek(SeekFrom::Start(0))
-            .map_err(|e| Error::io(path, "cannot seek", e))?;
-        let reader =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| las::Reader::new(read)))
-                .map_err(|_| {
-                    Error::malformed(
-                        path,
-                        Location::File,
-                        "the LAZ decoder failed on its set-up data",
-                    )
-                })?
-                .map_err(|e| {
-                    // An I/O error while setting up most often means a cut-off file: say so
-                    // when the chunk table proves it. Other decoder errors speak for themselves.
-                    let io = matches!(e, las::Error::Io(_)) || e.to_string().contains("IoError");
-                    match check_chunk_table(path, data_offset, file_len) {
-                        Err(truncated) if io => truncated,
-                        _ => las_err(e),
-                    }
-                })?;
-        let buffer = las::PointDataBuilder::new()
-            .for_header(reader.header())
-            .build();
-        Inner::Laz(LazStream {
-            path: path.to_path_buf(),
-            reader,
-            layout,
-            buffer,
-            total,
-            next: 0,
-        })
+        let stream = laz_stream(path, &header, layout, data_offset, file_len, total)?;
+        Inner::Laz(Box::new(stream))
     } else {
         let end = match header.evlrs().first().and(raw.evlr.as_ref()) {
             Some(e) if e.start_of_first_evlr > data_offset => e.start_of_first_evlr.min(file_len),

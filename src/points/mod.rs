@@ -301,7 +301,7 @@ pub struct PointReader {
 
 enum Inner {
     Las(las::LasStream),
-    Laz(las::LazStream),
+    Laz(Box<las::LazStream>),
     Ply(Box<ply::PlyStream>),
 }
 
