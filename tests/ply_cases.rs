@@ -24,15 +24,7 @@ fn read_all(path: &std::path::Path, chunk_points: usize) -> patchdict::Result<Po
     let (mut all, mut c) = (PointChunk::default(), PointChunk::default());
     while r.read_chunk(&mut c)? > 0 {
         assert!(c.len() <= chunk_points);
-        all.x.extend(&c.x);
-        all.y.extend(&c.y);
-        all.z.extend(&c.z);
-        all.nx.extend(&c.nx);
-        all.ny.extend(&c.ny);
-        all.nz.extend(&c.nz);
-        all.red.extend(&c.red);
-        all.green.extend(&c.green);
-        all.blue.extend(&c.blue);
+        all.append(&c);
     }
     Ok(all)
 }

@@ -133,14 +133,7 @@ fn all_points(path: &Path) -> PointChunk {
     let mut r = open(path).unwrap();
     let (mut all, mut c) = (PointChunk::default(), PointChunk::default());
     while r.read_chunk(&mut c).unwrap() > 0 {
-        all.x.extend(&c.x);
-        all.y.extend(&c.y);
-        all.z.extend(&c.z);
-        all.intensity.extend(&c.intensity);
-        all.classification.extend(&c.classification);
-        all.red.extend(&c.red);
-        all.green.extend(&c.green);
-        all.blue.extend(&c.blue);
+        all.append(&c);
     }
     all
 }

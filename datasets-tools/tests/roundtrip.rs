@@ -28,14 +28,7 @@ fn read(path: &Path) -> PointChunk {
     let mut r = open(path).unwrap();
     let (mut all, mut c) = (PointChunk::default(), PointChunk::default());
     while r.read_chunk(&mut c).unwrap() > 0 {
-        all.x.extend(&c.x);
-        all.y.extend(&c.y);
-        all.z.extend(&c.z);
-        all.nx.extend(&c.nx);
-        all.ny.extend(&c.ny);
-        all.nz.extend(&c.nz);
-        all.intensity.extend(&c.intensity);
-        all.classification.extend(&c.classification);
+        all.append(&c);
     }
     assert_eq!(r.points_read(), r.info().points);
     all

@@ -236,6 +236,21 @@ impl PointChunk {
         self.blue.clear();
     }
 
+    /// Appends every column of `other` (a later chunk of the same file) to this one.
+    pub fn append(&mut self, other: &PointChunk) {
+        self.x.extend_from_slice(&other.x);
+        self.y.extend_from_slice(&other.y);
+        self.z.extend_from_slice(&other.z);
+        self.nx.extend_from_slice(&other.nx);
+        self.ny.extend_from_slice(&other.ny);
+        self.nz.extend_from_slice(&other.nz);
+        self.intensity.extend_from_slice(&other.intensity);
+        self.classification.extend_from_slice(&other.classification);
+        self.red.extend_from_slice(&other.red);
+        self.green.extend_from_slice(&other.green);
+        self.blue.extend_from_slice(&other.blue);
+    }
+
     /// Removes the points with a NaN or infinite coordinate and returns how many it removed.
     ///
     /// The common case, no such point, costs one vectorised counting pass per axis.
