@@ -3,9 +3,10 @@
 //!
 //! Uncompressed records are parsed straight from a `memmap2` window over the file: the
 //! window covers one chunk and is unmapped before the next, so the pages of a multi-GB
-//! file never pile up in the resident set. LAZ goes through `las`'s parallel decoder into a
-//! reused `PointData` buffer whose raw bytes the same decoder parses. Decoding to `las::Point`
-//! structs is avoided: measured at ~10 M pts/s against ~40 M pts/s for raw bytes.
+//! file never pile up in the resident set. LAZ goes through `laz`'s parallel, selective
+//! decompressor into a reused byte buffer that the same decoder parses. Decoding to
+//! `las::Point` structs is avoided: measured at ~10 M pts/s against ~40 M pts/s for raw
+//! bytes.
 
 use super::{Attributes, Bounds, FileInfo, Format, Inner, PointChunk, VlrInfo};
 use crate::error::{Error, Location, Result};
