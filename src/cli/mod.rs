@@ -180,9 +180,18 @@ pub(crate) fn progress_bar(total: u64, quiet: bool, what: &'static str) -> Progr
     }
     let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
     if let Ok(style) = ProgressStyle::with_template(
-        "{msg} [{bar:30}] {human_pos}/{human_len} points, {per_sec}, ETA {eta}",
+        "{msg} [{bar:30}] {human_pos}/{human_len} points, {rate}, ETA {eta}",
     ) {
-        bar.set_style(style.progress_chars("=> "));
+        bar.set_style(
+            style
+                .with_key(
+                    "rate",
+                    |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.1} M pts/s", s.per_sec() / 1e6);
+                    },
+                )
+                .progress_chars("=> "),
+        );
     }
     bar.set_message(what);
     bar
