@@ -321,6 +321,7 @@ fn laz_selection(has_color: bool) -> laz::DecompressionSelection {
 /// Sets up the LAZ decompressor from the header's `laszip encoded` VLR.
 fn laz_stream(
     path: &Path,
+    mut read: BufReader<File>,
     header: &las::Header,
     layout: RecordLayout,
     data_offset: u64,
@@ -353,8 +354,7 @@ fn laz_stream(
             ),
         ));
     }
-    check_chunk_table(path, data_offset, file_len)?;
-    let mut read = BufReader::new(File::open(path).map_err(|e| Error::io(path, "cannot open", e))?);
+    check_chunk_table(path, &mut read, data_offset, file_len)?;
     read.seek(SeekFrom::Start(data_offset))
         .map_err(|e| Error::io(path, "cannot seek", e))?;
     let selection = laz_selection(header.point_format().has_color);
@@ -382,14 +382,16 @@ fn laz_stream(
 /// A LAZ file starts its point data with the offset of its chunk table, which is written
 /// last. When it points past the end, the file was cut short; say so, rather than letting
 /// the decoder fail with a bare "failed to fill whole buffer".
-fn check_chunk_table(path: &Path, data_offset: u64, file_len: u64) -> Result<()> {
+fn check_chunk_table(
+    path: &Path,
+    read: &mut BufReader<File>,
+    data_offset: u64,
+    file_len: u64,
+) -> Result<()> {
     use std::io::Read;
     let mut b = [0u8; 8];
-    File::open(path)
-        .and_then(|mut f| {
-            f.seek(SeekFrom::Start(data_offset))?;
-            f.read_exact(&mut b)
-        })
+    read.seek(SeekFrom::Start(data_offset))
+        .and_then(|_| read.read_exact(&mut b))
         .map_err(|_| {
             Error::malformed(
                 path,
@@ -509,7 +511,8 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
 
     let info = file_info(path, &raw, &header, format_number, compressed, total)?;
     let inner = if compressed {
-        let stream = laz_stream(path, &header, layout, data_offset, file_len, total)?;
+        let read = read.inner;
+        let stream = laz_stream(path, read, &header, layout, data_offset, file_len, total)?;
         Inner::Laz(Box::new(stream))
     } else {
         let end = match header.evlrs().first().and(raw.evlr.as_ref()) {
