@@ -272,6 +272,7 @@ fn scratch_dir_option_is_used_and_left_clean() {
         &ReadOptions {
             chunk_points: 2,
             scratch_dir: Some(dir.path().to_path_buf()),
+            ..Default::default()
         },
     )
     .unwrap();

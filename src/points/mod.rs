@@ -252,9 +252,12 @@ impl PointChunk {
     }
 
     /// Removes the points with a NaN or infinite coordinate and returns how many it removed.
+    /// `kept` is cleared, and when something was removed it receives each kept point's
+    /// position before removal.
     ///
     /// The common case, no such point, costs one vectorised counting pass per axis.
-    fn retain_finite(&mut self) -> u64 {
+    fn retain_finite(&mut self, kept: &mut Vec<u32>) -> u64 {
+        kept.clear();
         let bad = |c: &[f64]| c.iter().map(|v| usize::from(!v.is_finite())).sum::<usize>();
         if bad(&self.x) + bad(&self.y) + bad(&self.z) == 0 {
             return 0;
@@ -262,6 +265,14 @@ impl PointChunk {
         let keep: Vec<bool> = (0..self.len())
             .map(|i| self.x[i].is_finite() && self.y[i].is_finite() && self.z[i].is_finite())
             .collect();
+        // Chunks hold at most `chunk_points` (a usize from the caller) points; positions
+        // past u32 would need a chunk of 4 billion points, which no budget allows.
+        kept.extend(
+            keep.iter()
+                .enumerate()
+                .filter(|(_, k)| **k)
+                .map(|(i, _)| i as u32),
+        );
         let removed = keep.iter().filter(|k| !**k).count();
         fn compact<T: Copy>(col: &mut Vec<T>, keep: &[bool]) {
             if col.len() == keep.len() {
@@ -294,6 +305,10 @@ pub struct ReadOptions {
     /// Where scratch files go (the out-of-core normal accumulator for PLY meshes).
     /// `None`: the system temp directory.
     pub scratch_dir: Option<PathBuf>,
+    /// Skip computing normals from a mesh's faces: the chunks then carry no normals for
+    /// such a file. For passes that need only positions (the tiler's bounds pass), where
+    /// the face pass would cost a second read of the file for nothing.
+    pub skip_face_normals: bool,
 }
 
 impl Default for ReadOptions {
@@ -301,6 +316,7 @@ impl Default for ReadOptions {
         ReadOptions {
             chunk_points: 1 << 19,
             scratch_dir: None,
+            skip_face_normals: false,
         }
     }
 }
@@ -312,6 +328,10 @@ pub struct PointReader {
     chunk_points: usize,
     read: u64,
     dropped: u64,
+    /// The file index of the last chunk's first record.
+    chunk_first: u64,
+    /// For the last chunk, when it lost points: each kept point's position in the chunk.
+    kept: Vec<u32>,
 }
 
 enum Inner {
@@ -346,6 +366,16 @@ impl PointReader {
         self.dropped
     }
 
+    /// Where the points of the chunk the last [`PointReader::read_chunk`] returned sit in
+    /// the file: the index (0-based, dropped points counted) of the chunk's first record,
+    /// and, when the chunk lost points to [`PointReader::dropped`], each kept point's
+    /// position within the chunk (empty when none was dropped). Point `i` is record
+    /// `first + kept[i]` (or `first + i`). The tiler records it so every tiled point can be
+    /// traced back to its input record.
+    pub fn last_chunk_positions(&self) -> (u64, &[u32]) {
+        (self.chunk_first, &self.kept)
+    }
+
     /// Fills `out` with the next chunk (clearing it first) and returns the number of points
     /// put there; 0 means the file is done. The count before dropping non-finite points is
     /// what [`PointReader::points_read`] adds up; a chunk whose every point was dropped is
@@ -363,8 +393,9 @@ impl PointReader {
             if n == 0 {
                 return Ok(0);
             }
+            self.chunk_first = self.read;
             self.read += n as u64;
-            self.dropped += out.retain_finite();
+            self.dropped += out.retain_finite(&mut self.kept);
             if !out.is_empty() {
                 return Ok(out.len());
             }
@@ -379,8 +410,10 @@ pub fn open(path: &Path) -> Result<PointReader> {
 
 /// Opens `path`, detecting the format from its first bytes.
 pub fn open_with(path: &Path, options: &ReadOptions) -> Result<PointReader> {
-    if options.chunk_points == 0 {
-        return Err(Error::Usage("chunk_points must be at least 1".into()));
+    if options.chunk_points == 0 || options.chunk_points > u32::MAX as usize {
+        return Err(Error::Usage(
+            "chunk_points must be between 1 and 2^32 - 1".into(),
+        ));
     }
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, "cannot open", e))?;
     if meta.is_dir() {
@@ -425,6 +458,8 @@ pub fn open_with(path: &Path, options: &ReadOptions) -> Result<PointReader> {
         chunk_points: options.chunk_points,
         read: 0,
         dropped: 0,
+        chunk_first: 0,
+        kept: Vec::new(),
     })
 }
 
@@ -456,7 +491,9 @@ mod tests {
             intensity: vec![10, 11, 12, 13],
             ..Default::default()
         };
-        assert_eq!(c.retain_finite(), 2);
+        let mut kept = vec![7];
+        assert_eq!(c.retain_finite(&mut kept), 2);
+        assert_eq!(kept, vec![0, 3]);
         assert_eq!(c.x, vec![0.0, 3.0]);
         assert_eq!(c.intensity, vec![10, 13]);
         assert!(c.nx.is_empty());

@@ -873,7 +873,7 @@ pub(super) fn open(path: &Path, options: &ReadOptions) -> Result<(FileInfo, PlyS
         header,
         layout,
         body: None,
-        normals: if normals_from_faces {
+        normals: if normals_from_faces && !options.skip_face_normals {
             Normals::Pending(options.scratch_dir.clone())
         } else {
             Normals::Stored
