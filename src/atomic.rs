@@ -51,10 +51,24 @@ impl AtomicFile {
     }
 
     /// Syncs the data, renames the temporary to the final name and syncs the directory.
-    pub fn commit(mut self) -> Result<()> {
+    pub fn commit(self) -> Result<()> {
+        self.finish(true)
+    }
+
+    /// Renames the temporary to the final name without waiting for the data to reach the
+    /// disk. The file is still never visible half-written to other processes, or after a
+    /// `kill -9`; only a machine crash can lose its data. For bulk outputs that carry their
+    /// own checksum (tile files), where an fsync each would make the job disk-bound.
+    pub fn commit_unsynced(self) -> Result<()> {
+        self.finish(false)
+    }
+
+    fn finish(mut self, sync: bool) -> Result<()> {
         if let Some(f) = self.file.take() {
-            f.sync_all()
-                .map_err(|e| Error::io(&self.tmp, "cannot sync", e))?;
+            if sync {
+                f.sync_all()
+                    .map_err(|e| Error::io(&self.tmp, "cannot sync", e))?;
+            }
         }
         std::fs::rename(&self.tmp, &self.dest)
             .map_err(|e| Error::io(&self.dest, "cannot rename the finished output to", e))?;
@@ -64,6 +78,10 @@ impl AtomicFile {
         };
         // A directory fsync makes the rename durable; some filesystems refuse it, which
         // costs durability only, so it is not an error.
+        if !sync {
+            self.tmp.clear();
+            return Ok(());
+        }
         if let Ok(d) = File::open(dir) {
             let _ = d.sync_all();
         }

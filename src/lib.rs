@@ -9,6 +9,8 @@
 //!
 //! - [`points`]: streaming readers for LAS 1.0–1.4 (point formats 0–10), LAZ and PLY, and
 //!   `convert` to Parquet.
+//! - [`tiles`]: out-of-core tiling with halos (`patchdict tile`), the tile file format and
+//!   `manifest.json`.
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
 //! Reading a file in bounded chunks:
@@ -29,5 +31,6 @@ pub mod atomic;
 pub mod cli;
 pub mod error;
 pub mod points;
+pub mod tiles;
 
 pub use error::{Error, Result};

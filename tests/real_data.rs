@@ -264,3 +264,52 @@ fn convert_writes_readable_parquet_with_metadata_and_leaves_no_temp() {
         .collect();
     assert_eq!(left.len(), 2, "{left:?}");
 }
+
+/// `tile` on every real file: sound ones tile every valid point into exactly one core
+/// (checked by source index) with verified tiles; broken ones fail with exit 2, naming the
+/// file, and leave no manifest.
+#[test]
+fn every_real_file_tiles_conserving_points_or_fails_cleanly() {
+    let Some(dir) = data_dir() else { return };
+    let bad = malformed(&dir);
+    let tmp = tempfile::tempdir().unwrap();
+    for (n, path) in scans(&dir).into_iter().enumerate() {
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        let out = tmp.path().join(format!("t{n}"));
+        let run = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(["tile", "--quiet", "--normalize", "unit", "--halo", "0.05"])
+            .args(["--tile-size", "0.5", "--out"])
+            .arg(&out)
+            .arg(&path)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        if bad.contains(&name) {
+            assert_eq!(run.status.code(), Some(2), "{name} is MALFORMED: {err}");
+            assert!(err.contains(&name), "{name}: {err}");
+            assert!(!out.join("manifest.json").exists(), "{name}");
+            continue;
+        }
+        assert!(run.status.success(), "{name}: {err}");
+        let mut reader = open(&path).unwrap();
+        let mut chunk = PointChunk::default();
+        while reader.read_chunk(&mut chunk).unwrap() > 0 {}
+        let valid = reader.points_read() - reader.dropped();
+        let m = patchdict::tiles::manifest::Manifest::read(&out.join("manifest.json")).unwrap();
+        assert_eq!(m.points, valid, "{name}");
+        assert_eq!(m.dropped, reader.dropped(), "{name}");
+        let mut seen = std::collections::HashSet::new();
+        for t in &m.tiles {
+            let f = patchdict::tiles::format::TileFile::open(&out.join(&t.file)).unwrap();
+            f.verify().unwrap();
+            for i in 0..t.core as usize {
+                assert!(seen.insert(f.source(i)), "{name}: point in two cores");
+                let p = f.point(i);
+                assert!(p.iter().all(|v| v.abs() <= 1.0 + 1e-9), "{name}: {p:?}");
+            }
+        }
+        assert_eq!(seen.len() as u64, valid, "{name}");
+        assert_eq!(m.normals, reader.info().attributes.normals, "{name}");
+    }
+}

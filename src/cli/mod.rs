@@ -4,6 +4,7 @@
 //! stderr as `error: ...`, naming the file and what is wrong.
 
 mod info;
+mod tile;
 
 use crate::error::{Error, Result};
 use crate::points::ReadOptions;
@@ -21,7 +22,8 @@ use std::process::ExitCode;
 #[command(after_help = "Examples:\n  \
     patchdict info scan.laz\n  \
     patchdict info --verify --json bunny.ply\n  \
-    patchdict convert scan.laz --out points.parquet")]
+    patchdict convert scan.laz --out points.parquet\n  \
+    patchdict tile survey/ --out tiles --halo 2.0")]
 pub struct Cli {
     /// No progress bars.
     #[arg(long, short, global = true)]
@@ -75,11 +77,25 @@ enum Command {
         #[arg(long, default_value_t = 1 << 19, value_parser = clap::value_parser!(u64).range(1..))]
         chunk_points: u64,
     },
+    /// Tile scans on disk into a regular grid with halos, out of core and resumably.
+    #[command(
+        after_help = "Every point goes to the core of exactly one tile and to the halo of each\n\
+        other tile within --halo of it. Output: DIR/manifest.json (grid, counts, CRS, inputs,\n\
+        tiles; written last, so its presence means complete) and DIR/tiles/*.pdt (the\n\
+        binary tile format in ARCHITECTURE.md). Killed runs resume: rerun the same command.\n\
+        The output is the same whatever --threads or --memory-budget.\n\n\
+        Examples:\n  \
+        patchdict tile autzen.laz --out autzen-tiles --halo 2.0\n  \
+        patchdict tile survey/ --out tiles --halo 1.5 --tile-size 100 --memory-budget 4GiB\n  \
+        patchdict tile bunny.ply --out bunny-tiles --normalize unit --halo 0.3 --json"
+    )]
+    Tile(tile::TileArgs),
 }
 
 /// Runs the command line and returns the process exit code.
 pub fn main() -> ExitCode {
     quiet_laz_panics();
+    ignore_sigxfsz();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -110,6 +126,18 @@ fn run(cli: Cli) -> Result<()> {
             out,
             chunk_points,
         } => convert(&file, &out, chunk_points, cli.quiet),
+        Command::Tile(args) => tile::run(args, cli.quiet),
+    }
+}
+
+/// A write past `ulimit -f` raises SIGXFSZ, whose default action kills the process with no
+/// message. Ignored, the write fails with EFBIG instead, which we report naming the file
+/// and leave the output folder resumable.
+fn ignore_sigxfsz() {
+    // SAFETY: `signal` with SIG_IGN installs no handler code, so there is nothing that
+    // could run in signal context; it is called once at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
 }
 

@@ -1,0 +1,195 @@
+//! `patchdict tile`: the command-line face of [`crate::tiles`].
+
+use crate::error::{Error, Result};
+use crate::tiles::grid::Mode;
+use crate::tiles::{tile, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
+use clap::{Args, ValueEnum};
+use indicatif::{MultiProgress, ProgressDrawTarget};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// The tiling mode on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum ModeArg {
+    /// Columns over x and y (aerial scans; the default for LAS/LAZ).
+    Xy,
+    /// Cubes (objects; the default when any input is PLY).
+    Xyz,
+}
+
+/// The normalisation on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub(crate) enum NormalizeArg {
+    /// Keep input coordinates.
+    None,
+    /// Scale and centre so the bounding box fits [-1, 1] on its longest axis (paper §II.A).
+    Unit,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct TileArgs {
+    /// LAS, LAZ or PLY files, or folders (searched recursively for *.las, *.laz, *.ply).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// The output folder: manifest.json and tiles/*.pdt.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Halo width: each tile also gets every point within this distance of its core box.
+    /// The patch stage needs at least 2R plus the seed rule's reach plus the normal
+    /// neighbourhood. In normalised units under --normalize unit.
+    #[arg(long)]
+    halo: f64,
+    /// Tile edge length. Default: chosen from the point density so a tile plus its halo
+    /// holds about 4 million points.
+    #[arg(long)]
+    tile_size: Option<f64>,
+    /// xy: columns (aerial scans). xyz: cubes (objects). Default: xy for LAS/LAZ, xyz when
+    /// any input is PLY.
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
+    /// none: input units. unit: scale and centre everything into [-1, 1] first.
+    #[arg(long, value_enum, default_value = "none")]
+    normalize: NormalizeArg,
+    /// Memory the tiler may use, e.g. 512MiB, 4GiB (peak RSS stays within it plus ~64 MiB).
+    #[arg(long, default_value = "1GiB", value_parser = parse_bytes)]
+    memory_budget: u64,
+    /// Threads for decoding and writing tiles. Default: all cores. The output is the same
+    /// for every value.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print a JSON summary (tiles, points, seconds, points/s) on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Discard a tiling in --out made with other inputs or parameters and start over.
+    #[arg(long)]
+    force: bool,
+    /// Points between checkpoints (resume granularity).
+    #[arg(long, hide = true, default_value_t = DEFAULT_CHECKPOINT_POINTS)]
+    checkpoint_points: u64,
+}
+
+/// Parses `1GiB`, `512MiB`, `2G`, `100M`, `4096` (bytes).
+pub(crate) fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{s:?} is not a size like 512MiB or 4GiB"))?;
+    let mult: u64 = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1,
+        "k" | "kb" | "kib" => 1 << 10,
+        "m" | "mb" | "mib" => 1 << 20,
+        "g" | "gb" | "gib" => 1 << 30,
+        "t" | "tb" | "tib" => 1 << 40,
+        other => {
+            return Err(format!(
+                "unknown unit {other:?} in {s:?}; use KiB, MiB, GiB or TiB"
+            ))
+        }
+    };
+    let bytes = v * mult as f64;
+    if !(bytes.is_finite() && bytes >= 1.0 && bytes < u64::MAX as f64) {
+        return Err(format!("{s:?} is not a usable size"));
+    }
+    Ok(bytes as u64)
+}
+
+pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        return Err(Error::Usage("--threads must be at least 1".into()));
+    }
+    let opts = TileOptions {
+        inputs: args.inputs,
+        out: args.out,
+        halo: args.halo,
+        tile_size: args.tile_size,
+        mode: args.mode.map(|m| match m {
+            ModeArg::Xy => Mode::Xy,
+            ModeArg::Xyz => Mode::Xyz,
+        }),
+        normalize: args.normalize == NormalizeArg::Unit,
+        memory_budget: args.memory_budget,
+        threads,
+        force: args.force,
+        checkpoint_points: args.checkpoint_points,
+    };
+    let visible = !quiet && std::io::stderr().is_terminal();
+    let multi = MultiProgress::with_draw_target(if visible {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    });
+    let bar = |what: &'static str| {
+        if visible {
+            multi.add(super::progress_bar(0, false, what))
+        } else {
+            indicatif::ProgressBar::hidden()
+        }
+    };
+    let progress = Progress {
+        bounds: bar("pass 1 bounds  "),
+        read: bar("pass 2 read    "),
+        written: bar("pass 2 written "),
+        assembled: bar("pass 3 tiles   "),
+    };
+    let warn = |w: String| {
+        let _ = multi.println(format!("warning: {w}"));
+        if !visible {
+            eprintln!("warning: {w}");
+        }
+    };
+    let summary = tile(&opts, &progress, &warn)?;
+    let _ = multi.clear();
+    if args.json {
+        let text = serde_json::to_string_pretty(&summary)
+            .map_err(|e| Error::Usage(format!("cannot encode the summary: {e}")))?;
+        println!("{text}");
+    } else if !quiet {
+        if summary.already_complete {
+            eprintln!(
+                "{} already holds this tiling ({} tiles, {} points); nothing to do",
+                summary.out.display(),
+                summary.tiles,
+                summary.points
+            );
+        } else {
+            eprintln!(
+                "tiled {} points ({} halo copies, {} dropped) from {} input(s) into {} {} tiles of size {} in {}: {:.1} s, {:.1} M points/s",
+                summary.points,
+                summary.halo_points,
+                summary.dropped,
+                summary.inputs,
+                summary.tiles,
+                summary.mode.name(),
+                summary.tile_size,
+                summary.out.display(),
+                summary.seconds,
+                summary.points_per_sec / 1e6
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_bytes;
+
+    #[test]
+    fn sizes_parse() {
+        assert_eq!(parse_bytes("1GiB"), Ok(1 << 30));
+        assert_eq!(parse_bytes("512MiB"), Ok(512 << 20));
+        assert_eq!(parse_bytes("2g"), Ok(2 << 30));
+        assert_eq!(parse_bytes("1.5 GiB"), Ok(3 << 29));
+        assert_eq!(parse_bytes("4096"), Ok(4096));
+        assert!(parse_bytes("lots").is_err());
+        assert!(parse_bytes("5 parsecs").is_err());
+        assert!(parse_bytes("0").is_err());
+    }
+}

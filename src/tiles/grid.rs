@@ -1,0 +1,357 @@
+//! The tile grid: which tile's core a point belongs to, and which tiles' halos it joins.
+//!
+//! Tile `k` along an axis has the half-open core interval `[o + k·s, o + (k+1)·s)` where `o`
+//! is the grid origin and `s` the tile size. A point belongs to the core of the one tile
+//! whose intervals contain it on every tiled axis (x, y in `xy` mode; x, y, z in `xyz`), and
+//! to the halo of every other tile whose core box grown by the halo width `H` contains it
+//! (closed: `min − H ≤ v ≤ max + H`).
+//!
+//! Both tests are evaluated with exactly the arithmetic that produces the `min`/`max` values
+//! in the manifest (`o + k·s`), so a consumer re-checking a tile against its manifest entry
+//! agrees with the tiler to the last bit, even at box edges where `floor((v − o)/s)` alone
+//! could be off by one.
+
+use serde::{Deserialize, Serialize};
+
+/// How the grid divides space.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Columns over x and y, unbounded in z: aerial and terrestrial scans of terrain.
+    Xy,
+    /// Cubes: scanned objects.
+    Xyz,
+}
+
+impl Mode {
+    /// The number of tiled axes.
+    pub fn dims(self) -> usize {
+        match self {
+            Mode::Xy => 2,
+            Mode::Xyz => 3,
+        }
+    }
+
+    /// The lower-case name used on the command line and in the manifest.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Xy => "xy",
+            Mode::Xyz => "xyz",
+        }
+    }
+}
+
+/// A tile's integer coordinates. In `xy` mode the third entry is always 0.
+pub type Key = [i64; 3];
+
+/// The largest tile index magnitude accepted. A point further out than this many tiles
+/// from the origin means the header bounds the grid was built from are wrong, or the tile
+/// size is absurdly small; either way we refuse rather than create a billion tiles.
+pub const MAX_INDEX: i64 = 1 << 31;
+
+/// A regular grid with a halo.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grid {
+    /// Which axes are tiled.
+    pub mode: Mode,
+    /// The corner of tile `[0, 0, 0]`.
+    pub origin: [f64; 3],
+    /// The edge length of a tile's core.
+    pub size: f64,
+    /// The halo width `H`.
+    pub halo: f64,
+}
+
+/// The halo tiles of one point along each axis: inclusive index ranges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HaloRange {
+    /// Smallest and largest tile index, per axis.
+    pub lo: [i64; 3],
+    /// Largest tile index, per axis.
+    pub hi: [i64; 3],
+}
+
+impl Grid {
+    /// The lower edge of tile index `k` along `axis`, exactly as the manifest records it.
+    #[inline]
+    pub fn edge(&self, axis: usize, k: i64) -> f64 {
+        self.origin[axis] + k as f64 * self.size
+    }
+
+    /// The core box of tile `key`: `(min, max)` over the tiled axes (the z entries are
+    /// infinite in `xy` mode).
+    pub fn core_box(&self, key: Key) -> ([f64; 3], [f64; 3]) {
+        let mut min = [f64::NEG_INFINITY; 3];
+        let mut max = [f64::INFINITY; 3];
+        for a in 0..self.mode.dims() {
+            min[a] = self.edge(a, key[a]);
+            max[a] = self.edge(a, key[a] + 1);
+        }
+        (min, max)
+    }
+
+    /// The core tile index of coordinate `v` along `axis`, or `None` when it lies beyond
+    /// [`MAX_INDEX`] tiles from the origin.
+    #[inline]
+    pub fn core_index(&self, axis: usize, v: f64) -> Option<i64> {
+        let f = ((v - self.origin[axis]) / self.size).floor();
+        if f.is_nan() || f.abs() >= MAX_INDEX as f64 {
+            return None;
+        }
+        let mut k = f as i64;
+        // The division rounds; settle the edge cases with the manifest's own arithmetic.
+        if v < self.edge(axis, k) {
+            k -= 1;
+        } else if v >= self.edge(axis, k + 1) {
+            k += 1;
+        }
+        Some(k)
+    }
+
+    /// The core tile of point `p`, or `None` when it is too far from the origin.
+    #[inline]
+    pub fn core_key(&self, p: [f64; 3]) -> Option<Key> {
+        let mut key = [0i64; 3];
+        for (a, k) in key.iter_mut().enumerate().take(self.mode.dims()) {
+            *k = self.core_index(a, p[a])?;
+        }
+        Some(key)
+    }
+
+    /// The tiles (the core tile `core` included) whose grown boxes contain `p`, as index
+    /// ranges per axis; `None` when `p` is farther than `H` from every edge of its core
+    /// tile, the common case, which costs two comparisons per axis.
+    #[inline]
+    pub fn halo_range(&self, p: [f64; 3], core: Key) -> Option<HaloRange> {
+        let h = self.halo;
+        let dims = self.mode.dims();
+        let mut near = false;
+        for (a, &v) in p.iter().enumerate().take(dims) {
+            let (lo, hi) = (self.edge(a, core[a]), self.edge(a, core[a] + 1));
+            // Tile k−1's grown box ends at `lo + H` (closed), tile k+1's starts at `hi − H`.
+            if v <= lo + h || v >= hi - h {
+                near = true;
+                break;
+            }
+        }
+        if !near {
+            return None;
+        }
+        let mut r = HaloRange { lo: core, hi: core };
+        for (a, &v) in p.iter().enumerate().take(dims) {
+            // Walk outwards while the neighbour's grown box still contains v; H may exceed
+            // the tile size, so this can go several tiles.
+            while r.lo[a] - 1 > -MAX_INDEX && self.edge(a, r.lo[a]) + h >= v {
+                // Tile lo−1 spans [edge(lo−1), edge(lo)]; grown, it ends at edge(lo) + H.
+                r.lo[a] -= 1;
+            }
+            while r.hi[a] + 1 < MAX_INDEX && self.edge(a, r.hi[a] + 1) - h <= v {
+                r.hi[a] += 1;
+            }
+        }
+        Some(r)
+    }
+
+    /// True when `p` lies in the core box of `key` grown by `H` (closed), evaluated exactly
+    /// as a consumer of the manifest would.
+    pub fn in_grown_box(&self, key: Key, p: [f64; 3]) -> bool {
+        (0..self.mode.dims()).all(|a| {
+            p[a] >= self.edge(a, key[a]) - self.halo && p[a] <= self.edge(a, key[a] + 1) + self.halo
+        })
+    }
+}
+
+/// The number of points (core plus halo) an automatically sized tile aims at. At the 48
+/// bytes a point takes in a tile file with normals, that is ~190 MB per tile: small enough
+/// that the patch stage holds one tile per thread comfortably, large enough that the halo
+/// (duplicated work) stays a small fraction.
+pub const TARGET_TILE_POINTS: f64 = 4.0e6;
+
+/// Chooses a tile size from the point count and bounds so that a tile plus its halo holds
+/// about [`TARGET_TILE_POINTS`].
+///
+/// `xy` mode assumes the points cover the xy bounding box evenly (terrain). `xyz` mode
+/// assumes they sample a surface (a scanned object), whose area is estimated as half the
+/// bounding box's surface, `ex·ey + ey·ez + ez·ex` (a sphere of diameter D: 3D², true
+/// value πD²); a cube of side t then holds about t² of it. The result is rounded to three
+/// significant digits, so manifests read well and the choice is stable.
+pub fn auto_tile_size(mode: Mode, points: u64, min: [f64; 3], max: [f64; 3], halo: f64) -> f64 {
+    let e: Vec<f64> = (0..3).map(|a| (max[a] - min[a]).max(0.0)).collect();
+    let longest = e[..mode.dims()].iter().copied().fold(0.0, f64::max);
+    // One tile covering everything: a little larger than the extent so the maximum
+    // coordinate is not alone in a second tile.
+    let whole = if longest > 0.0 {
+        longest * (1.0 + 1e-6)
+    } else {
+        1.0
+    };
+    let area = match mode {
+        Mode::Xy => e[0] * e[1],
+        Mode::Xyz => e[0] * e[1] + e[1] * e[2] + e[2] * e[0],
+    };
+    if points as f64 <= TARGET_TILE_POINTS || area.is_nan() || area <= 0.0 {
+        return round3(whole);
+    }
+    let density = points as f64 / area;
+    let with_halo = (TARGET_TILE_POINTS / density).sqrt();
+    // At least the halo width: below that a tile would be mostly halo.
+    let mut s = (with_halo - 2.0 * halo).max(halo).max(with_halo / 4.0);
+    // At most about a million tiles.
+    s = s.max(longest / 1024.0);
+    round3(s.min(whole))
+}
+
+/// Rounds to three significant digits, upwards, so a single-tile size still covers.
+fn round3(v: f64) -> f64 {
+    if v.is_nan() || v <= 0.0 || !v.is_finite() {
+        return 1.0;
+    }
+    let mag = 10f64.powi(v.log10().floor() as i32 - 2);
+    (v / mag).ceil() * mag
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(mode: Mode, s: f64, h: f64) -> Grid {
+        Grid {
+            mode,
+            origin: [0.1, -3.0, 7.0],
+            size: s,
+            halo: h,
+        }
+    }
+
+    /// The reference: every tile within a few of the core, tested one by one.
+    fn brute_halo(g: &Grid, p: [f64; 3]) -> Vec<Key> {
+        let core = g.core_key(p).unwrap();
+        let mut out = Vec::new();
+        let span = (g.halo / g.size).ceil() as i64 + 2;
+        let zr = if g.mode == Mode::Xy {
+            0..=0
+        } else {
+            -span..=span
+        };
+        for dx in -span..=span {
+            for dy in -span..=span {
+                for dz in zr.clone() {
+                    let k = [core[0] + dx, core[1] + dy, core[2] + dz];
+                    if k != core && g.in_grown_box(k, p) {
+                        out.push(k);
+                    }
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    fn fast_halo(g: &Grid, p: [f64; 3]) -> Vec<Key> {
+        let core = g.core_key(p).unwrap();
+        let mut out = Vec::new();
+        if let Some(r) = g.halo_range(p, core) {
+            for x in r.lo[0]..=r.hi[0] {
+                for y in r.lo[1]..=r.hi[1] {
+                    for z in r.lo[2]..=r.hi[2] {
+                        let k = [x, y, z];
+                        if k != core {
+                            out.push(k);
+                        }
+                    }
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    #[test]
+    fn core_contains_point_with_manifest_arithmetic() {
+        let g = grid(Mode::Xyz, 0.3, 0.05);
+        let mut rng = 12345u64;
+        for _ in 0..20000 {
+            let mut p = [0.0; 3];
+            for v in &mut p {
+                rng = rng
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                *v = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 20.0 - 10.0;
+            }
+            let k = g.core_key(p).unwrap();
+            let (min, max) = g.core_box(k);
+            for a in 0..3 {
+                assert!(min[a] <= p[a] && p[a] < max[a], "{p:?} not in {k:?}");
+            }
+        }
+        // Exactly on edges.
+        for k in -5..5 {
+            let v = g.edge(0, k);
+            assert_eq!(g.core_index(0, v), Some(k));
+        }
+    }
+
+    #[test]
+    fn halo_matches_brute_force_including_edges_and_wide_halos() {
+        for (mode, s, h) in [
+            (Mode::Xy, 1.0, 0.1),
+            (Mode::Xyz, 0.5, 0.2),
+            (Mode::Xyz, 0.25, 0.6),
+            (Mode::Xy, 2.0, 0.0),
+        ] {
+            let g = grid(mode, s, h);
+            let mut rng = 99u64;
+            let mut pts = Vec::new();
+            for _ in 0..4000 {
+                let mut p = [0.0; 3];
+                for v in &mut p {
+                    rng = rng
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    *v = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 6.0 - 3.0;
+                }
+                pts.push(p);
+            }
+            // Points exactly on edges and exactly H away from them.
+            for k in -3..3 {
+                let e = g.edge(0, k);
+                pts.push([e, 0.0, 7.0]);
+                pts.push([e + h, 0.0, 7.0]);
+                pts.push([e - h, g.edge(1, k), g.edge(2, k) + h]);
+            }
+            for p in pts {
+                assert_eq!(
+                    fast_halo(&g, p),
+                    brute_halo(&g, p),
+                    "{mode:?} s={s} h={h} {p:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn far_points_are_refused_not_wrapped() {
+        let g = grid(Mode::Xy, 1e-9, 0.0);
+        assert_eq!(g.core_key([1e9, 0.0, 0.0]), None);
+    }
+
+    #[test]
+    fn auto_size_aims_at_target_and_covers_small_inputs() {
+        // 100M points over 1 km²: 100 pts/m², 4M points need 200 m with the halo.
+        let s = auto_tile_size(Mode::Xy, 100_000_000, [0.0; 3], [1000.0, 1000.0, 50.0], 2.0);
+        assert!((190.0..=200.0).contains(&s), "{s}");
+        // A small input is one tile.
+        let s = auto_tile_size(Mode::Xyz, 5500, [-1.0; 3], [1.0; 3], 0.5);
+        assert!(s >= 2.0, "{s}");
+        let g = Grid {
+            mode: Mode::Xyz,
+            origin: [-1.0; 3],
+            size: s,
+            halo: 0.5,
+        };
+        assert_eq!(g.core_key([1.0, 1.0, 1.0]), Some([0, 0, 0]));
+        // Degenerate bounds do not give zero or NaN.
+        let s = auto_tile_size(Mode::Xy, 10_000_000, [5.0; 3], [5.0; 3], 1.0);
+        assert!(s > 0.0 && s.is_finite());
+    }
+}
