@@ -1,18 +1,19 @@
-//! Pass 3: turn each tile's two spill files into one tile file (header, core records, halo
-//! records), in parallel over tiles, each written under a temporary name and renamed when
-//! complete. A tile file already present under its final name is complete by construction
-//! and is kept, so a rerun after a kill redoes only the tiles that were not finished.
+//! Pass 3: turn each tile's spill files into its tile file, in parallel over tiles. The
+//! core spill file already is the tile file minus its header (binning reserved the room),
+//! so only the halo records are copied: it is checksummed, the halo appended, the header
+//! written and the file renamed into `tiles/`. A tile file present under its final name
+//! is complete by construction and is kept, so a rerun after a kill redoes only the tiles
+//! that were not finished.
 
 use super::bin::{spill_path, tile_name};
 use super::format::{Checksum, TileFile, TileHeader, CHECKSUM_AT};
 use super::grid::Grid;
 use super::manifest::{SpillEntry, TileEntry};
 use super::Progress;
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Location, Result};
 use rayon::prelude::*;
-use std::fs::File;
-use std::io::{Read, Write};
+use std::fs::{File, OpenOptions};
+use std::io::Read;
 use std::os::unix::fs::FileExt;
 use std::path::Path;
 
@@ -70,7 +71,7 @@ fn one(
     let dest = tiles_dir.join(&name);
     let checksum = match existing(&dest, &header)? {
         Some(sum) => sum,
-        None => write(&dest, &header, s, spill_dir)?,
+        None => finish(&dest, &header, s, spill_dir)?,
     };
     Ok(TileEntry {
         key: s.key[..dims].to_vec(),
@@ -84,75 +85,109 @@ fn one(
     })
 }
 
-/// The checksum of a finished tile file that matches `header`, if there is one. A file
-/// that exists but does not match, or whose checksum fails (tile files are renamed into
-/// place without an fsync, so a machine crash can leave one whose data never reached the
-/// disk), is removed and rebuilt.
+/// The checksum of a finished tile file, if `dest` exists. Tile files are renamed into
+/// place without an fsync (see ARCHITECTURE.md, "Durability"), so one found on a rerun is
+/// checked in full; a damaged one cannot be rebuilt, because its core spill became it.
 fn existing(dest: &Path, header: &TileHeader) -> Result<Option<u64>> {
     if !dest.exists() {
         return Ok(None);
     }
-    let ok = TileFile::open(dest)
-        .ok()
-        .filter(|t| t.header() == header && t.verify().is_ok())
-        .is_some();
-    if !ok {
-        std::fs::remove_file(dest).map_err(|e| Error::io(dest, "cannot remove stale tile", e))?;
-        return Ok(None);
+    let t = TileFile::open(dest)?;
+    if t.header() != header {
+        return Err(Error::malformed(
+            dest,
+            Location::File,
+            "tile does not match the journal: the output folder was modified; rerun with --force",
+        ));
     }
-    let mut f = File::open(dest).map_err(|e| Error::io(dest, "cannot open", e))?;
-    let mut b = [0u8; CHECKSUM_AT + 8];
-    f.read_exact(&mut b)
-        .map_err(|e| Error::io(dest, "cannot read", e))?;
-    let mut c = [0u8; 8];
-    c.copy_from_slice(&b[CHECKSUM_AT..]);
-    Ok(Some(u64::from_le_bytes(c)))
+    t.verify().map_err(|e| {
+        Error::malformed(
+            dest,
+            Location::File,
+            format!(
+                "{e}; the machine may have crashed before it reached the disk: rerun with --force"
+            ),
+        )
+    })?;
+    Ok(Some(t.checksum()))
 }
 
-fn write(dest: &Path, header: &TileHeader, s: &SpillEntry, spill_dir: &Path) -> Result<u64> {
-    let out = AtomicFile::create(dest)?;
-    let mut h = out.handle()?;
-    let tmp = out.temp_path().to_path_buf();
-    let head = header.encode();
+/// Turns the core spill file into the tile file: drops whatever a killed run appended,
+/// checksums the core records, appends the halo records, writes the header, renames it
+/// into `tiles/`.
+fn finish(dest: &Path, header: &TileHeader, s: &SpillEntry, spill_dir: &Path) -> Result<u64> {
+    let dims = header.dims as usize;
+    let core_path = spill_path(spill_dir, s.key, dims, 0);
+    let rb = header.record_bytes() as u64;
+    let hb = header.header_bytes() as u64;
+    let core_end = hb + s.core * rb;
+    let f = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&core_path)
+        .map_err(|e| Error::io(&core_path, "cannot open spill file", e))?;
+    let len = f
+        .metadata()
+        .map_err(|e| Error::io(&core_path, "cannot stat", e))?
+        .len();
+    if len < core_end {
+        return Err(Error::malformed(
+            &core_path,
+            Location::File,
+            format!("spill file has {len} bytes, the journal expects {core_end}: the work folder was modified; rerun with --force"),
+        ));
+    }
+    if len > core_end {
+        f.set_len(core_end)
+            .map_err(|e| Error::io(&core_path, "cannot truncate spill file", e))?;
+    }
+    let mut head = header.encode();
     let mut sum = Checksum::default();
     sum.update(&head);
-    h.write_all(&head)
-        .map_err(|e| Error::io(&tmp, "cannot write tile", e))?;
-    let rb = header.record_bytes() as u64;
-    let mut buf = vec![0u8; COPY_BYTES - COPY_BYTES % rb as usize];
-    for (kind, records) in [(0, s.core), (1, s.halo)] {
-        let path = spill_path(spill_dir, s.key, header.dims as usize, kind);
-        let want = records * rb;
-        if want == 0 {
-            continue;
-        }
-        let mut f = File::open(&path).map_err(|e| Error::io(&path, "cannot open spill file", e))?;
-        let len = f
+    let mut buf = vec![0u8; COPY_BYTES];
+    let mut at = hb;
+    while at < core_end {
+        let n = (buf.len() as u64).min(core_end - at) as usize;
+        f.read_exact_at(&mut buf[..n], at)
+            .map_err(|e| Error::io(&core_path, "cannot read spill file", e))?;
+        sum.update(&buf[..n]);
+        at += n as u64;
+    }
+    if s.halo > 0 {
+        let halo_path = spill_path(spill_dir, s.key, dims, 1);
+        let mut h = File::open(&halo_path)
+            .map_err(|e| Error::io(&halo_path, "cannot open spill file", e))?;
+        let want = s.halo * rb;
+        let hlen = h
             .metadata()
-            .map_err(|e| Error::io(&path, "cannot stat", e))?
+            .map_err(|e| Error::io(&halo_path, "cannot stat", e))?
             .len();
-        if len != want {
+        if hlen != want {
             return Err(Error::malformed(
-                &path,
+                &halo_path,
                 Location::File,
-                format!("spill file has {len} bytes, the journal expects {want}: the work folder was modified; rerun with --force"),
+                format!("spill file has {hlen} bytes, the journal expects {want}: the work folder was modified; rerun with --force"),
             ));
         }
         let mut left = want;
         while left > 0 {
             let n = (buf.len() as u64).min(left) as usize;
-            f.read_exact(&mut buf[..n])
-                .map_err(|e| Error::io(&path, "cannot read spill file", e))?;
+            h.read_exact(&mut buf[..n])
+                .map_err(|e| Error::io(&halo_path, "cannot read spill file", e))?;
             sum.update(&buf[..n]);
-            h.write_all(&buf[..n])
-                .map_err(|e| Error::io(&tmp, "cannot write tile", e))?;
+            f.write_all_at(&buf[..n], at)
+                .map_err(|e| Error::io(&core_path, "cannot write spill file", e))?;
+            at += n as u64;
             left -= n as u64;
         }
     }
     let checksum = sum.finish();
-    h.write_all_at(&checksum.to_le_bytes(), CHECKSUM_AT as u64)
-        .map_err(|e| Error::io(&tmp, "cannot write tile", e))?;
-    drop(h);
-    out.commit_unsynced()?;
+    head[CHECKSUM_AT..CHECKSUM_AT + 8].copy_from_slice(&checksum.to_le_bytes());
+    f.write_all_at(&head, 0)
+        .map_err(|e| Error::io(&core_path, "cannot write spill file", e))?;
+    drop(f);
+    // The rename is the commit: `tiles/` never holds a partial tile.
+    std::fs::rename(&core_path, dest)
+        .map_err(|e| Error::io(dest, "cannot move the finished tile to", e))?;
     Ok(checksum)
 }

@@ -107,7 +107,14 @@ impl Hasher for KeyHasher {
         self.0
     }
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
+        // `[i64; 3]` hashes as one 24-byte slice: take it 8 bytes at a time.
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(c);
+            self.write_u64(u64::from_le_bytes(b));
+        }
+        for &b in chunks.remainder() {
             self.write_u64(u64::from(b));
         }
     }
@@ -136,6 +143,11 @@ struct Binner<'a> {
     rb: usize,
     plan: BinPlan,
     tiles: Vec<TileBins>,
+    /// Tile ids for keys inside pass 1's bounds (`u32::MAX`: none yet), indexed directly;
+    /// keys outside (points beyond the header's bounds, halo tiles past the edge) go to
+    /// `ids`.
+    dense: Vec<u32>,
+    dense_dims: [i64; 3],
     ids: HashMap<Key, u32, BuildHasherDefault<KeyHasher>>,
     last: Option<(Key, u32)>,
     writers: &'a [Sender<Msg>],
@@ -152,7 +164,19 @@ impl Binner<'_> {
             }
         }
         let next = self.tiles.len() as u32;
-        let id = *self.ids.entry(key).or_insert(next);
+        let [nx, ny, nz] = self.dense_dims;
+        let id = if (0..nx).contains(&key[0])
+            && (0..ny).contains(&key[1])
+            && (0..nz).contains(&key[2])
+        {
+            let slot = &mut self.dense[((key[2] * ny + key[1]) * nx + key[0]) as usize];
+            if *slot == u32::MAX {
+                *slot = next;
+            }
+            *slot
+        } else {
+            *self.ids.entry(key).or_insert(next)
+        };
         if id == next {
             self.tiles.push(TileBins {
                 key,
@@ -356,12 +380,35 @@ impl Binner<'_> {
     }
 }
 
+/// The dense id table covers tiles `[0, n)` per axis over pass 1's bounds, when that is at
+/// most 2^22 tiles (16 MiB); otherwise it is empty and every lookup hashes.
+fn dense_dims(grid: &Grid, max: [f64; 3]) -> [i64; 3] {
+    let mut d = [1i64; 3];
+    for (a, n) in d.iter_mut().enumerate().take(grid.mode.dims()) {
+        let span = ((max[a] - grid.origin[a]) / grid.size).floor();
+        *n = if span.is_finite() && span >= 0.0 && span < 4096.0 {
+            span as i64 + 1
+        } else {
+            0
+        };
+    }
+    if d.iter().product::<i64>() > 1 << 22 {
+        return [0; 3];
+    }
+    d
+}
+
+fn dense_len(d: [i64; 3]) -> usize {
+    d.iter().product::<i64>().max(0) as usize
+}
+
 /// A spill writer: appends buffers to spill files, returns them to the pool.
 fn writer(
     rx: Receiver<Msg>,
     free: Sender<Vec<u8>>,
     dir: &Path,
     dims: usize,
+    header_bytes: usize,
     failed: &AtomicBool,
     progress: &Progress,
 ) -> Result<()> {
@@ -378,7 +425,7 @@ fn writer(
             } => {
                 if err.is_none() {
                     tick += 1;
-                    let r = append(&mut open, tick, dir, key, dims, kind, &buf);
+                    let r = append(&mut open, tick, dir, (key, dims, kind), header_bytes, &buf);
                     if let Err(e) = r {
                         failed.store(true, Ordering::Relaxed);
                         err = Some(e);
@@ -398,13 +445,15 @@ fn writer(
     err.map_or(Ok(()), Err)
 }
 
+/// Appends `buf` to a spill file. A core spill file starts with `header_bytes` of zeros:
+/// it becomes the tile file itself at assembly (header filled in, halo appended, renamed),
+/// so core records, the bulk of the data, are written once.
 fn append(
     open: &mut Vec<((Key, usize), File, u64)>,
     tick: u64,
     dir: &Path,
-    key: Key,
-    dims: usize,
-    kind: usize,
+    (key, dims, kind): (Key, usize, usize),
+    header_bytes: usize,
     buf: &[u8],
 ) -> Result<()> {
     let slot = match open.iter().position(|(id, _, _)| *id == (key, kind)) {
@@ -422,11 +471,21 @@ fn append(
                 }
             }
             let path = spill_path(dir, key, dims, kind);
-            let f = OpenOptions::new()
+            let mut f = OpenOptions::new()
                 .create(true)
                 .append(true)
                 .open(&path)
                 .map_err(|e| Error::io(&path, "cannot open spill file", e))?;
+            if kind == CORE {
+                let len = f
+                    .metadata()
+                    .map_err(|e| Error::io(&path, "cannot stat spill file", e))?
+                    .len();
+                if len == 0 {
+                    f.write_all(&vec![0u8; header_bytes])
+                        .map_err(|e| Error::io(&path, "cannot write spill file", e))?;
+                }
+            }
             open.push(((key, kind), f, tick));
             open.len() - 1
         }
@@ -457,6 +516,8 @@ pub(super) fn run(
 ) -> Result<()> {
     let normals = journal.params.normals;
     let dims = grid.mode.dims();
+    let header_bytes = super::format::header_bytes(normals);
+    let dense_dims = dense_dims(&grid, journal.params.max);
     let failed = AtomicBool::new(false);
     let (free_tx, free_rx) = unbounded::<Vec<u8>>();
     let mut senders = Vec::new();
@@ -481,7 +542,7 @@ pub(super) fn run(
             .map(|rx| {
                 let free = free_tx.clone();
                 let failed = &failed;
-                s.spawn(move || writer(rx, free, spill_dir, dims, failed, progress))
+                s.spawn(move || writer(rx, free, spill_dir, dims, header_bytes, failed, progress))
             })
             .collect();
         drop(free_tx);
@@ -492,6 +553,8 @@ pub(super) fn run(
             rb: record_bytes(normals),
             plan,
             tiles: Vec::new(),
+            dense: vec![u32::MAX; dense_len(dense_dims)],
+            dense_dims,
             ids: HashMap::default(),
             last: None,
             writers: &senders,

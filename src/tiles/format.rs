@@ -83,6 +83,11 @@ pub fn record_bytes(normals: bool) -> usize {
     }
 }
 
+/// Bytes before the first record.
+pub fn header_bytes(normals: bool) -> usize {
+    (TABLE_AT + 16 * columns(normals).len()).div_ceil(64) * 64
+}
+
 /// Encodes one record into `out` (which must be `record_bytes(normal.is_some())` long).
 #[inline]
 pub fn encode(out: &mut [u8], p: [f64; 3], source: u64, normal: Option<[f32; 3]>) {
@@ -120,7 +125,7 @@ pub struct TileHeader {
 impl TileHeader {
     /// Bytes before the first record.
     pub fn header_bytes(&self) -> usize {
-        (TABLE_AT + 16 * columns(self.normals).len()).div_ceil(64) * 64
+        header_bytes(self.normals)
     }
 
     /// Bytes per record.

@@ -772,6 +772,7 @@ fn estimate_tiles(journal: &Journal, grid: &Grid) -> usize {
 /// cache reached disk); that cannot be repaired, only restarted.
 fn restore_spills(journal: &Journal, dir: &Path, dims: usize) -> Result<()> {
     let rb = format::record_bytes(journal.params.normals) as u64;
+    let header = format::header_bytes(journal.params.normals) as u64;
     let mut keep = HashSet::new();
     for e in &journal.spills {
         for (kind, n) in [(0, e.core), (1, e.halo)] {
@@ -779,7 +780,8 @@ fn restore_spills(journal: &Journal, dir: &Path, dims: usize) -> Result<()> {
                 continue;
             }
             let path = bin::spill_path(dir, e.key, dims, kind);
-            let want = n * rb;
+            // Core spill files start with room for the tile header.
+            let want = n * rb + if kind == 0 { header } else { 0 };
             let f = std::fs::OpenOptions::new()
                 .write(true)
                 .open(&path)
