@@ -386,7 +386,7 @@ fn dense_dims(grid: &Grid, max: [f64; 3]) -> [i64; 3] {
     let mut d = [1i64; 3];
     for (a, n) in d.iter_mut().enumerate().take(grid.mode.dims()) {
         let span = ((max[a] - grid.origin[a]) / grid.size).floor();
-        *n = if span.is_finite() && span >= 0.0 && span < 4096.0 {
+        *n = if (0.0..4096.0).contains(&span) {
             span as i64 + 1
         } else {
             0
