@@ -109,6 +109,11 @@ pub enum Error {
     /// A command-line argument or parameter is invalid.
     #[error("{0}")]
     Usage(String),
+
+    /// A bug or an environment failure that is not the input's fault (a worker thread
+    /// that panicked or failed).
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 fn plural(what: &str) -> String {
@@ -133,7 +138,7 @@ impl Error {
             ),
             Error::Malformed { .. } | Error::Truncated { .. } | Error::Las { .. } => true,
             Error::Usage(_) => true,
-            Error::Parquet { .. } => false,
+            Error::Parquet { .. } | Error::Internal(_) => false,
         }
     }
 

@@ -73,8 +73,14 @@ fn write_las(path: &Path, n: usize, extent: f64, seed: u64, wkt: Option<&str>) {
 
 /// An ascii PLY point cloud with normals; every 97th vertex has a NaN coordinate.
 fn write_ply(path: &Path, n: usize) -> usize {
+    write_ply_at(path, n, [0.0; 3], 0)
+}
+
+/// The same, centred at `c`, followed by `trailing` NaN vertices.
+fn write_ply_at(path: &Path, n: usize, c: [f64; 3], trailing: usize) -> usize {
+    let total = n + trailing;
     let mut s = format!(
-        "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\nend_header\n"
+        "ply\nformat ascii 1.0\nelement vertex {total}\nproperty float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\nend_header\n"
     );
     let mut r = Lcg(5);
     let mut nan = 0;
@@ -93,15 +99,21 @@ fn write_ply(path: &Path, n: usize) -> usize {
             nan += 1;
         } else {
             s.push_str(&format!(
-                "{x} {y} {z} {} {} {}\n",
+                "{} {} {} {} {} {}\n",
+                x + c[0],
+                y + c[1],
+                z + c[2],
                 x / 3.0,
                 y / 3.0,
                 z / 3.0
             ));
         }
     }
+    for _ in 0..trailing {
+        s.push_str("0 inf 0 0 0 1\n");
+    }
     std::fs::write(path, s).unwrap();
-    nan
+    nan + trailing
 }
 
 fn patchdict(args: &[&str]) -> Output {
@@ -400,12 +412,22 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
     let dir = tempfile::tempdir().unwrap();
     let las = dir.path().join("big.las");
     write_las(&las, 1_500_000, 300.0, 4, Some(WKT_A));
-    let args = |out: &Path| -> Vec<String> {
+    // A second input with NaN points (the kept-position path) inside the same area.
+    let ply = dir.path().join("z.ply");
+    let nan = write_ply_at(&ply, 60_000, [1150.0, 2150.0, 5.0], 0);
+    // Reruns vary threads and budget (hence chunk sizes, so a resume point falls inside a
+    // chunk): neither may change a byte.
+    let variants = [("2", "64MiB"), ("1", "100MiB"), ("8", "1GiB")];
+    let args = |out: &Path, v: usize| -> Vec<String> {
+        let (threads, budget) = variants[v % variants.len()];
         [
             "tile",
             s(&las),
+            s(&ply),
             "--out",
             s(out),
+            "--mode",
+            "xy",
             "--halo",
             "2",
             "--tile-size",
@@ -413,7 +435,9 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
             "--checkpoint-points",
             "60000",
             "--memory-budget",
-            "64MiB",
+            budget,
+            "--threads",
+            threads,
             "--quiet",
         ]
         .iter()
@@ -422,7 +446,7 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
     };
     let reference = dir.path().join("ref");
     let out = Command::new(env!("CARGO_BIN_EXE_patchdict"))
-        .args(args(&reference))
+        .args(args(&reference, 0))
         .output()
         .unwrap();
     assert!(
@@ -434,9 +458,10 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
     let victim = dir.path().join("victim");
     let mut delay_ms = 15.0;
     let mut kills = 0;
+    let mut mid_binning = 0;
     loop {
         let mut child = Command::new(env!("CARGO_BIN_EXE_patchdict"))
-            .args(args(&victim))
+            .args(args(&victim, kills))
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
@@ -454,26 +479,233 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
         child.wait().unwrap();
         kills += 1;
         assert_no_half_written(&victim);
-        let phase = std::fs::read(victim.join(".work/journal.json"))
+        let journal = std::fs::read(victim.join(".work/journal.json"))
             .ok()
-            .and_then(|j| serde_json::from_slice::<serde_json::Value>(&j).ok())
-            .map(|j| (j["phase"].to_string(), j["next_record"].to_string()));
-        eprintln!("kill {kills} after {delay_ms:.0} ms: journal {phase:?}");
+            .and_then(|j| serde_json::from_slice::<serde_json::Value>(&j).ok());
+        if let Some(j) = &journal {
+            if j["phase"] == "binning" && j["next_record"].as_u64() > Some(0) {
+                mid_binning += 1;
+            }
+            eprintln!(
+                "kill {kills} after {delay_ms:.0} ms: {} {}",
+                j["phase"], j["next_record"]
+            );
+        }
         // Each rerun resumes from the last checkpoint, so short, varied lifetimes still
         // finish, landing kills all through binning and assembling.
-        delay_ms = 30.0 + f64::from((kills * 37) % 90);
+        delay_ms = 30.0 + f64::from((kills as u32 * 37) % 90);
         assert!(kills < 300, "never finished");
     }
     assert!(
-        kills >= 3,
-        "only {kills} kills landed: the job is too quick for this test"
+        kills >= 3 && mid_binning >= 1,
+        "{kills} kills, {mid_binning} mid-binning: too quick for this test"
     );
     assert_eq!(
         all_bytes(&reference),
         all_bytes(&victim),
         "after {kills} kills"
     );
-    check_tiling(&victim, 1_500_000);
+    check_tiling(&victim, 1_560_000 - nan as u64);
+}
+
+#[test]
+fn a_crash_inside_assembly_resumes_to_identical_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let las = dir.path().join("a.las");
+    write_las(&las, 80_000, 60.0, 11, None);
+    let args = |out: &Path| {
+        vec![
+            "tile".to_string(),
+            s(&las).into(),
+            "--out".into(),
+            s(out).into(),
+            "--halo".into(),
+            "1".into(),
+            "--tile-size".into(),
+            "10".into(),
+            "--threads".into(),
+            "1".into(),
+        ]
+    };
+    let reference = dir.path().join("ref");
+    let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args(&reference))
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let victim = dir.path().join("victim");
+    // 36 tiles; each aborted run finishes n more before dying.
+    for n in ["5", "7", "9"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(args(&victim))
+            .env("PATCHDICT_TEST_ABORT_AFTER_TILES", n)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "the fail point did not fire at {n}");
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(victim.join(".work/journal.json")).unwrap())
+                .unwrap();
+        assert_eq!(j["phase"], "assembling");
+        assert!(!victim.join("manifest.json").exists());
+        assert_no_half_written(&victim);
+    }
+    ok(&args(&victim).iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(all_bytes(&reference), all_bytes(&victim));
+    assert!(
+        !victim.join(".work/spill").exists(),
+        "spill files are removed when done"
+    );
+}
+
+#[test]
+fn trailing_nan_points_count_the_same_at_any_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("p.ply");
+    // More trailing NaN vertices than one chunk holds at the smallest budget (27,962).
+    let nan = write_ply_at(&ply, 5_000, [0.0; 3], 40_000);
+    let mut manifests = Vec::new();
+    for budget in ["64MiB", "1GiB"] {
+        let out = dir.path().join(budget);
+        ok(&[
+            "tile",
+            s(&ply),
+            "--out",
+            s(&out),
+            "--halo",
+            "0.2",
+            "--memory-budget",
+            budget,
+        ]);
+        let m = Manifest::read(&out.join("manifest.json")).unwrap();
+        assert_eq!(m.dropped, nan as u64, "{budget}");
+        assert_eq!(m.points, (45_000 - nan) as u64);
+        manifests.push(std::fs::read(out.join("manifest.json")).unwrap());
+    }
+    assert_eq!(manifests[0], manifests[1]);
+}
+
+#[test]
+fn points_outside_the_header_bounds_are_tiled_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let las = dir.path().join("lying.las");
+    write_las(&las, 20_000, 40.0, 12, None);
+    // Shrink the header's max x and max y (LAS header offsets 179 and 195) to a tenth of
+    // the extent: most points now lie outside the header bounds.
+    let mut bytes = std::fs::read(&las).unwrap();
+    bytes[179..187].copy_from_slice(&1004.0f64.to_le_bytes());
+    bytes[195..203].copy_from_slice(&2004.0f64.to_le_bytes());
+    std::fs::write(&las, bytes).unwrap();
+    let out = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&las),
+        "--out",
+        s(&out),
+        "--halo",
+        "0.5",
+        "--tile-size",
+        "5",
+    ]);
+    check_tiling(&out, 20_000);
+    let m = Manifest::read(&out.join("manifest.json")).unwrap();
+    // The header's 4 × 4 box holds one 5 × 5 tile; the data covers about 64.
+    assert!(m.tiles.len() >= 60, "{}", m.tiles.len());
+}
+
+#[test]
+fn folders_are_searched_without_following_link_cycles() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("survey");
+    std::fs::create_dir_all(data.join("day2")).unwrap();
+    write_las(&data.join("a.las"), 1000, 10.0, 13, None);
+    write_las(&data.join("day2/b.LAS"), 1000, 10.0, 14, None);
+    std::fs::write(data.join("notes.txt"), "not a scan").unwrap();
+    std::os::unix::fs::symlink(&data, data.join("day2/loop")).unwrap();
+    let out = dir.path().join("t");
+    ok(&["tile", s(&data), "--out", s(&out), "--halo", "1"]);
+    let m = Manifest::read(&out.join("manifest.json")).unwrap();
+    let paths: Vec<&str> = m.inputs.iter().map(|i| i.path.as_str()).collect();
+    assert_eq!(paths, ["../survey/a.las", "../survey/day2/b.LAS"]);
+    assert_eq!(m.inputs[1].first, 1000);
+    assert_eq!(m.points, 2000);
+}
+
+#[test]
+fn exploding_grids_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let las = dir.path().join("a.las");
+    write_las(&las, 1000, 10.0, 15, None);
+    let out = dir.path().join("t");
+    fails(
+        &[
+            "tile",
+            s(&las),
+            "--out",
+            s(&out),
+            "--halo",
+            "10",
+            "--tile-size",
+            "0.01",
+        ],
+        2,
+        "times the tile size",
+    );
+    fails(
+        &[
+            "tile",
+            s(&las),
+            "--out",
+            s(&out),
+            "--halo",
+            "0",
+            "--tile-size",
+            "1e-12",
+        ],
+        2,
+        "too small",
+    );
+    fails(
+        &[
+            "tile",
+            s(&las),
+            "--out",
+            s(&out),
+            "--halo",
+            "0",
+            "--tile-size",
+            "0.001",
+        ],
+        2,
+        "tiles over the inputs' bounds",
+    );
+    fails(
+        &[
+            "tile",
+            s(&las),
+            "--out",
+            s(&out),
+            "--halo",
+            "0",
+            "--tile-size",
+            "1e308",
+        ],
+        2,
+        "overflows",
+    );
+    fails(
+        &[
+            "tile",
+            s(&las),
+            "--out",
+            s(&out),
+            "--halo",
+            "1",
+            "--threads",
+            "0",
+        ],
+        2,
+        "--threads",
+    );
 }
 
 #[test]
@@ -638,6 +870,7 @@ fn a_second_tiler_on_the_same_folder_is_refused() {
 fn a_full_disk_fails_cleanly_and_the_rerun_finishes() {
     let dir = tempfile::tempdir().unwrap();
     let a = dir.path().join("a.las");
+    // 9 tiles of ~5,600 points: core spill files grow to ~180 kB, tiles to ~215 kB.
     write_las(&a, 50_000, 30.0, 10, None);
     let reference = dir.path().join("ref");
     ok(&[
@@ -650,35 +883,63 @@ fn a_full_disk_fails_cleanly_and_the_rerun_finishes() {
         "--tile-size",
         "10",
     ]);
-    let out = dir.path().join("t");
-    // `ulimit -f` counts 512- or 1024-byte blocks depending on the shell; 400 blocks stop
-    // the 1.6 MB of tiles either way.
-    let script = format!(
-        "ulimit -f 400 && exec {} tile {} --out {} --halo 1 --tile-size 10",
-        env!("CARGO_BIN_EXE_patchdict"),
-        s(&a),
-        s(&out)
-    );
-    let o = Command::new("sh").arg("-c").arg(&script).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(
-        err.contains("File too large") && err.contains(s(&out)),
-        "{err}"
-    );
-    assert!(!out.join("manifest.json").exists());
-    assert_no_half_written(&out);
-    ok(&[
-        "tile",
-        s(&a),
-        "--out",
-        s(&out),
-        "--halo",
-        "1",
-        "--tile-size",
-        "10",
-    ]);
-    assert_eq!(all_bytes(&reference), all_bytes(&out));
+    // A per-file size limit, as `ulimit -f` sets, in bytes: 60 kB stops the spill writers
+    // during binning; 200 kB lets every core spill (~180 kB) finish and stops the first
+    // halo append in assembly (tiles are ~215 kB). Both must fail cleanly, naming the
+    // file, and leave the folder resumable.
+    for (limit, phase) in [(60_000u64, "binning"), (200_000, "assembling")] {
+        let out = dir.path().join(format!("t{limit}"));
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_patchdict"));
+        cmd.args([
+            "tile",
+            s(&a),
+            "--out",
+            s(&out),
+            "--halo",
+            "1",
+            "--tile-size",
+            "10",
+        ]);
+        // SAFETY: setrlimit is async-signal-safe and touches only the child's own limits.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(move || {
+                let rl = libc::rlimit {
+                    rlim_cur: limit,
+                    rlim_max: limit,
+                };
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &rl) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains("File too large") && err.contains(s(&out)),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!out.join("manifest.json").exists());
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join(".work/journal.json")).unwrap())
+                .unwrap();
+        assert_eq!(j["phase"], phase, "{err}");
+        assert_no_half_written(&out);
+        ok(&[
+            "tile",
+            s(&a),
+            "--out",
+            s(&out),
+            "--halo",
+            "1",
+            "--tile-size",
+            "10",
+        ]);
+        assert_eq!(all_bytes(&reference), all_bytes(&out));
+    }
 }
 
 #[test]

@@ -6,7 +6,7 @@
 //! that were not finished.
 
 use super::bin::{spill_path, tile_name};
-use super::format::{Checksum, TileFile, TileHeader, CHECKSUM_AT};
+use super::format::{Checksum, TileHeader, CHECKSUM_AT};
 use super::grid::Grid;
 use super::manifest::{SpillEntry, TileEntry};
 use super::Progress;
@@ -71,7 +71,11 @@ fn one(
     let dest = tiles_dir.join(&name);
     let checksum = match existing(&dest, &header)? {
         Some(sum) => sum,
-        None => finish(&dest, &header, s, spill_dir)?,
+        None => {
+            let sum = finish(&dest, &header, s, spill_dir)?;
+            fail_point();
+            sum
+        }
     };
     Ok(TileEntry {
         key: s.key[..dims].to_vec(),
@@ -85,6 +89,25 @@ fn one(
     })
 }
 
+/// A test hook: with `PATCHDICT_TEST_ABORT_AFTER_TILES=N` in the environment the process
+/// aborts (as abruptly as `kill -9`) once N tiles have been renamed into place, so the
+/// tests can land a crash inside assembly deterministically.
+fn fail_point() {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static DONE: AtomicU64 = AtomicU64::new(0);
+    static LIMIT: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
+    let limit = LIMIT.get_or_init(|| {
+        std::env::var("PATCHDICT_TEST_ABORT_AFTER_TILES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+    });
+    if let Some(n) = *limit {
+        if DONE.fetch_add(1, Ordering::SeqCst) + 1 >= n {
+            std::process::abort();
+        }
+    }
+}
+
 /// The checksum of a finished tile file, if `dest` exists. Tile files are renamed into
 /// place without an fsync (see ARCHITECTURE.md, "Durability"), so one found on a rerun is
 /// checked in full; a damaged one cannot be rebuilt, because its core spill became it.
@@ -92,24 +115,50 @@ fn existing(dest: &Path, header: &TileHeader) -> Result<Option<u64>> {
     if !dest.exists() {
         return Ok(None);
     }
-    let t = TileFile::open(dest)?;
-    if t.header() != header {
-        return Err(Error::malformed(
-            dest,
-            Location::File,
-            "tile does not match the journal: the output folder was modified; rerun with --force",
-        ));
-    }
-    t.verify().map_err(|e| {
+    let damaged = |what: String| {
         Error::malformed(
             dest,
             Location::File,
-            format!(
-                "{e}; the machine may have crashed before it reached the disk: rerun with --force"
-            ),
+            format!("{what}; the output folder was modified, or the machine crashed before the tile reached the disk: rerun with --force"),
         )
-    })?;
-    Ok(Some(t.checksum()))
+    };
+    // Streamed through a buffer, not mapped: mapped pages would count against the memory
+    // budget, one whole tile per thread.
+    let mut f = File::open(dest).map_err(|e| Error::io(dest, "cannot open", e))?;
+    let len = f
+        .metadata()
+        .map_err(|e| Error::io(dest, "cannot stat", e))?
+        .len();
+    let mut head = vec![0u8; header.header_bytes()];
+    f.read_exact(&mut head)
+        .map_err(|e| Error::io(dest, "cannot read", e))?;
+    let found = TileHeader::decode(dest, &head, len)?;
+    if &found != header {
+        return Err(damaged("tile does not match the journal".into()));
+    }
+    let mut stored = [0u8; 8];
+    stored.copy_from_slice(&head[CHECKSUM_AT..CHECKSUM_AT + 8]);
+    let stored = u64::from_le_bytes(stored);
+    head[CHECKSUM_AT..CHECKSUM_AT + 8].fill(0);
+    let mut sum = Checksum::default();
+    sum.update(&head);
+    let mut buf = vec![0u8; COPY_BYTES];
+    loop {
+        let n = f
+            .read(&mut buf)
+            .map_err(|e| Error::io(dest, "cannot read", e))?;
+        if n == 0 {
+            break;
+        }
+        sum.update(&buf[..n]);
+    }
+    if sum.finish() != stored {
+        return Err(damaged(format!(
+            "tile checksum mismatch: stored {stored:016x}, computed {:016x}",
+            sum.finish()
+        )));
+    }
+    Ok(Some(stored))
 }
 
 /// Turns the core spill file into the tile file: drops whatever a killed run appended,

@@ -39,6 +39,10 @@ use std::time::Duration;
 const CORE: usize = 0;
 const HALO: usize = 1;
 
+/// What one tile costs besides its buffers: its `TileBins`, id-table entries, its journal
+/// entries (old and new copies side by side at a checkpoint) and their JSON text.
+pub(super) const TILE_BYTES: u64 = 1024;
+
 /// Open spill files each writer keeps.
 const OPEN_FILES_PER_WRITER: usize = 64;
 
@@ -64,8 +68,10 @@ pub(super) struct BinPlan {
     pub chunk_points: usize,
     /// Bytes per pool buffer.
     pub buffer_bytes: usize,
-    /// Pool buffers at most.
-    pub buffers: usize,
+    /// Bytes the pool may hold.
+    pub pool_bytes: u64,
+    /// Tiles the plan reserved table memory for.
+    pub tiles_planned: usize,
     /// Writer threads.
     pub writers: usize,
     /// Points between checkpoints.
@@ -189,29 +195,37 @@ impl Binner<'_> {
     }
 
     fn writer_failed(&self) -> Error {
-        Error::Usage("a spill writer failed".into())
+        Error::Internal("a spill writer failed".into())
     }
 
-    /// A buffer from the pool: a returned one, a new one while under the cap, else the
-    /// fullest partial buffer is flushed and we wait for a writer to return one.
+    /// A buffer from the pool: a returned one, a new one while under the cap, else every
+    /// buffer at least half full (or, if none is, the fullest) is flushed and we wait for
+    /// a writer to return one. Flushing many at once keeps the O(tiles) scan rare when
+    /// tiles outnumber buffers.
     fn acquire(&mut self) -> Result<Vec<u8>> {
         if let Ok(b) = self.free.try_recv() {
             return Ok(b);
         }
-        if self.allocated < self.plan.buffers {
+        if self.allocated < self.buffer_cap()? {
             self.allocated += 1;
             return Ok(Vec::with_capacity(self.plan.buffer_bytes));
         }
-        let fullest = self
-            .tiles
-            .iter()
-            .enumerate()
-            .flat_map(|(i, t)| (0..2).map(move |k| (i, k, t.bufs[k].as_ref().map_or(0, Vec::len))))
-            .max_by_key(|&(_, _, len)| len);
-        if let Some((i, k, len)) = fullest {
-            if len > 0 {
-                self.flush(i, k)?;
+        let half = self.plan.buffer_bytes / 2;
+        let mut flushed = false;
+        let mut fullest = (0, 0, 0);
+        for i in 0..self.tiles.len() {
+            for k in [CORE, HALO] {
+                let len = self.tiles[i].bufs[k].as_ref().map_or(0, Vec::len);
+                if len >= half {
+                    self.flush(i, k)?;
+                    flushed = true;
+                } else if len > fullest.2 {
+                    fullest = (i, k, len);
+                }
             }
+        }
+        if !flushed && fullest.2 > 0 {
+            self.flush(fullest.0, fullest.1)?;
         }
         loop {
             match self.free.recv_timeout(Duration::from_millis(200)) {
@@ -220,6 +234,22 @@ impl Binner<'_> {
                 Err(_) => return Err(self.writer_failed()),
             }
         }
+    }
+
+    /// The pool's buffer count, less what tiles beyond the plan's estimate cost
+    /// ([`TILE_BYTES`] each): points outside the header's bounds can create tiles the plan
+    /// did not foresee, and they must not push memory past the budget.
+    fn buffer_cap(&self) -> Result<usize> {
+        let extra = self.tiles.len().saturating_sub(self.plan.tiles_planned) as u64 * TILE_BYTES;
+        let cap = self.plan.pool_bytes.saturating_sub(extra) / self.plan.buffer_bytes as u64;
+        if cap < 4 {
+            return Err(Error::Usage(format!(
+                "{} tiles do not fit the memory budget (the inputs' header bounds foresaw {}); give a larger --memory-budget or --tile-size",
+                self.tiles.len(),
+                self.plan.tiles_planned
+            )));
+        }
+        Ok(cap as usize)
     }
 
     fn flush(&mut self, id: usize, kind: usize) -> Result<()> {
@@ -339,7 +369,7 @@ impl Binner<'_> {
                         index: local,
                     },
                     format!(
-                        "({}, {}, {}) lies more than 2^31 tiles of size {} from the grid origin {:?}: the header's bounds do not hold it",
+                        "({}, {}, {}) cannot be placed in the grid (tile size {}, origin {:?}): it lies more than 2^31 tiles away, far outside the bounds the headers gave",
                         raw[0], raw[1], raw[2], self.grid.size, origin
                     ),
                 ));
@@ -412,6 +442,16 @@ fn writer(
     failed: &AtomicBool,
     progress: &Progress,
 ) -> Result<()> {
+    // Whatever ends this thread, a panic included, the binner must stop waiting on it.
+    struct SetOnPanic<'a>(&'a AtomicBool);
+    impl Drop for SetOnPanic<'_> {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                self.0.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+    let _guard = SetOnPanic(failed);
     let mut open: Vec<((Key, usize), File, u64)> = Vec::new();
     let mut tick = 0u64;
     let mut err: Option<Error> = None;
@@ -584,12 +624,12 @@ pub(super) fn run(
         for h in handles {
             let r = h
                 .join()
-                .unwrap_or_else(|_| Err(Error::Usage("a spill writer panicked".into())));
+                .unwrap_or_else(|_| Err(Error::Internal("a spill writer panicked".into())));
             if let Err(e) = r {
                 // A writer's own error (EFBIG, ENOSPC) explains a "writer failed".
                 if first
                     .as_ref()
-                    .is_none_or(|f| matches!(f, Error::Usage(m) if m.contains("spill writer")))
+                    .is_none_or(|f| matches!(f, Error::Internal(m) if m.contains("spill writer")))
                 {
                     first = Some(e);
                 }
@@ -625,17 +665,18 @@ fn bin_inputs<'s, 'e>(
         let stop = Arc::new(AtomicBool::new(false));
         let reader_stop = Arc::clone(&stop);
         let path = input.path.clone();
-        let reader = scope.spawn(move || -> Result<()> {
+        let reader = scope.spawn(move || -> Result<Option<u64>> {
             let mut reader = open_with(&path, &options)?;
             loop {
                 if reader_stop.load(Ordering::Relaxed) {
-                    return Ok(());
+                    return Ok(None);
                 }
                 let mut chunk = back_rx.try_recv().unwrap_or_default();
                 let begin = reader.points_read();
                 let n = pool.install(|| reader.read_chunk(&mut chunk))?;
                 if n == 0 {
-                    return Ok(());
+                    // The end: report every record read, dropped ones included.
+                    return Ok(Some(reader.points_read()));
                 }
                 let (first, kept) = reader.last_chunk_positions();
                 let batch = Batch {
@@ -650,7 +691,7 @@ fn bin_inputs<'s, 'e>(
                     continue;
                 }
                 if batch_tx.send(batch).is_err() {
-                    return Ok(());
+                    return Ok(None);
                 }
             }
         });
@@ -680,11 +721,16 @@ fn bin_inputs<'s, 'e>(
         drop(batch_rx);
         let read = reader
             .join()
-            .unwrap_or_else(|_| Err(Error::Usage("a reader thread panicked".into())));
+            .unwrap_or_else(|_| Err(Error::Internal("a reader thread panicked".into())));
         outcome?;
-        read?;
+        let total = read?;
         if binner.failed.load(Ordering::Relaxed) {
             return Err(binner.writer_failed());
+        }
+        // Records after the last batch were all dropped: the reader skips chunks that lose
+        // every point, so no batch carried them.
+        if let Some(total) = total {
+            journal.stats.dropped += total.saturating_sub(journal.next_record);
         }
         // The input is done.
         let before: u64 = journal.done.iter().map(|d| d.dropped).sum();

@@ -100,12 +100,18 @@ impl Grid {
         }
         let mut k = f as i64;
         // The division rounds; settle the edge cases with the manifest's own arithmetic.
-        if v < self.edge(axis, k) {
-            k -= 1;
-        } else if v >= self.edge(axis, k + 1) {
-            k += 1;
+        // One step suffices unless the tile size is near f64's resolution at v, which the
+        // tiler refuses up front; a few more steps, then give up rather than loop.
+        for _ in 0..4 {
+            if v < self.edge(axis, k) {
+                k -= 1;
+            } else if v >= self.edge(axis, k + 1) {
+                k += 1;
+            } else {
+                return Some(k);
+            }
         }
-        Some(k)
+        None
     }
 
     /// The core tile of point `p`, or `None` when it is too far from the origin.
@@ -196,8 +202,11 @@ pub fn auto_tile_size(mode: Mode, points: u64, min: [f64; 3], max: [f64; 3], hal
     let with_halo = (TARGET_TILE_POINTS / density).sqrt();
     // At least the halo width: below that a tile would be mostly halo.
     let mut s = (with_halo - 2.0 * halo).max(halo).max(with_halo / 4.0);
-    // At most about a million tiles.
-    s = s.max(longest / 1024.0);
+    // At most about a million tiles (xy) or four million (xyz).
+    s = s.max(match mode {
+        Mode::Xy => longest / 1024.0,
+        Mode::Xyz => longest / 160.0,
+    });
     round3(s.min(whole))
 }
 
@@ -207,7 +216,13 @@ fn round3(v: f64) -> f64 {
         return 1.0;
     }
     let mag = 10f64.powi(v.log10().floor() as i32 - 2);
-    (v / mag).ceil() * mag
+    let r = (v / mag).ceil() * mag;
+    // Subnormal extents underflow `mag`; keep v then.
+    if r.is_finite() && r > 0.0 {
+        r
+    } else {
+        v
+    }
 }
 
 #[cfg(test)]

@@ -243,7 +243,13 @@ impl Stats {
             return origin;
         }
         let n = self.points as f64;
-        [0, 1, 2].map(|a| origin[a] + (self.sum[a] + self.comp[a]) / n)
+        let c = [0, 1, 2].map(|a| origin[a] + (self.sum[a] + self.comp[a]) / n);
+        // Sums overflow only for coordinates near f64::MAX; JSON cannot hold infinity.
+        if c.iter().all(|v| v.is_finite()) {
+            c
+        } else {
+            [0, 1, 2].map(|a| 0.5 * self.min[a] + 0.5 * self.max[a])
+        }
     }
 }
 

@@ -48,6 +48,14 @@ use std::fs::File;
 use std::path::{Component, Path, PathBuf};
 use std::time::Instant;
 
+/// The most threads accepted.
+pub const MAX_THREADS: usize = 256;
+/// The most tiles pass 1's bounds may imply; beyond, the tile size is surely a mistake.
+pub const MAX_TILES: f64 = (1u64 << 22) as f64;
+/// The most a halo may exceed the tile size: each point is copied into up to
+/// (2·ratio + 1)^dims tiles.
+pub const MAX_HALO_RATIO: f64 = 4.0;
+
 /// The smallest `--memory-budget` accepted.
 pub const MIN_BUDGET: u64 = 64 << 20;
 /// Points between checkpoints, by default: a few seconds of work at full speed.
@@ -168,6 +176,11 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
     let journal_path = work.join("journal.json");
     let manifest_path = out.join("manifest.json");
 
+    let threads = opts.threads;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Internal(format!("cannot start {threads} threads: {e}")))?;
     let inputs = resolve_inputs(opts, warn)?;
     let crs = common_crs(&inputs, warn)?;
     let mode = opts
@@ -206,7 +219,8 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             }
         }
         let t = Instant::now();
-        let params = plan_grid(opts, mode, crs, &inputs, progress)?;
+        let params = pool.install(|| plan_grid(opts, mode, crs, &inputs, progress))?;
+        check_grid(&params)?;
         bounds_seconds = t.elapsed().as_secs_f64();
         let j = Journal {
             version: JOURNAL_VERSION,
@@ -254,6 +268,8 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         }
     };
     if journal.phase == Phase::Complete && manifest_path.exists() {
+        // A kill right after the journal said complete can leave the spill folder.
+        remove_any(&spill_dir)?;
         let m = Manifest::read(&manifest_path)?;
         return Ok(summary(&journal, &m, false, true, 0.0, 0.0, 0.0));
     }
@@ -275,11 +291,6 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         ));
     }
     remove_temporaries(&[out, &tiles_dir, &work])?;
-    let threads = opts.threads.max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Error::Usage(format!("cannot start {threads} threads: {e}")))?;
 
     let t = Instant::now();
     if journal.phase == Phase::Binning {
@@ -317,9 +328,11 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         .filter(|s| s.core > 0)
         .cloned()
         .collect();
-    progress
-        .assembled
-        .set_length(spills.iter().map(|s| s.core + s.halo).sum());
+    progress.assembled.set_length(
+        spills
+            .iter()
+            .fold(0u64, |a, s| a.saturating_add(s.core + s.halo)),
+    );
     let tiles = assemble::run(
         &grid,
         journal.params.normals,
@@ -370,6 +383,12 @@ fn check_options(opts: &TileOptions) -> Result<()> {
     }
     if opts.inputs.is_empty() {
         return Err(Error::Usage("no input given".into()));
+    }
+    if opts.threads == 0 || opts.threads > MAX_THREADS {
+        return Err(Error::Usage(format!(
+            "--threads {} must be between 1 and {MAX_THREADS}",
+            opts.threads
+        )));
     }
     if opts.checkpoint_points == 0 {
         return Err(Error::Usage(
@@ -476,15 +495,19 @@ fn resolve_inputs(opts: &TileOptions, warn: &dyn Fn(String)) -> Result<Vec<Input
 }
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+    let mut entries: Vec<(PathBuf, bool)> = std::fs::read_dir(dir)
         .map_err(|e| Error::io(dir, "cannot list", e))?
-        .map(|e| e.map(|e| e.path()))
+        .map(|e| e.and_then(|e| Ok((e.path(), e.file_type()?.is_dir()))))
         .collect::<std::io::Result<_>>()
         .map_err(|e| Error::io(dir, "cannot list", e))?;
     entries.sort();
-    for p in entries {
-        if p.is_dir() {
+    for (p, real_dir) in entries {
+        // `file_type` does not follow symlinks: a link to a folder is not entered, so a
+        // link cycle cannot recurse forever. Links to files are followed.
+        if real_dir {
             walk(&p, out)?;
+        } else if p.is_dir() {
+            continue;
         } else if p
             .extension()
             .and_then(|e| e.to_str())
@@ -618,6 +641,47 @@ fn check_same(
     )))
 }
 
+/// Refuses grids that would explode: a halo many times the tile size (each point copied
+/// into (2·ratio+1)^dims tiles), more than [`MAX_TILES`] tiles over the bounds, a tile
+/// size below what f64 resolves at these coordinates, or edges that overflow.
+fn check_grid(p: &Params) -> Result<()> {
+    let dims = p.mode.dims();
+    if p.halo > MAX_HALO_RATIO * p.tile_size {
+        return Err(Error::Usage(format!(
+            "--halo {} is more than {MAX_HALO_RATIO} times the tile size {}: every point would be copied into hundreds of tiles; use a larger --tile-size",
+            p.halo, p.tile_size
+        )));
+    }
+    let magnitude = (0..dims)
+        .map(|a| p.origin[a].abs().max(p.max[a].abs()))
+        .fold(1e-300, f64::max);
+    if p.tile_size < magnitude * 1e-9 {
+        return Err(Error::Usage(format!(
+            "--tile-size {} is too small for coordinates of magnitude {magnitude:e} (below f64's useful resolution there)",
+            p.tile_size
+        )));
+    }
+    let mut tiles = 1f64;
+    for a in 0..dims {
+        let n = ((p.max[a] - p.origin[a]) / p.tile_size).floor() + 1.0;
+        let far = p.origin[a] + (n + 2.0 + MAX_HALO_RATIO) * p.tile_size;
+        if !far.is_finite() || !n.is_finite() {
+            return Err(Error::Usage(format!(
+                "--tile-size {} overflows at coordinates of magnitude {magnitude:e}",
+                p.tile_size
+            )));
+        }
+        tiles *= n;
+    }
+    if tiles > MAX_TILES {
+        return Err(Error::Usage(format!(
+            "tile size {} would make {tiles:.0} tiles over the inputs' bounds (at most {MAX_TILES}); use a larger --tile-size",
+            p.tile_size
+        )));
+    }
+    Ok(())
+}
+
 /// Pass 1: the bounds, then the grid parameters.
 fn plan_grid(
     opts: &TileOptions,
@@ -671,7 +735,7 @@ fn plan_grid(
         Some(n) => (n.apply(all.min), n.apply(all.max)),
         None => (all.min, all.max),
     };
-    let points: u64 = inputs.iter().map(|i| i.points).sum();
+    let points = inputs.iter().fold(0u64, |a, i| a.saturating_add(i.points));
     let tile_size = opts
         .tile_size
         .unwrap_or_else(|| auto_tile_size(mode, points, min, max, opts.halo));
@@ -729,10 +793,12 @@ fn plan_memory(opts: &TileOptions, journal: &Journal, grid: &Grid) -> Result<bin
     let per_point = 100u64;
     let chunk_points = ((budget / 8) / (3 * per_point)).clamp(4096, 1 << 19);
     let reader = 3 * per_point * chunk_points;
-    let assembly = opts.threads.max(1) as u64 * assemble::COPY_BYTES as u64;
-    // Tiles the pass-1 bounds imply (points outside them add more, found as we go).
-    let est_tiles = journal.spills.len().max(estimate_tiles(journal, grid)) as u64;
-    let table = est_tiles * 256;
+    let assembly = opts.threads.clamp(1, MAX_THREADS) as u64 * assemble::COPY_BYTES as u64;
+    // Tiles the pass-1 bounds imply; points outside them add more, charged as they appear
+    // (`Binner::buffer_cap`). Only the parameters decide this, so a resumed run plans the
+    // same as the first.
+    let est_tiles = estimate_tiles(journal, grid) as u64;
+    let table = est_tiles * bin::TILE_BYTES;
     let slack = 16u64 << 20;
     let pool = budget
         .checked_sub(reader + assembly + table + slack)
@@ -745,12 +811,12 @@ fn plan_memory(opts: &TileOptions, journal: &Journal, grid: &Grid) -> Result<bin
         })?;
     let rb = format::record_bytes(journal.params.normals) as u64;
     let buffer_bytes = (pool / (4 * est_tiles.max(1))).clamp(16 << 10, 1 << 20) / rb * rb;
-    let buffers = (pool / buffer_bytes).max(4) as usize;
-    let threads = opts.threads.max(1);
+    let threads = opts.threads.clamp(1, MAX_THREADS);
     Ok(bin::BinPlan {
         chunk_points: chunk_points as usize,
         buffer_bytes: buffer_bytes as usize,
-        buffers,
+        pool_bytes: pool,
+        tiles_planned: est_tiles as usize,
         writers: (threads / 2).clamp(1, 4),
         checkpoint_points: opts.checkpoint_points,
     })
