@@ -35,8 +35,10 @@ pub(super) fn run(
     pool.install(|| {
         spills
             .par_iter()
-            .map(|s| {
-                let e = one(grid, normals, s, spill_dir, tiles_dir)?;
+            // One copy buffer per rayon job, not per tile: zeroing 1 MiB for each of 100k
+            // small tiles cost more than copying them.
+            .map_init(Vec::new, |buf, s| {
+                let e = one(grid, normals, s, spill_dir, tiles_dir, buf)?;
                 progress.assembled.inc(s.core + s.halo);
                 Ok(e)
             })
@@ -55,7 +57,11 @@ fn one(
     s: &SpillEntry,
     spill_dir: &Path,
     tiles_dir: &Path,
+    buf: &mut Vec<u8>,
 ) -> Result<TileEntry> {
+    if buf.len() < COPY_BYTES {
+        buf.resize(COPY_BYTES, 0);
+    }
     let dims = grid.mode.dims();
     let (min, max) = grid.core_box(s.key);
     let header = TileHeader {
@@ -69,10 +75,10 @@ fn one(
     };
     let name = format!("{}.pdt", tile_name(s.key, dims));
     let dest = tiles_dir.join(&name);
-    let checksum = match existing(&dest, &header)? {
+    let checksum = match existing(&dest, &header, buf)? {
         Some(sum) => sum,
         None => {
-            let sum = finish(&dest, &header, s, spill_dir)?;
+            let sum = finish(&dest, &header, s, spill_dir, buf)?;
             fail_point();
             sum
         }
@@ -111,7 +117,7 @@ fn fail_point() {
 /// The checksum of a finished tile file, if `dest` exists. Tile files are renamed into
 /// place without an fsync (see ARCHITECTURE.md, "Durability"), so one found on a rerun is
 /// checked in full; a damaged one cannot be rebuilt, because its core spill became it.
-fn existing(dest: &Path, header: &TileHeader) -> Result<Option<u64>> {
+fn existing(dest: &Path, header: &TileHeader, buf: &mut [u8]) -> Result<Option<u64>> {
     if !dest.exists() {
         return Ok(None);
     }
@@ -142,11 +148,8 @@ fn existing(dest: &Path, header: &TileHeader) -> Result<Option<u64>> {
     head[CHECKSUM_AT..CHECKSUM_AT + 8].fill(0);
     let mut sum = Checksum::default();
     sum.update(&head);
-    let mut buf = vec![0u8; COPY_BYTES];
     loop {
-        let n = f
-            .read(&mut buf)
-            .map_err(|e| Error::io(dest, "cannot read", e))?;
+        let n = f.read(buf).map_err(|e| Error::io(dest, "cannot read", e))?;
         if n == 0 {
             break;
         }
@@ -164,7 +167,13 @@ fn existing(dest: &Path, header: &TileHeader) -> Result<Option<u64>> {
 /// Turns the core spill file into the tile file: drops whatever a killed run appended,
 /// checksums the core records, appends the halo records, writes the header, renames it
 /// into `tiles/`.
-fn finish(dest: &Path, header: &TileHeader, s: &SpillEntry, spill_dir: &Path) -> Result<u64> {
+fn finish(
+    dest: &Path,
+    header: &TileHeader,
+    s: &SpillEntry,
+    spill_dir: &Path,
+    buf: &mut [u8],
+) -> Result<u64> {
     let dims = header.dims as usize;
     let core_path = spill_path(spill_dir, s.key, dims, 0);
     let rb = header.record_bytes() as u64;
@@ -193,7 +202,6 @@ fn finish(dest: &Path, header: &TileHeader, s: &SpillEntry, spill_dir: &Path) ->
     let mut head = header.encode();
     let mut sum = Checksum::default();
     sum.update(&head);
-    let mut buf = vec![0u8; COPY_BYTES];
     let mut at = hb;
     while at < core_end {
         let n = (buf.len() as u64).min(core_end - at) as usize;

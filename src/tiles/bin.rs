@@ -199,9 +199,9 @@ impl Binner<'_> {
     }
 
     /// A buffer from the pool: a returned one, a new one while under the cap, else every
-    /// buffer at least half full (or, if none is, the fullest) is flushed and we wait for
-    /// a writer to return one. Flushing many at once keeps the O(tiles) scan rare when
-    /// tiles outnumber buffers.
+    /// buffer at least as full as the average is flushed and we wait for a writer to
+    /// return one. Flushing many at once keeps the O(tiles) scan rare when tiles outnumber
+    /// buffers.
     fn acquire(&mut self) -> Result<Vec<u8>> {
         if let Ok(b) = self.free.try_recv() {
             return Ok(b);
@@ -210,22 +210,25 @@ impl Binner<'_> {
             self.allocated += 1;
             return Ok(Vec::with_capacity(self.plan.buffer_bytes));
         }
-        let half = self.plan.buffer_bytes / 2;
-        let mut flushed = false;
-        let mut fullest = (0, 0, 0);
-        for i in 0..self.tiles.len() {
-            for k in [CORE, HALO] {
-                let len = self.tiles[i].bufs[k].as_ref().map_or(0, Vec::len);
-                if len >= half {
-                    self.flush(i, k)?;
-                    flushed = true;
-                } else if len > fullest.2 {
-                    fullest = (i, k, len);
+        // Flush every buffer holding at least the average: that frees about half the
+        // pool per O(tiles) scan, however many tiles share it.
+        let (mut total, mut count) = (0usize, 0usize);
+        for t in &self.tiles {
+            for b in t.bufs.iter().flatten() {
+                if !b.is_empty() {
+                    total += b.len();
+                    count += 1;
                 }
             }
         }
-        if !flushed && fullest.2 > 0 {
-            self.flush(fullest.0, fullest.1)?;
+        let mean = total / count.max(1);
+        for i in 0..self.tiles.len() {
+            for k in [CORE, HALO] {
+                let len = self.tiles[i].bufs[k].as_ref().map_or(0, Vec::len);
+                if len > 0 && len >= mean {
+                    self.flush(i, k)?;
+                }
+            }
         }
         loop {
             match self.free.recv_timeout(Duration::from_millis(200)) {
