@@ -2,7 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::tiles::grid::Mode;
-use crate::tiles::{tile, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
+use crate::tiles::{tile, Pass, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use clap::{Args, ValueEnum};
 use indicatif::{MultiProgress, ProgressDrawTarget};
 use std::io::IsTerminal;
@@ -125,19 +125,19 @@ pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
     } else {
         ProgressDrawTarget::hidden()
     });
-    let bar = |what: &'static str| {
-        if visible {
-            multi.add(super::progress_bar(0, false, what))
-        } else {
-            indicatif::ProgressBar::hidden()
+    let bars = multi.clone();
+    let progress = Progress::new(move |total, pass| {
+        if !visible {
+            return indicatif::ProgressBar::hidden();
         }
-    };
-    let progress = Progress {
-        bounds: bar("pass 1 bounds  "),
-        read: bar("pass 2 read    "),
-        written: bar("pass 2 written "),
-        assembled: bar("pass 3 tiles   "),
-    };
+        let what = match pass {
+            Pass::Bounds => "pass 1 bounds ",
+            Pass::Read => "pass 2 read   ",
+            Pass::Written => "pass 2 written",
+            Pass::Tiles => "pass 3 tiles  ",
+        };
+        bars.add(super::progress_bar(total, false, what))
+    });
     let warn = |w: String| {
         let _ = multi.println(format!("warning: {w}"));
         if !visible {

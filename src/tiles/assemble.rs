@@ -9,7 +9,6 @@ use super::bin::{spill_path, tile_name};
 use super::format::{Checksum, TileHeader, CHECKSUM_AT};
 use super::grid::Grid;
 use super::manifest::{SpillEntry, TileEntry};
-use super::Progress;
 use crate::error::{Error, Location, Result};
 use rayon::prelude::*;
 use std::fs::{File, OpenOptions};
@@ -29,7 +28,7 @@ pub(super) fn run(
     spill_dir: &Path,
     tiles_dir: &Path,
     pool: &rayon::ThreadPool,
-    progress: &Progress,
+    bar: &indicatif::ProgressBar,
 ) -> Result<Vec<TileEntry>> {
     let dims = grid.mode.dims();
     pool.install(|| {
@@ -39,7 +38,7 @@ pub(super) fn run(
             // small tiles cost more than copying them.
             .map_init(Vec::new, |buf, s| {
                 let e = one(grid, normals, s, spill_dir, tiles_dir, buf)?;
-                progress.assembled.inc(s.core + s.halo);
+                bar.inc(s.core + s.halo);
                 Ok(e)
             })
             .collect::<Result<Vec<_>>>()

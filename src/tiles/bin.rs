@@ -23,7 +23,7 @@
 use super::format::{encode, record_bytes};
 use super::grid::{Grid, Key};
 use super::manifest::{write_json, InputDone, Journal, Normalize, Phase, SpillEntry};
-use super::{Input, Progress};
+use super::{sum_counts, Input, Pass, Progress};
 use crate::error::{Error, Location, Result};
 use crate::points::{open_with, PointChunk, ReadOptions};
 use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
@@ -443,7 +443,7 @@ fn writer(
     dims: usize,
     header_bytes: usize,
     failed: &AtomicBool,
-    progress: &Progress,
+    written: &indicatif::ProgressBar,
 ) -> Result<()> {
     // Whatever ends this thread, a panic included, the binner must stop waiting on it.
     struct SetOnPanic<'a>(&'a AtomicBool);
@@ -474,7 +474,7 @@ fn writer(
                         err = Some(e);
                         open.clear();
                     } else if kind == CORE {
-                        progress.written.inc(records);
+                        written.inc(records);
                     }
                 }
                 buf.clear();
@@ -570,14 +570,16 @@ pub(super) fn run(
         senders.push(tx);
         receivers.push(rx);
     }
+    let total = sum_counts(&journal.params.counts);
+    let read_bar = progress.bar(total, Pass::Read);
+    let written_bar = progress.bar(total, Pass::Written);
     let already: u64 = journal.spills.iter().map(|s| s.core).sum();
-    progress.written.set_position(already);
-    progress.read.set_position(
-        journal.params.counts[..journal.next_input.min(inputs.len())]
-            .iter()
-            .sum::<u64>()
-            + journal.next_record,
+    written_bar.set_position(already);
+    read_bar.set_position(
+        sum_counts(&journal.params.counts[..journal.next_input.min(inputs.len())])
+            .saturating_add(journal.next_record),
     );
+    let (read_bar, written_bar) = (&read_bar, &written_bar);
 
     std::thread::scope(|s| -> Result<()> {
         let handles: Vec<_> = receivers
@@ -585,7 +587,9 @@ pub(super) fn run(
             .map(|rx| {
                 let free = free_tx.clone();
                 let failed = &failed;
-                s.spawn(move || writer(rx, free, spill_dir, dims, header_bytes, failed, progress))
+                s.spawn(move || {
+                    writer(rx, free, spill_dir, dims, header_bytes, failed, written_bar)
+                })
             })
             .collect();
         drop(free_tx);
@@ -617,7 +621,7 @@ pub(super) fn run(
             journal_path,
             scratch_dir,
             pool,
-            progress,
+            read_bar,
             s,
         );
         // Stop the writers whatever happened, then report the first error.
@@ -638,6 +642,8 @@ pub(super) fn run(
                 }
             }
         }
+        read_bar.finish_and_clear();
+        written_bar.finish_and_clear();
         first.map_or(Ok(()), Err)
     })
 }
@@ -650,7 +656,7 @@ fn bin_inputs<'s, 'e>(
     journal_path: &Path,
     scratch_dir: &'e Path,
     pool: &'e rayon::ThreadPool,
-    progress: &'e Progress,
+    read: &'e indicatif::ProgressBar,
     scope: &'s std::thread::Scope<'s, 'e>,
 ) -> Result<()> {
     let mut since_checkpoint = 0u64;
@@ -705,7 +711,7 @@ fn bin_inputs<'s, 'e>(
                 break;
             }
             let span = batch.end - batch.begin.max(journal.next_record).min(batch.end);
-            progress.read.inc(span);
+            read.inc(span);
             since_checkpoint += span;
             journal.next_record = batch.end;
             let _ = back_tx.try_send(batch.chunk);

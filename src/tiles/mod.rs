@@ -87,29 +87,53 @@ pub struct TileOptions {
     pub checkpoint_points: u64,
 }
 
-/// Progress bars the tiler advances (hidden ones cost nothing).
-#[derive(Debug, Clone)]
+/// Makes the progress bars the tiler advances, each when its pass starts: pass 1 "bounds"
+/// (only inputs without usable header bounds are read), pass 2 "read" and "written" (core
+/// points handed to spill files), pass 3 "tiles" (points written to tile files). The
+/// argument is the bar's total in points.
 pub struct Progress {
-    /// Pass 1 points read (only inputs without usable header bounds are read).
-    pub bounds: ProgressBar,
-    /// Pass 2 points read.
-    pub read: ProgressBar,
-    /// Pass 2 core points written to spill files.
-    pub written: ProgressBar,
-    /// Pass 3 points (core and halo) written to tile files.
-    pub assembled: ProgressBar,
+    make: Box<dyn Fn(u64, Pass) -> ProgressBar + Sync>,
+}
+
+/// Which bar [`Progress`] is asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pass {
+    /// Pass 1, points read for bounds.
+    Bounds,
+    /// Pass 2, points read.
+    Read,
+    /// Pass 2, core points written.
+    Written,
+    /// Pass 3, points written to tiles.
+    Tiles,
 }
 
 impl Progress {
-    /// All hidden.
-    pub fn hidden() -> Self {
+    /// Bars from `make`, e.g. bars added to an `indicatif::MultiProgress`.
+    pub fn new(make: impl Fn(u64, Pass) -> ProgressBar + Sync + 'static) -> Self {
         Progress {
-            bounds: ProgressBar::hidden(),
-            read: ProgressBar::hidden(),
-            written: ProgressBar::hidden(),
-            assembled: ProgressBar::hidden(),
+            make: Box::new(make),
         }
     }
+
+    /// No bars.
+    pub fn hidden() -> Self {
+        Progress::new(|_, _| ProgressBar::hidden())
+    }
+
+    pub(crate) fn bar(&self, total: u64, pass: Pass) -> ProgressBar {
+        (self.make)(total, pass)
+    }
+}
+
+impl std::fmt::Debug for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Progress")
+    }
+}
+
+fn sum_counts(counts: &[u64]) -> u64 {
+    counts.iter().fold(0u64, |a, &b| a.saturating_add(b))
 }
 
 /// What a tiling did.
@@ -298,10 +322,6 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
         restore_spills(&journal, &spill_dir, grid.mode.dims())?;
         let plan = plan_memory(opts, &journal, &grid)?;
-        progress.read.set_length(journal.params.counts.iter().sum());
-        progress
-            .written
-            .set_length(journal.params.counts.iter().sum());
         bin::run(
             &inputs,
             grid,
@@ -313,8 +333,6 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             &pool,
             progress,
         )?;
-        progress.read.finish_and_clear();
-        progress.written.finish_and_clear();
     }
     let bin_seconds = t.elapsed().as_secs_f64();
 
@@ -328,10 +346,11 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         .filter(|s| s.core > 0)
         .cloned()
         .collect();
-    progress.assembled.set_length(
+    let bar = progress.bar(
         spills
             .iter()
             .fold(0u64, |a, s| a.saturating_add(s.core + s.halo)),
+        Pass::Tiles,
     );
     let tiles = assemble::run(
         &grid,
@@ -340,9 +359,9 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         &spill_dir,
         &tiles_dir,
         &pool,
-        progress,
+        &bar,
     )?;
-    progress.assembled.finish_and_clear();
+    bar.finish_and_clear();
     let manifest = build_manifest(&journal, &inputs, tiles);
     write_json(&manifest_path, &manifest)?;
     journal.phase = Phase::Complete;
@@ -695,12 +714,15 @@ fn plan_grid(
             (0..3).all(|a| b.min[a].is_finite() && b.max[a].is_finite() && b.min[a] <= b.max[a])
         })
     };
-    let to_read: u64 = inputs
+    let to_read = inputs
         .iter()
         .filter(|i| !usable(&i.bounds) && i.points > 0)
-        .map(|i| i.points)
-        .sum();
-    progress.bounds.set_length(to_read);
+        .fold(0u64, |a, i| a.saturating_add(i.points));
+    let bar = if to_read > 0 {
+        progress.bar(to_read, Pass::Bounds)
+    } else {
+        ProgressBar::hidden()
+    };
     let mut all = Bounds::empty();
     for i in inputs {
         if i.points == 0 {
@@ -708,7 +730,7 @@ fn plan_grid(
         }
         let b = match (usable(&i.bounds), i.bounds) {
             (true, Some(b)) => b,
-            _ => read_bounds(&i.path, progress)?,
+            _ => read_bounds(&i.path, &bar)?,
         };
         if !b.is_empty() {
             for a in 0..3 {
@@ -717,7 +739,7 @@ fn plan_grid(
             }
         }
     }
-    progress.bounds.finish_and_clear();
+    bar.finish_and_clear();
     if all.is_empty() {
         all = Bounds {
             min: [0.0; 3],
@@ -762,7 +784,7 @@ fn plan_grid(
     })
 }
 
-fn read_bounds(path: &Path, progress: &Progress) -> Result<Bounds> {
+fn read_bounds(path: &Path, bar: &ProgressBar) -> Result<Bounds> {
     let mut reader = open_with(
         path,
         &ReadOptions {
@@ -775,7 +797,7 @@ fn read_bounds(path: &Path, progress: &Progress) -> Result<Bounds> {
     let mut last = 0;
     while reader.read_chunk(&mut chunk)? > 0 {
         b.grow(&chunk);
-        progress.bounds.inc(reader.points_read() - last);
+        bar.inc(reader.points_read() - last);
         last = reader.points_read();
     }
     Ok(b)
