@@ -11,6 +11,8 @@
 //!   `convert` to Parquet.
 //! - [`tiles`]: out-of-core tiling with halos (`patchdict tile`), the tile file format and
 //!   `manifest.json`.
+//! - [`patches`]: patch extraction per tile (normals, seeds, frames, RBF signals) into
+//!   Parquet shards (`patchdict patches`).
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
 //! Reading a file in bounded chunks:
@@ -30,6 +32,7 @@
 pub mod atomic;
 pub mod cli;
 pub mod error;
+pub mod patches;
 pub mod points;
 pub mod tiles;
 

@@ -4,6 +4,7 @@
 //! stderr as `error: ...`, naming the file and what is wrong.
 
 mod info;
+mod patches;
 mod tile;
 
 use crate::error::{Error, Result};
@@ -90,6 +91,20 @@ enum Command {
         patchdict tile bunny.ply --out bunny-tiles --normalize unit --halo 0.3 --json"
     )]
     Tile(tile::TileArgs),
+    /// Extract local surface patches from tiles and write their RBF signals to Parquet.
+    #[command(
+        after_help = "Per tile: normals (the input's, or PCA over k neighbours), seeds (a\n\
+        deterministic Poisson-disk rule of spacing S, independent of the tiling), every point\n\
+        to its nearest seed within R, a local frame from the mean normal, the height field\n\
+        above it, and a G×G Gaussian RBF least-squares fit whose coefficients are the signal.\n\
+        The tiles' halo must be at least 2R + 7S. Output: DIR/part-NNNNN.parquet and\n\
+        DIR/_manifest.json; a killed run resumes when rerun.\n\n\
+        Examples:\n  \
+        patchdict patches sphere-tiles --out sphere-patches --radius 0.5\n  \
+        patchdict patches tiles --out patches --radius 1.0 --rotations 36 --json\n  \
+        duckdb -c \"select count(*), avg(fit_rmse) from 'patches/*.parquet'\""
+    )]
+    Patches(patches::PatchArgs),
 }
 
 /// Runs the command line and returns the process exit code.
@@ -127,6 +142,7 @@ fn run(cli: Cli) -> Result<()> {
             chunk_points,
         } => convert(&file, &out, chunk_points, cli.quiet),
         Command::Tile(args) => tile::run(args, cli.quiet),
+        Command::Patches(args) => patches::run_cli(args, cli.quiet),
     }
 }
 

@@ -1,0 +1,89 @@
+//! The paper's Experiment A (§III.A) through patchdict's library: 5,500-point sphere and
+//! bumpy sphere from this tool, unitized to [-1, 1] (`--normalize unit`), patches of
+//! radius 0.3/0.5/0.7. The sphere's counts must be within ±12% of the paper's 196/74/38;
+//! the bumpy sphere's are printed beside the paper's 227/79/45.
+
+use patchdict::patches::extract::NormalSource;
+use patchdict::patches::{run, OrientChoice, PatchOptions};
+use patchdict::tiles::{tile, Progress, TileOptions};
+use std::path::Path;
+use std::process::Command;
+
+fn patches(tiles: &Path, out: &Path, radius: f64, rotations: usize) -> u64 {
+    let opts = PatchOptions {
+        tiles: tiles.to_path_buf(),
+        out: out.to_path_buf(),
+        radius,
+        grid: 16,
+        rotations,
+        seed_spacing: None,
+        normals: NormalSource::Auto,
+        knn: 16,
+        orient: OrientChoice::Auto,
+        rbf_width: None,
+        lambda: 1e-3,
+        shard_rows: 1_000_000,
+        memory_budget: 1 << 30,
+        threads: 2,
+    };
+    let s = run(&opts, &indicatif::ProgressBar::hidden(), &|_| {}).unwrap();
+    assert_eq!(s.totals.rows, s.totals.patches * rotations as u64);
+    s.totals.rows
+}
+
+#[test]
+fn experiment_a_patch_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = [
+        ("sphere", [196u64, 74, 38]),
+        ("bumpy-sphere", [227, 79, 45]),
+    ];
+    for (shape, want) in paper {
+        let ply = dir.path().join(format!("{shape}.ply"));
+        let st = Command::new(env!("CARGO_BIN_EXE_datasets-tools"))
+            .args([shape, "--points", "5500", "--out"])
+            .arg(&ply)
+            .output()
+            .unwrap();
+        assert!(st.status.success());
+        let tiles = dir.path().join(format!("{shape}-tiles"));
+        tile(
+            &TileOptions {
+                inputs: vec![ply],
+                out: tiles.clone(),
+                halo: 1.0,
+                tile_size: None,
+                mode: None,
+                normalize: true,
+                memory_budget: 1 << 30,
+                threads: 2,
+                force: false,
+                checkpoint_points: 1 << 25,
+            },
+            &Progress::hidden(),
+            &|_| {},
+        )
+        .unwrap();
+        for (k, r) in [0.3, 0.5, 0.7].into_iter().enumerate() {
+            let got = patches(&tiles, &dir.path().join(format!("{shape}-{r}")), r, 1);
+            let rel = got as f64 / want[k] as f64 - 1.0;
+            eprintln!(
+                "{shape} R={r}: {got} patches, paper {} ({:+.1}%)",
+                want[k],
+                100.0 * rel
+            );
+            if shape == "sphere" {
+                assert!(rel.abs() <= 0.12, "{shape} R={r}: {got} vs {}", want[k]);
+            }
+        }
+        if shape == "sphere" {
+            let rows = patches(&tiles, &dir.path().join("rot36"), 0.5, 36);
+            let one = patches(&tiles, &dir.path().join("rot1"), 0.5, 1);
+            assert_eq!(
+                rows,
+                36 * one,
+                "36 rotations give 36 × the count (paper: 2,664)"
+            );
+        }
+    }
+}

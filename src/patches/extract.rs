@@ -1,0 +1,432 @@
+//! One tile's patches (paper §II.A–B): normals, seeds, nearest-seed assignment, local
+//! frames, height fields and their RBF signals. Everything here is a pure function of the
+//! tile's points, so the result depends neither on the thread count nor (given a wide
+//! enough halo) on the tiling.
+
+use super::fit::{Fit, Fitter};
+use crate::error::{Error, Location, Result};
+use crate::tiles::format::TileFile;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+use std::hash::Hasher;
+use std::num::NonZeroUsize;
+use std::path::Path;
+
+/// Rounds of the seed rule (see [`seeds`]).
+pub const SEED_ROUNDS: usize = 4;
+
+/// How normals are oriented.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Orient {
+    /// Towards +z.
+    Up,
+    /// Away from a point (the input's centroid).
+    Outward([f64; 3]),
+    /// Towards a point.
+    Viewpoint([f64; 3]),
+}
+
+/// Where normals come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NormalSource {
+    /// The input's where present (non-zero), PCA elsewhere.
+    Auto,
+    /// The input's only; a point without one is an error.
+    Input,
+    /// PCA always.
+    Pca,
+}
+
+/// Per-run parameters of the patch stage.
+#[derive(Debug, Clone)]
+pub struct Params {
+    /// Patch radius R.
+    pub radius: f64,
+    /// Seed spacing S.
+    pub spacing: f64,
+    /// Neighbours for PCA normals.
+    pub knn: usize,
+    /// Normal source.
+    pub normals: NormalSource,
+    /// Orientation of PCA normals.
+    pub orient: Orient,
+    /// Grid size G.
+    pub grid: usize,
+    /// RBF width W.
+    pub width: f64,
+    /// Ridge λ.
+    pub lambda: f64,
+    /// Rotated copies per patch.
+    pub rotations: usize,
+    /// Tiled axes (2 or 3), for the halo-edge count.
+    pub dims: usize,
+    /// The tiles' halo width.
+    pub halo: f64,
+}
+
+/// One output row: a patch or one rotated copy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Stable id: a hash of the seed's coordinates and the rotation.
+    pub patch_id: u64,
+    /// The seed's global input index (maps to an input through the tiles manifest).
+    pub source: u64,
+    /// The tile's key.
+    pub tile: [i64; 3],
+    /// The seed.
+    pub center: [f64; 3],
+    /// The frame normal.
+    pub normal: [f32; 3],
+    /// Rotation about the normal, degrees.
+    pub rotation_deg: f32,
+    /// Points in the patch.
+    pub point_count: u32,
+    /// The fit.
+    pub fit: Fit,
+}
+
+/// What one tile gave.
+#[derive(Debug, Clone, Default)]
+pub struct TileResult {
+    /// Rows in seed order, rotations innermost.
+    pub rows: Vec<Row>,
+    /// Points in the tile (core and halo).
+    pub points: u64,
+    /// Core seeds.
+    pub patches: u64,
+    /// Core points whose k-neighbourhood reaches past the halo (its normal may be wrong).
+    pub normals_at_halo_edge: u64,
+    /// Points no seed lies within R of.
+    pub unassigned: u64,
+}
+
+/// Processes one tile. `min`/`max` are its core box from the tiles manifest.
+pub fn process(
+    path: &Path,
+    tile: &TileFile,
+    key: [i64; 3],
+    min: &[f64],
+    max: &[f64],
+    p: &Params,
+) -> Result<TileResult> {
+    let n = tile.len();
+    let core = tile.header().core as usize;
+    let points: Vec<[f64; 3]> = (0..n).map(|i| tile.point(i)).collect();
+    let sources: Vec<u64> = (0..n).map(|i| tile.source(i)).collect();
+    if n == 0 || core == 0 {
+        return Ok(TileResult::default());
+    }
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&points).map_err(|e| {
+        Error::malformed(
+            path,
+            Location::File,
+            format!("cannot index the tile's points: {e:?}"),
+        )
+    })?;
+    let (normals, at_edge) = normals(path, tile, &points, &tree, core, min, max, p)?;
+    let seeds = seeds(&points, &sources, &tree, p.spacing);
+    let mut result = TileResult {
+        points: n as u64,
+        normals_at_halo_edge: at_edge,
+        ..Default::default()
+    };
+    if seeds.is_empty() {
+        result.unassigned = n as u64;
+        return Ok(result);
+    }
+    let seed_pts: Vec<[f64; 3]> = seeds.iter().map(|&s| points[s]).collect();
+    let seed_tree: ImmutableKdTree<f64, 3> =
+        ImmutableKdTree::new_from_slice(&seed_pts).map_err(|e| {
+            Error::malformed(path, Location::File, format!("cannot index seeds: {e:?}"))
+        })?;
+    let r2 = p.radius * p.radius;
+    // Nearest seed within R for every point (§II.A: "the sampled points are included in
+    // the nearest bounding sphere"); ties go to the seed with the smaller source index.
+    let owner: Vec<Option<u32>> = points
+        .par_iter()
+        .map(|q| {
+            let found = seed_tree
+                .query(q)
+                .within::<SquaredEuclidean<f64>>(r2)
+                .execute();
+            found
+                .iter()
+                .map(|r| (r.distance, sources[seeds[r.item as usize]], r.item))
+                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+                .map(|(_, _, s)| s)
+        })
+        .collect();
+    result.unassigned = owner.iter().filter(|o| o.is_none()).count() as u64;
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); seeds.len()];
+    for (i, o) in owner.iter().enumerate() {
+        if let Some(s) = o {
+            members[*s as usize].push(i as u32);
+        }
+    }
+    // Core seeds in source order: the row order does not depend on the tiling.
+    let mut core_seeds: Vec<usize> = (0..seeds.len()).filter(|&s| seeds[s] < core).collect();
+    core_seeds.sort_by_key(|&s| sources[seeds[s]]);
+    result.patches = core_seeds.len() as u64;
+    let rows: Vec<Vec<Row>> = core_seeds
+        .par_iter()
+        .map_init(
+            || Fitter::new(p.grid, p.radius, p.width, p.lambda),
+            |fitter, &s| {
+                patch(
+                    fitter,
+                    &points,
+                    &normals,
+                    &members[s],
+                    seeds[s],
+                    sources[seeds[s]],
+                    key,
+                    p,
+                )
+            },
+        )
+        .collect();
+    result.rows = rows.into_iter().flatten().collect();
+    Ok(result)
+}
+
+/// The frame, height field and fit of one patch, for each rotation.
+#[allow(clippy::too_many_arguments)]
+fn patch(
+    fitter: &mut Fitter,
+    points: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    members: &[u32],
+    seed: usize,
+    source: u64,
+    key: [i64; 3],
+    p: &Params,
+) -> Vec<Row> {
+    let c = Vector3::from(points[seed]);
+    let mut sum = Vector3::zeros();
+    for &m in members {
+        sum += Vector3::from(normals[m as usize]);
+    }
+    let n = if sum.norm() > 1e-12 {
+        sum.normalize()
+    } else {
+        Vector3::from(normals[seed])
+    };
+    let (t1, t2) = tangents(&n);
+    let mut rows = Vec::with_capacity(p.rotations);
+    let mut uv = Vec::with_capacity(members.len());
+    let mut h = Vec::with_capacity(members.len());
+    for k in 0..p.rotations {
+        let theta = std::f64::consts::TAU * k as f64 / p.rotations as f64;
+        let (s, co) = theta.sin_cos();
+        let a = t1 * co + t2 * s;
+        let b = -t1 * s + t2 * co;
+        uv.clear();
+        h.clear();
+        for &m in members {
+            let d = Vector3::from(points[m as usize]) - c;
+            uv.push([d.dot(&a), d.dot(&b)]);
+            h.push(d.dot(&n));
+        }
+        let fit = fitter.fit(&uv, &h);
+        let mut hasher = twox_hash::XxHash64::with_seed(0x7061_7463_6864_6963);
+        for v in points[seed] {
+            hasher.write_u64(v.to_bits());
+        }
+        hasher.write_u64(k as u64);
+        hasher.write_u64(p.rotations as u64);
+        rows.push(Row {
+            patch_id: hasher.finish(),
+            source,
+            tile: key,
+            center: points[seed],
+            normal: [n.x as f32, n.y as f32, n.z as f32],
+            rotation_deg: (360.0 * k as f64 / p.rotations as f64) as f32,
+            point_count: members.len() as u32,
+            fit,
+        });
+    }
+    rows
+}
+
+/// The tangent axes: the world axis least aligned with `n` (the first on ties), projected
+/// onto the plane, then `n × t1`.
+pub fn tangents(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let a = [n.x.abs(), n.y.abs(), n.z.abs()];
+    let mut k = 0;
+    for i in 1..3 {
+        if a[i] < a[k] {
+            k = i;
+        }
+    }
+    let mut e = Vector3::zeros();
+    e[k] = 1.0;
+    let t1 = (e - n * n.dot(&e)).normalize();
+    let t2 = n.cross(&t1);
+    (t1, t2)
+}
+
+/// Unit normals for every point: the input's where usable, else PCA over the k nearest
+/// neighbours (the eigenvector of the covariance's smallest eigenvalue), oriented. Also
+/// counts core points whose neighbourhood reaches past the tile's grown box.
+#[allow(clippy::too_many_arguments)]
+fn normals(
+    path: &Path,
+    tile: &TileFile,
+    points: &[[f64; 3]],
+    tree: &ImmutableKdTree<f64, 3>,
+    core: usize,
+    min: &[f64],
+    max: &[f64],
+    p: &Params,
+) -> Result<(Vec<[f64; 3]>, u64)> {
+    let k = NonZeroUsize::new(p.knn.clamp(3, points.len().max(3)))
+        .ok_or_else(|| Error::Usage("--knn must be at least 3".into()))?;
+    let input = |i: usize| -> Option<[f64; 3]> {
+        let n = tile.normal(i)?;
+        let v = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
+        let len = v.norm();
+        (len > 1e-6 && len.is_finite()).then(|| (v / len).into())
+    };
+    if p.normals == NormalSource::Input {
+        if let Some(i) = (0..points.len()).find(|&i| input(i).is_none()) {
+            return Err(Error::malformed(
+                path,
+                Location::Record {
+                    what: "point",
+                    index: i as u64,
+                },
+                "has no normal and --normals input was given (use auto to estimate missing ones)",
+            ));
+        }
+    }
+    let out: Vec<([f64; 3], bool)> = (0..points.len())
+        .into_par_iter()
+        .map(|i| {
+            if p.normals != NormalSource::Pca {
+                if let Some(n) = input(i) {
+                    return (n, false);
+                }
+            }
+            let q = points[i];
+            let nb = tree
+                .query(&q)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute();
+            let mut mean = Vector3::zeros();
+            for r in &nb {
+                mean += Vector3::from(points[r.item as usize]);
+            }
+            mean /= nb.len() as f64;
+            let mut cov = Matrix3::zeros();
+            let mut reach: f64 = 0.0;
+            for r in &nb {
+                let d = Vector3::from(points[r.item as usize]) - mean;
+                cov += d * d.transpose();
+                reach = reach.max(r.distance);
+            }
+            let eig = cov.symmetric_eigen();
+            let mut m = 0;
+            for j in 1..3 {
+                if eig.eigenvalues[j] < eig.eigenvalues[m] {
+                    m = j;
+                }
+            }
+            let mut n: Vector3<f64> = eig.eigenvectors.column(m).into_owned();
+            let flip = match p.orient {
+                Orient::Up => n.z < 0.0,
+                Orient::Outward(c) => n.dot(&(Vector3::from(q) - Vector3::from(c))) < 0.0,
+                Orient::Viewpoint(v) => n.dot(&(Vector3::from(v) - Vector3::from(q))) < 0.0,
+            };
+            if flip {
+                n = -n;
+            }
+            // A core point whose k-ball leaves the grown box may miss neighbours.
+            let edge = i < core && {
+                let r = reach.sqrt();
+                (0..p.dims).any(|a| q[a] - r < min[a] - p.halo || q[a] + r > max[a] + p.halo)
+            };
+            (n.into(), edge)
+        })
+        .collect();
+    let at_edge = out.iter().filter(|(_, e)| *e).count() as u64;
+    Ok((out.into_iter().map(|(n, _)| n).collect(), at_edge))
+}
+
+/// The seed rule: `SEED_ROUNDS` rounds of hash-priority selection (Luby's maximal
+/// independent set on the graph joining points within S). Every point gets the priority
+/// `(xxh64 of its coordinates' bits, source index)`, the same in every tile. In each round,
+/// a remaining candidate becomes a seed when it outranks every candidate within S; then
+/// every candidate within S of a new seed is removed. Candidates left after the last round
+/// are not seeds.
+///
+/// Reach: whether a point is a candidate after round r depends only on points within 2rS,
+/// so the final decision depends only on points within D = (2·SEED_ROUNDS − 1)·S = 7S.
+/// Seeds are more than S apart.
+pub fn seeds(
+    points: &[[f64; 3]],
+    sources: &[u64],
+    tree: &ImmutableKdTree<f64, 3>,
+    spacing: f64,
+) -> Vec<usize> {
+    let prio: Vec<(u64, u64)> = points
+        .iter()
+        .zip(sources)
+        .map(|(p, &s)| {
+            let mut h = twox_hash::XxHash64::with_seed(0x7365_6564);
+            for v in p {
+                h.write_u64(v.to_bits());
+            }
+            (h.finish(), s)
+        })
+        .collect();
+    const CAND: u8 = 0;
+    const SEED: u8 = 1;
+    const GONE: u8 = 2;
+    let s2 = spacing * spacing;
+    let mut state = vec![CAND; points.len()];
+    for _ in 0..SEED_ROUNDS {
+        let new: Vec<bool> = (0..points.len())
+            .into_par_iter()
+            .map(|i| {
+                state[i] == CAND
+                    && tree
+                        .query(&points[i])
+                        .within::<SquaredEuclidean<f64>>(s2)
+                        .execute()
+                        .iter()
+                        .all(|r| {
+                            let j = r.item as usize;
+                            j == i || state[j] != CAND || prio[i] > prio[j]
+                        })
+            })
+            .collect();
+        let gone: Vec<bool> = (0..points.len())
+            .into_par_iter()
+            .map(|i| {
+                state[i] == CAND
+                    && !new[i]
+                    && tree
+                        .query(&points[i])
+                        .within::<SquaredEuclidean<f64>>(s2)
+                        .execute()
+                        .iter()
+                        .any(|r| new[r.item as usize])
+            })
+            .collect();
+        let mut left = 0;
+        for i in 0..points.len() {
+            if new[i] {
+                state[i] = SEED;
+            } else if gone[i] {
+                state[i] = GONE;
+            } else if state[i] == CAND {
+                left += 1;
+            }
+        }
+        if left == 0 {
+            break;
+        }
+    }
+    (0..points.len()).filter(|&i| state[i] == SEED).collect()
+}

@@ -1,0 +1,183 @@
+//! Parquet shards of patch rows: `DIR/part-NNNNN.parquet`, zstd, row groups of 64Ki rows,
+//! each written under a temporary name, fsynced and renamed when it closes.
+
+use super::extract::Row;
+use crate::atomic::AtomicFile;
+use crate::error::{Error, Result};
+use arrow_array::types::Int32Type;
+use arrow_array::{
+    ArrayRef, DictionaryArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
+    RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
+use arrow_schema::{DataType, Field, Schema};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Rows per Parquet row group.
+pub const ROW_GROUP_ROWS: usize = 64 * 1024;
+
+/// The schema for a G×G signal.
+pub fn schema(g2: usize) -> Arc<Schema> {
+    let f = |n: &str, t: DataType| Field::new(n, t, false);
+    Arc::new(Schema::new(vec![
+        f("patch_id", DataType::UInt64),
+        f(
+            "source",
+            DataType::Dictionary(Box::new(DataType::Int32), Box::new(DataType::Utf8)),
+        ),
+        f("tile_x", DataType::Int32),
+        f("tile_y", DataType::Int32),
+        f("tile_z", DataType::Int32),
+        f("center_x", DataType::Float64),
+        f("center_y", DataType::Float64),
+        f("center_z", DataType::Float64),
+        f("normal_x", DataType::Float32),
+        f("normal_y", DataType::Float32),
+        f("normal_z", DataType::Float32),
+        f("radius", DataType::Float32),
+        f("rotation_deg", DataType::Float32),
+        f("point_count", DataType::UInt32),
+        f("fit_rmse", DataType::Float32),
+        f("coverage", DataType::Float32),
+        f(
+            "coeffs",
+            DataType::FixedSizeList(
+                Arc::new(Field::new("item", DataType::Float32, false)),
+                g2 as i32,
+            ),
+        ),
+    ]))
+}
+
+/// One open shard.
+pub struct Shard {
+    path: PathBuf,
+    file: AtomicFile,
+    writer: ArrowWriter<File>,
+    schema: Arc<Schema>,
+    sources: Arc<StringArray>,
+    radius: f32,
+    g2: usize,
+    rows: u64,
+}
+
+impl Shard {
+    /// Opens `path` (under a temporary name) with the given file metadata. `sources` are
+    /// the input paths; a row's `source` is looked up with `source_of`.
+    pub fn create(
+        path: &Path,
+        g2: usize,
+        radius: f32,
+        sources: Arc<StringArray>,
+        metadata: Vec<(String, String)>,
+    ) -> Result<Shard> {
+        let schema = schema(g2);
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+            .set_key_value_metadata(Some(
+                metadata
+                    .into_iter()
+                    .map(|(k, v)| KeyValue::new(k, v))
+                    .collect(),
+            ))
+            .set_created_by(format!("patchdict {}", env!("CARGO_PKG_VERSION")))
+            .build();
+        let file = AtomicFile::create(path)?;
+        let writer = ArrowWriter::try_new(file.handle()?, schema.clone(), Some(props))
+            .map_err(|e| pq(path, e))?;
+        Ok(Shard {
+            path: path.to_path_buf(),
+            file,
+            writer,
+            schema,
+            sources,
+            radius,
+            g2,
+            rows: 0,
+        })
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Appends rows; `source_of(row)` gives the index into the `sources` dictionary.
+    pub fn write(&mut self, rows: &[Row], source_of: &dyn Fn(u64) -> i32) -> Result<()> {
+        if rows.is_empty() {
+            return Ok(());
+        }
+        let col_f64 = |f: &dyn Fn(&Row) -> f64| {
+            Arc::new(Float64Array::from_iter_values(rows.iter().map(f))) as ArrayRef
+        };
+        let col_f32 = |f: &dyn Fn(&Row) -> f32| {
+            Arc::new(Float32Array::from_iter_values(rows.iter().map(f))) as ArrayRef
+        };
+        let col_i32 = |f: &dyn Fn(&Row) -> i32| {
+            Arc::new(Int32Array::from_iter_values(rows.iter().map(f))) as ArrayRef
+        };
+        let keys = Int32Array::from_iter_values(rows.iter().map(|r| source_of(r.source)));
+        let source = DictionaryArray::<Int32Type>::try_new(keys, self.sources.clone())
+            .map_err(|e| pq(&self.path, e))?;
+        let mut values = Vec::with_capacity(rows.len() * self.g2);
+        for r in rows {
+            values.extend_from_slice(&r.fit.coeffs);
+        }
+        let coeffs = FixedSizeListArray::try_new(
+            Arc::new(Field::new("item", DataType::Float32, false)),
+            self.g2 as i32,
+            Arc::new(Float32Array::from(values)),
+            None,
+        )
+        .map_err(|e| pq(&self.path, e))?;
+        let radius = self.radius;
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from_iter_values(
+                rows.iter().map(|r| r.patch_id),
+            )),
+            Arc::new(source),
+            col_i32(&|r| r.tile[0] as i32),
+            col_i32(&|r| r.tile[1] as i32),
+            col_i32(&|r| r.tile[2] as i32),
+            col_f64(&|r| r.center[0]),
+            col_f64(&|r| r.center[1]),
+            col_f64(&|r| r.center[2]),
+            col_f32(&|r| r.normal[0]),
+            col_f32(&|r| r.normal[1]),
+            col_f32(&|r| r.normal[2]),
+            col_f32(&|_| radius),
+            col_f32(&|r| r.rotation_deg),
+            Arc::new(UInt32Array::from_iter_values(
+                rows.iter().map(|r| r.point_count),
+            )),
+            col_f32(&|r| r.fit.rmse as f32),
+            col_f32(&|r| r.fit.coverage as f32),
+            Arc::new(coeffs),
+        ];
+        let batch =
+            RecordBatch::try_new(self.schema.clone(), cols).map_err(|e| pq(&self.path, e))?;
+        self.writer.write(&batch).map_err(|e| pq(&self.path, e))?;
+        self.rows += rows.len() as u64;
+        Ok(())
+    }
+
+    /// Finishes the file and renames it into place.
+    pub fn close(self) -> Result<u64> {
+        self.writer.close().map_err(|e| pq(&self.path, e))?;
+        self.file.commit()?;
+        Ok(self.rows)
+    }
+}
+
+fn pq(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Parquet {
+        path: path.to_path_buf(),
+        what: e.to_string(),
+    }
+}

@@ -1,0 +1,541 @@
+//! `patchdict patches` end to end on generated surfaces: plane and tilted-plane geometry,
+//! sphere fits, the 90° rotation symmetry of the coefficient grid, tiling invariance,
+//! determinism over threads, resuming after `kill -9`, and bad inputs.
+
+use arrow_array::{
+    Array, FixedSizeListArray, Float32Array, Float64Array, RecordBatch, UInt64Array,
+};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn patchdict(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = patchdict(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{args:?}: {err}");
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn fails(args: &[&str], needle: &str) {
+    let o = patchdict(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(err.contains(needle), "expected `{needle}` in: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// An ascii PLY of points, with normals when given.
+fn write_ply(path: &Path, pts: &[[f64; 3]], normals: Option<&[[f64; 3]]>) {
+    let mut t = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty double x\nproperty double y\nproperty double z\n",
+        pts.len()
+    );
+    if normals.is_some() {
+        t.push_str("property float nx\nproperty float ny\nproperty float nz\n");
+    }
+    t.push_str("end_header\n");
+    for (i, p) in pts.iter().enumerate() {
+        t.push_str(&format!("{} {} {}", p[0], p[1], p[2]));
+        if let Some(n) = normals {
+            t.push_str(&format!(" {} {} {}", n[i][0], n[i][1], n[i][2]));
+        }
+        t.push('\n');
+    }
+    std::fs::write(path, t).unwrap();
+}
+
+/// A Fibonacci sphere of radius `r`.
+fn sphere(n: usize, r: f64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut p = Vec::new();
+    let mut nn = Vec::new();
+    for i in 0..n {
+        let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+        let rho = (1.0 - z * z).sqrt();
+        let t = golden * i as f64;
+        let u = [rho * t.cos(), rho * t.sin(), z];
+        p.push([r * u[0], r * u[1], r * u[2]]);
+        nn.push(u);
+    }
+    (p, nn)
+}
+
+/// A jittered grid on z = a·x + b·y over [0, side)².
+fn plane(side: f64, step: f64, a: f64, b: f64) -> Vec<[f64; 3]> {
+    let n = (side / step) as usize;
+    let mut v = Vec::new();
+    let mut seed = 3u64;
+    for j in 0..n {
+        for i in 0..n {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let jx = ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.3 * step;
+            let x = i as f64 * step + jx;
+            let y = j as f64 * step - jx;
+            v.push([x, y, a * x + b * y]);
+        }
+    }
+    v
+}
+
+struct Rows {
+    id: Vec<u64>,
+    center: Vec<[f64; 3]>,
+    normal: Vec<[f32; 3]>,
+    rotation: Vec<f32>,
+    rmse: Vec<f32>,
+    coeffs: Vec<Vec<f32>>,
+}
+
+fn read_rows(dir: &Path) -> Rows {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    files.sort();
+    let mut r = Rows {
+        id: vec![],
+        center: vec![],
+        normal: vec![],
+        rotation: vec![],
+        rmse: vec![],
+        coeffs: vec![],
+    };
+    for f in files {
+        let reader = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&f).unwrap())
+            .unwrap()
+            .build()
+            .unwrap();
+        for b in reader {
+            let b: RecordBatch = b.unwrap();
+            let f64c = |n: &str| {
+                b.column_by_name(n)
+                    .unwrap()
+                    .as_any()
+                    .downcast_ref::<Float64Array>()
+                    .unwrap()
+                    .clone()
+            };
+            let f32c = |n: &str| {
+                b.column_by_name(n)
+                    .unwrap()
+                    .as_any()
+                    .downcast_ref::<Float32Array>()
+                    .unwrap()
+                    .clone()
+            };
+            let ids = b
+                .column_by_name("patch_id")
+                .unwrap()
+                .as_any()
+                .downcast_ref::<UInt64Array>()
+                .unwrap()
+                .clone();
+            let (cx, cy, cz) = (f64c("center_x"), f64c("center_y"), f64c("center_z"));
+            let (nx, ny, nz) = (f32c("normal_x"), f32c("normal_y"), f32c("normal_z"));
+            let (rot, rmse) = (f32c("rotation_deg"), f32c("fit_rmse"));
+            let co = b
+                .column_by_name("coeffs")
+                .unwrap()
+                .as_any()
+                .downcast_ref::<FixedSizeListArray>()
+                .unwrap()
+                .clone();
+            for i in 0..b.num_rows() {
+                r.id.push(ids.value(i));
+                r.center.push([cx.value(i), cy.value(i), cz.value(i)]);
+                r.normal.push([nx.value(i), ny.value(i), nz.value(i)]);
+                r.rotation.push(rot.value(i));
+                r.rmse.push(rmse.value(i));
+                let v = co.value(i);
+                let v = v.as_any().downcast_ref::<Float32Array>().unwrap();
+                r.coeffs.push(v.values().to_vec());
+            }
+        }
+    }
+    r
+}
+
+#[test]
+fn plane_patches_have_zero_signal_and_tilted_normals_are_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, a, b) in [("flat", 0.0, 0.0), ("tilted", 0.3, -0.2)] {
+        let ply = dir.path().join(format!("{name}.ply"));
+        write_ply(&ply, &plane(6.0, 0.05, a, b), None);
+        let tiles = dir.path().join(format!("{name}-t"));
+        ok(&[
+            "tile",
+            s(&ply),
+            "--out",
+            s(&tiles),
+            "--halo",
+            "1",
+            "--quiet",
+        ]);
+        let out = dir.path().join(format!("{name}-p"));
+        ok(&[
+            "patches",
+            s(&tiles),
+            "--out",
+            s(&out),
+            "--radius",
+            "0.3",
+            "--quiet",
+        ]);
+        let rows = read_rows(&out);
+        assert!(rows.id.len() > 50, "{}", rows.id.len());
+        let truth = {
+            let n: [f64; 3] = [-a, -b, 1.0];
+            let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            n.map(|v| v / l)
+        };
+        for i in 0..rows.id.len() {
+            let n = rows.normal[i].map(f64::from);
+            let dot = (n[0] * truth[0] + n[1] * truth[1] + n[2] * truth[2])
+                .abs()
+                .min(1.0);
+            assert!(dot.acos() < 1e-3, "{name}: normal {n:?} vs {truth:?}");
+            let worst = rows.coeffs[i].iter().fold(0f32, |m, c| m.max(c.abs()));
+            assert!(
+                worst < 1e-4,
+                "{name}: a plane patch has coefficient {worst}"
+            );
+        }
+    }
+}
+
+#[test]
+fn sphere_patches_fit_within_one_percent_of_r_and_rotate_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, n) = sphere(20_000, 1.0);
+    let ply = dir.path().join("s.ply");
+    write_ply(&ply, &p, Some(&n));
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&tiles),
+        "--halo",
+        "1",
+        "--quiet",
+    ]);
+    let out = dir.path().join("p");
+    let r = 0.3;
+    ok(&[
+        "patches",
+        s(&tiles),
+        "--out",
+        s(&out),
+        "--radius",
+        "0.3",
+        "--rotations",
+        "4",
+        "--quiet",
+    ]);
+    let rows = read_rows(&out);
+    assert_eq!(rows.id.len() % 4, 0);
+    for i in 0..rows.id.len() {
+        assert!(
+            f64::from(rows.rmse[i]) < 0.01 * r,
+            "rmse {} ≥ 1% of R",
+            rows.rmse[i]
+        );
+        // Outward normals on a sphere centred at the origin.
+        let c = rows.center[i];
+        let nn = rows.normal[i].map(f64::from);
+        assert!(c[0] * nn[0] + c[1] * nn[1] + c[2] * nn[2] > 0.9);
+    }
+    // Rotation k+1 is rotation k turned by 90°: c'[(G−1−i)·G + j] = c[j·G + i].
+    let g = 16;
+    let mut checked = 0;
+    for base in (0..rows.id.len()).step_by(4) {
+        for k in 0..3 {
+            let (a, b) = (&rows.coeffs[base + k], &rows.coeffs[base + k + 1]);
+            assert_eq!(rows.rotation[base + k + 1] - rows.rotation[base + k], 90.0);
+            for j in 0..g {
+                for i in 0..g {
+                    let d = (b[(g - 1 - i) * g + j] - a[j * g + i]).abs();
+                    assert!(d < 1e-4, "patch {base} rotation {k}: {d}");
+                }
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 100);
+    // Distinct ids for distinct rows.
+    let mut ids = rows.id.clone();
+    ids.sort_unstable();
+    ids.dedup();
+    assert_eq!(ids.len(), rows.id.len());
+}
+
+/// Rows keyed by patch id, for comparing runs.
+fn by_id(rows: &Rows) -> BTreeMap<u64, ([f64; 3], Vec<f32>)> {
+    (0..rows.id.len())
+        .map(|i| (rows.id[i], (rows.center[i], rows.coeffs[i].clone())))
+        .collect()
+}
+
+#[test]
+fn rows_do_not_depend_on_the_tiling_or_the_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, _) = sphere(12_000, 1.0);
+    let ply = dir.path().join("s.ply");
+    // Without normals: PCA normals, whose neighbourhoods must also be tiling-invariant.
+    write_ply(&ply, &p, None);
+    let r = "0.2";
+    // 2R + 7S = 0.4 + 7·0.132 = 1.324.
+    let mut runs = Vec::new();
+    for (i, ts) in ["4", "0.5", "0.8"].iter().enumerate() {
+        let tiles = dir.path().join(format!("t{i}"));
+        ok(&[
+            "tile",
+            s(&ply),
+            "--out",
+            s(&tiles),
+            "--halo",
+            "1.4",
+            "--tile-size",
+            ts,
+            "--quiet",
+        ]);
+        let out = dir.path().join(format!("p{i}"));
+        let threads = if i == 1 { "1" } else { "2" };
+        ok(&[
+            "patches",
+            s(&tiles),
+            "--out",
+            s(&out),
+            "--radius",
+            r,
+            "--threads",
+            threads,
+            "--quiet",
+        ]);
+        runs.push(by_id(&read_rows(&out)));
+    }
+    assert!(runs[0].len() > 300, "{}", runs[0].len());
+    for other in &runs[1..] {
+        assert_eq!(
+            other.len(),
+            runs[0].len(),
+            "patch counts differ between tilings"
+        );
+        for (id, (c, co)) in &runs[0] {
+            let (c2, co2) = &other[id];
+            for a in 0..3 {
+                assert!((c[a] - c2[a]).abs() <= 1e-6);
+            }
+            for (x, y) in co.iter().zip(co2) {
+                assert!((x - y).abs() <= 1e-6, "{x} vs {y}");
+            }
+        }
+    }
+    // The same tiling with another thread count gives the same bytes.
+    let again = dir.path().join("p0-again");
+    ok(&[
+        "patches",
+        s(&dir.path().join("t0")),
+        "--out",
+        s(&again),
+        "--radius",
+        r,
+        "--threads",
+        "1",
+        "--quiet",
+    ]);
+    let read = |d: &Path| std::fs::read(d.join("part-00000.parquet")).unwrap();
+    assert_eq!(read(&dir.path().join("p0")), read(&again));
+}
+
+#[test]
+fn kill_9_then_rerun_gives_the_same_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, n) = sphere(40_000, 1.0);
+    let ply = dir.path().join("s.ply");
+    write_ply(&ply, &p, Some(&n));
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&tiles),
+        "--halo",
+        "1.4",
+        "--tile-size",
+        "1",
+        "--quiet",
+    ]);
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "patches",
+            s(&tiles),
+            "--out",
+            s(out),
+            "--radius",
+            "0.2",
+            "--rotations",
+            "6",
+            "--shard-rows",
+            "300",
+            "--quiet",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect()
+    };
+    let reference = dir.path().join("ref");
+    let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args(&reference))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let victim = dir.path().join("victim");
+    let mut kills = 0;
+    let mut delay = 30.0f64;
+    loop {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(args(&victim))
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        // Resume points are shard boundaries: lifetimes grow so that every run eventually
+        // gets further than the last.
+        std::thread::sleep(std::time::Duration::from_millis(delay as u64));
+        delay *= 1.3;
+        if child.try_wait().unwrap().is_some() {
+            assert!(child.wait().unwrap().success());
+            break;
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        kills += 1;
+        assert!(kills < 200);
+    }
+    eprintln!("{kills} kills");
+    assert!(
+        kills >= 2,
+        "the job is too quick for this test ({kills} kills)"
+    );
+    let files = |d: &Path| -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+            .map(|p| {
+                (
+                    p.file_name().unwrap().to_string_lossy().into_owned(),
+                    std::fs::read(&p).unwrap(),
+                )
+            })
+            .collect()
+    };
+    let (a, b) = (files(&reference), files(&victim));
+    assert!(a.len() > 2, "{} shards", a.len());
+    assert_eq!(a, b);
+    assert_eq!(
+        std::fs::read(reference.join("_manifest.json")).unwrap(),
+        std::fs::read(victim.join("_manifest.json")).unwrap()
+    );
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, n) = sphere(3000, 1.0);
+    let ply = dir.path().join("s.ply");
+    write_ply(&ply, &p, Some(&n));
+    let out = dir.path().join("p");
+    // Not a tiling.
+    fails(
+        &[
+            "patches",
+            s(dir.path()),
+            "--out",
+            s(&out),
+            "--radius",
+            "0.3",
+        ],
+        "no manifest.json",
+    );
+    // A halo too small for R (with several tiles).
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&tiles),
+        "--halo",
+        "0.2",
+        "--tile-size",
+        "0.7",
+        "--quiet",
+    ]);
+    fails(
+        &["patches", s(&tiles), "--out", s(&out), "--radius", "0.3"],
+        "needs at least",
+    );
+    // A grid of 0.
+    fails(
+        &[
+            "patches",
+            s(&tiles),
+            "--out",
+            s(&out),
+            "--radius",
+            "0.01",
+            "--grid",
+            "0",
+        ],
+        "--grid",
+    );
+    // A corrupt tile (one flipped byte in the records).
+    let one = dir.path().join("t1");
+    ok(&["tile", s(&ply), "--out", s(&one), "--halo", "1", "--quiet"]);
+    let tile = std::fs::read_dir(one.join("tiles"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let mut bytes = std::fs::read(&tile).unwrap();
+    let k = bytes.len() - 100;
+    bytes[k] ^= 0x40;
+    std::fs::write(&tile, bytes).unwrap();
+    fails(
+        &["patches", s(&one), "--out", s(&out), "--radius", "0.3"],
+        "checksum",
+    );
+    // Parameters that differ from a previous run in the same folder.
+    let good = dir.path().join("t2");
+    ok(&["tile", s(&ply), "--out", s(&good), "--halo", "1", "--quiet"]);
+    let out2 = dir.path().join("p2");
+    ok(&[
+        "patches",
+        s(&good),
+        "--out",
+        s(&out2),
+        "--radius",
+        "0.3",
+        "--quiet",
+    ]);
+    fails(
+        &["patches", s(&good), "--out", s(&out2), "--radius", "0.4"],
+        "other parameters",
+    );
+}
