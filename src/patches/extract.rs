@@ -8,6 +8,50 @@ use crate::error::{Error, Location, Result};
 use crate::tiles::format::TileFile;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_form_eigenvector_matches_nalgebra() {
+        let mut s = 11u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for t in 0..2000 {
+            // Covariances of flattened clouds (a surface's), and a few generic ones.
+            let flat = if t % 4 == 0 { 1.0 } else { 1e-3 };
+            let mut m = Matrix3::zeros();
+            for _ in 0..16 {
+                let v = Vector3::new(rnd(), rnd(), rnd() * flat);
+                let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1);
+                let w = rot * v;
+                m += w * w.transpose();
+            }
+            let ours = smallest_eigenvector(&m);
+            let eig = m.symmetric_eigen();
+            let k = (0..3)
+                .min_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]))
+                .unwrap();
+            let theirs = eig.eigenvectors.column(k).into_owned();
+            let gap = {
+                let mut e: Vec<f64> = eig.eigenvalues.iter().copied().collect();
+                e.sort_by(f64::total_cmp);
+                (e[1] - e[0]) / e[2]
+            };
+            if gap > 1e-6 {
+                assert!(
+                    ours.dot(&theirs).abs() > 1.0 - 1e-8,
+                    "{t}: {ours:?} vs {theirs:?}"
+                );
+            }
+        }
+    }
+}
 use rayon::prelude::*;
 use std::hash::Hasher;
 use std::num::NonZeroUsize;
@@ -86,11 +130,11 @@ pub struct Row {
     pub fit: Fit,
 }
 
-/// What one tile gave.
+/// What one tile gave (its rows went to `emit`).
 #[derive(Debug, Clone, Default)]
 pub struct TileResult {
-    /// Rows in seed order, rotations innermost.
-    pub rows: Vec<Row>,
+    /// Rows emitted.
+    pub rows: u64,
     /// Points in the tile (core and halo).
     pub points: u64,
     /// Core seeds.
@@ -99,9 +143,18 @@ pub struct TileResult {
     pub normals_at_halo_edge: u64,
     /// Points no seed lies within R of.
     pub unassigned: u64,
+    /// Normals estimated by PCA (the rest came from the input).
+    pub normals_estimated: u64,
+    /// Seconds spent per phase: normals, seeds, assignment, frames and fits.
+    pub seconds: [f64; 4],
 }
 
-/// Processes one tile. `min`/`max` are its core box from the tiles manifest.
+/// Core seeds fitted per batch handed to `emit`: bounds the rows held at once.
+pub const SEEDS_PER_BATCH: usize = 2048;
+
+/// Processes one tile, handing its rows to `emit` in order (seed order, rotations
+/// innermost), in batches of [`SEEDS_PER_BATCH`] patches. `min`/`max` are its core box
+/// from the tiles manifest.
 pub fn process(
     path: &Path,
     tile: &TileFile,
@@ -109,6 +162,7 @@ pub fn process(
     min: &[f64],
     max: &[f64],
     p: &Params,
+    emit: &mut dyn FnMut(Vec<Row>) -> Result<()>,
 ) -> Result<TileResult> {
     let n = tile.len();
     let core = tile.header().core as usize;
@@ -124,11 +178,17 @@ pub fn process(
             format!("cannot index the tile's points: {e:?}"),
         )
     })?;
-    let (normals, at_edge) = normals(path, tile, &points, &tree, core, min, max, p)?;
+    let clock = std::time::Instant::now();
+    let (normals, at_edge, estimated) =
+        normals(path, tile, &points, &sources, &tree, core, min, max, p)?;
+    let t_normals = clock.elapsed().as_secs_f64();
     let seeds = seeds(&points, &sources, &tree, p.spacing);
+    let t_seeds = clock.elapsed().as_secs_f64() - t_normals;
     let mut result = TileResult {
         points: n as u64,
         normals_at_halo_edge: at_edge,
+        normals_estimated: estimated,
+        seconds: [t_normals, t_seeds, 0.0, 0.0],
         ..Default::default()
     };
     if seeds.is_empty() {
@@ -158,6 +218,7 @@ pub fn process(
         })
         .collect();
     result.unassigned = owner.iter().filter(|o| o.is_none()).count() as u64;
+    result.seconds[2] = clock.elapsed().as_secs_f64() - t_normals - t_seeds;
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); seeds.len()];
     for (i, o) in owner.iter().enumerate() {
         if let Some(s) = o {
@@ -168,25 +229,30 @@ pub fn process(
     let mut core_seeds: Vec<usize> = (0..seeds.len()).filter(|&s| seeds[s] < core).collect();
     core_seeds.sort_by_key(|&s| sources[seeds[s]]);
     result.patches = core_seeds.len() as u64;
-    let rows: Vec<Vec<Row>> = core_seeds
-        .par_iter()
-        .map_init(
-            || Fitter::new(p.grid, p.radius, p.width, p.lambda),
-            |fitter, &s| {
-                patch(
-                    fitter,
-                    &points,
-                    &normals,
-                    &members[s],
-                    seeds[s],
-                    sources[seeds[s]],
-                    key,
-                    p,
-                )
-            },
-        )
-        .collect();
-    result.rows = rows.into_iter().flatten().collect();
+    for batch in core_seeds.chunks(SEEDS_PER_BATCH) {
+        let rows: Vec<Vec<Row>> = batch
+            .par_iter()
+            .map_init(
+                || Fitter::new(p.grid, p.radius, p.width, p.lambda),
+                |fitter, &s| {
+                    patch(
+                        fitter,
+                        &points,
+                        &normals,
+                        &members[s],
+                        seeds[s],
+                        sources[seeds[s]],
+                        key,
+                        p,
+                    )
+                },
+            )
+            .collect();
+        let rows: Vec<Row> = rows.into_iter().flatten().collect();
+        result.rows += rows.len() as u64;
+        emit(rows)?;
+    }
+    result.seconds[3] = clock.elapsed().as_secs_f64() - result.seconds[..3].iter().sum::<f64>();
     Ok(result)
 }
 
@@ -274,12 +340,13 @@ fn normals(
     path: &Path,
     tile: &TileFile,
     points: &[[f64; 3]],
+    sources: &[u64],
     tree: &ImmutableKdTree<f64, 3>,
     core: usize,
     min: &[f64],
     max: &[f64],
     p: &Params,
-) -> Result<(Vec<[f64; 3]>, u64)> {
+) -> Result<(Vec<[f64; 3]>, u64, u64)> {
     let k = NonZeroUsize::new(p.knn.clamp(3, points.len().max(3)))
         .ok_or_else(|| Error::Usage("--knn must be at least 3".into()))?;
     let input = |i: usize| -> Option<[f64; 3]> {
@@ -300,39 +367,30 @@ fn normals(
             ));
         }
     }
-    let out: Vec<([f64; 3], bool)> = (0..points.len())
-        .into_par_iter()
-        .map(|i| {
+    if p.normals != NormalSource::Pca && (0..points.len()).all(|i| input(i).is_some()) {
+        let all = (0..points.len()).filter_map(input).collect();
+        return Ok((all, 0, 0));
+    }
+    // (normal, (core point at the halo edge, estimated here))
+    let out: Vec<([f64; 3], (bool, bool))> =
+        super::knn::for_each_knn(points, sources, tree, k.get(), |i, nb, kth| {
             if p.normals != NormalSource::Pca {
                 if let Some(n) = input(i) {
-                    return (n, false);
+                    return (n, (false, false));
                 }
             }
             let q = points[i];
-            let nb = tree
-                .query(&q)
-                .nearest_n::<SquaredEuclidean<f64>>(k)
-                .execute();
             let mut mean = Vector3::zeros();
-            for r in &nb {
-                mean += Vector3::from(points[r.item as usize]);
+            for &j in nb {
+                mean += Vector3::from(points[j as usize]);
             }
             mean /= nb.len() as f64;
             let mut cov = Matrix3::zeros();
-            let mut reach: f64 = 0.0;
-            for r in &nb {
-                let d = Vector3::from(points[r.item as usize]) - mean;
+            for &j in nb {
+                let d = Vector3::from(points[j as usize]) - mean;
                 cov += d * d.transpose();
-                reach = reach.max(r.distance);
             }
-            let eig = cov.symmetric_eigen();
-            let mut m = 0;
-            for j in 1..3 {
-                if eig.eigenvalues[j] < eig.eigenvalues[m] {
-                    m = j;
-                }
-            }
-            let mut n: Vector3<f64> = eig.eigenvectors.column(m).into_owned();
+            let mut n = smallest_eigenvector(&cov);
             let flip = match p.orient {
                 Orient::Up => n.z < 0.0,
                 Orient::Outward(c) => n.dot(&(Vector3::from(q) - Vector3::from(c))) < 0.0,
@@ -343,14 +401,68 @@ fn normals(
             }
             // A core point whose k-ball leaves the grown box may miss neighbours.
             let edge = i < core && {
-                let r = reach.sqrt();
+                let r = kth.sqrt();
                 (0..p.dims).any(|a| q[a] - r < min[a] - p.halo || q[a] + r > max[a] + p.halo)
             };
-            (n.into(), edge)
-        })
-        .collect();
-    let at_edge = out.iter().filter(|(_, e)| *e).count() as u64;
-    Ok((out.into_iter().map(|(n, _)| n).collect(), at_edge))
+            (n.into(), (edge, true))
+        });
+    let at_edge = out.iter().filter(|(_, e)| e.0).count() as u64;
+    let estimated = out.iter().filter(|(_, e)| e.1).count() as u64;
+    Ok((
+        out.into_iter().map(|(n, _)| n).collect(),
+        at_edge,
+        estimated,
+    ))
+}
+
+/// The unit eigenvector of a symmetric 3×3 matrix's smallest eigenvalue: the eigenvalues
+/// in closed form (the trigonometric solution of the characteristic cubic), then the
+/// eigenvector as the largest cross product of two rows of `A − λI`. A hundred flops
+/// instead of an iterative decomposition; when the smallest eigenvalue is (nearly)
+/// repeated, so the cross products vanish, nalgebra's `symmetric_eigen` decides.
+pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
+    let scale = a.abs().max();
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Vector3::z();
+    }
+    let m = a / scale;
+    let p1 = m[(0, 1)].powi(2) + m[(0, 2)].powi(2) + m[(1, 2)].powi(2);
+    let q = m.trace() / 3.0;
+    let p2 = (m[(0, 0)] - q).powi(2) + (m[(1, 1)] - q).powi(2) + (m[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    let lambda = if p < 1e-12 {
+        q
+    } else {
+        let b = (m - Matrix3::identity() * q) / p;
+        let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+        let phi = r.acos() / 3.0;
+        // Eigenvalues q + 2p·cos(φ + 2πk/3); k = 1 gives the smallest.
+        q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos()
+    };
+    let c = m - Matrix3::identity() * lambda;
+    let (r0, r1, r2) = (
+        c.row(0).transpose(),
+        c.row(1).transpose(),
+        c.row(2).transpose(),
+    );
+    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let mut best = cands[0];
+    for v in &cands[1..] {
+        if v.norm_squared() > best.norm_squared() {
+            best = *v;
+        }
+    }
+    if best.norm_squared() > 1e-20 {
+        return best.normalize();
+    }
+    let eig = a.symmetric_eigen();
+    let mut k = 0;
+    for j in 1..3 {
+        if eig.eigenvalues[j] < eig.eigenvalues[k] {
+            k = j;
+        }
+    }
+    eig.eigenvectors.column(k).into_owned()
 }
 
 /// The seed rule: `SEED_ROUNDS` rounds of hash-priority selection (Luby's maximal

@@ -59,8 +59,8 @@ impl Fitter {
             step,
             s,
             band,
-            a: vec![0.0; g * g * (band + 1)],
-            rhs: vec![0.0; g * g],
+            a: Vec::new(),
+            rhs: Vec::new(),
             covered: vec![false; g * g],
         }
     }
@@ -98,27 +98,26 @@ impl Fitter {
     }
 
     /// Fits heights `h` at tangent coordinates `uv`.
+    ///
+    /// Only centres within 2W of some point enter the system: any other centre's row of
+    /// `ΦᵀΦ + λI` is `λ` on the diagonal with a zero right-hand side, so its coefficient
+    /// is exactly 0. A sparse patch (a few points, as on aerial terrain) then solves a
+    /// system of tens of unknowns instead of G².
     pub fn fit(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Fit {
         let n = self.g * self.g;
-        let bw = self.band + 1;
-        self.a.fill(0.0);
-        self.rhs.fill(0.0);
         self.covered.fill(false);
-        for k in 0..n {
-            self.a[k * bw] = self.lambda;
-        }
-        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
+        // Pass 1: which centres are touched, and by which point (first and last index).
+        let mut touched = vec![false; n];
+        let mut spans: Vec<(usize, usize)> = Vec::with_capacity(uv.len());
         let w2 = self.w * self.w;
-        for (p, &hv) in uv.iter().zip(h) {
-            idx.clear();
-            self.each(p[0], p[1], |c, phi| idx.push((c, phi)));
-            for (x, &(ci, pi)) in idx.iter().enumerate() {
-                self.rhs[ci] += pi * hv;
-                for &(cj, pj) in &idx[x..] {
-                    // idx is ascending in centre index, so cj ≥ ci and cj − ci ≤ band.
-                    self.a[ci * bw + (cj - ci)] += pi * pj;
-                }
-            }
+        for p in uv {
+            let (mut lo, mut hi) = (usize::MAX, 0);
+            self.each(p[0], p[1], |c, _| {
+                touched[c] = true;
+                lo = lo.min(c);
+                hi = hi.max(c);
+            });
+            spans.push((lo, hi));
             for j in self.span(p[1]) {
                 for i in self.span(p[0]) {
                     let (du, dv) = (p[0] - self.centre(i), p[1] - self.centre(j));
@@ -128,7 +127,49 @@ impl Fitter {
                 }
             }
         }
-        let c = self.solve();
+        let mut pos = vec![usize::MAX; n];
+        let mut m = 0;
+        for c in 0..n {
+            if touched[c] {
+                pos[c] = m;
+                m += 1;
+            }
+        }
+        let band = spans
+            .iter()
+            .filter(|(lo, _)| *lo != usize::MAX)
+            .map(|&(lo, hi)| pos[hi] - pos[lo])
+            .max()
+            .unwrap_or(0)
+            .min(self.band);
+        let bw = band + 1;
+        self.a.clear();
+        self.a.resize(m * bw, 0.0);
+        self.rhs.clear();
+        self.rhs.resize(m, 0.0);
+        for k in 0..m {
+            self.a[k * bw] = self.lambda;
+        }
+        // Pass 2: accumulate the compact banded normal equations.
+        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
+        for (p, &hv) in uv.iter().zip(h) {
+            idx.clear();
+            self.each(p[0], p[1], |c, phi| idx.push((pos[c], phi)));
+            for (x, &(ci, pi)) in idx.iter().enumerate() {
+                self.rhs[ci] += pi * hv;
+                for &(cj, pj) in &idx[x..] {
+                    // idx is ascending, so cj ≥ ci, and cj − ci ≤ band by construction.
+                    self.a[ci * bw + (cj - ci)] += pi * pj;
+                }
+            }
+        }
+        let x = solve_banded(&mut self.a, &self.rhs, m, band);
+        let mut c = vec![0.0f64; n];
+        for k in 0..n {
+            if pos[k] != usize::MAX {
+                c[k] = x[pos[k]];
+            }
+        }
         let mut sse = 0.0;
         for (p, &hv) in uv.iter().zip(h) {
             let mut f = 0.0;
@@ -145,52 +186,49 @@ impl Fitter {
             coverage: self.covered.iter().filter(|c| **c).count() as f64 / n as f64,
         }
     }
+}
 
-    /// Solves the banded SPD system in place (Cholesky `A = LLᵀ`, stored as `Lᵀ` rows).
-    fn solve(&mut self) -> Vec<f64> {
-        let n = self.g * self.g;
-        let b = self.band;
-        let bw = b + 1;
-        let a = &mut self.a;
-        for i in 0..n {
-            // Row i of U (= Lᵀ): U[i][i..=i+b].
-            let d = a[i * bw].max(f64::MIN_POSITIVE).sqrt();
-            a[i * bw] = d;
-            let last = (i + b).min(n - 1);
-            for j in i + 1..=last {
-                a[i * bw + (j - i)] /= d;
+/// Solves the `n`×`n` banded SPD system whose row `i` holds `A[i][i..=i+band]` in
+/// `a[i·(band+1)..]` (overwritten by its Cholesky factor `U = Lᵀ`), for right-hand side
+/// `rhs`.
+fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
+    let bw = band + 1;
+    for i in 0..n {
+        let d = a[i * bw].max(f64::MIN_POSITIVE).sqrt();
+        a[i * bw] = d;
+        let last = (i + band).min(n.saturating_sub(1));
+        for j in i + 1..=last {
+            a[i * bw + (j - i)] /= d;
+        }
+        // The trailing rows k in (i, last]: A[k][j] −= U[i][k]·U[i][j].
+        for k in i + 1..=last {
+            let uik = a[i * bw + (k - i)];
+            if uik == 0.0 {
+                continue;
             }
-            // Update the trailing rows k in (i, last]: A[k][j] -= U[i][k]·U[i][j].
-            for k in i + 1..=last {
-                let uik = a[i * bw + (k - i)];
-                if uik == 0.0 {
-                    continue;
-                }
-                for j in k..=last {
-                    a[k * bw + (j - k)] -= uik * a[i * bw + (j - i)];
-                }
+            for j in k..=last {
+                a[k * bw + (j - k)] -= uik * a[i * bw + (j - i)];
             }
         }
-        // Uᵀ y = rhs, then U x = y.
-        let mut x = self.rhs.clone();
-        for i in 0..n {
-            let lo = i.saturating_sub(b);
-            let mut s = x[i];
-            for k in lo..i {
-                s -= a[k * bw + (i - k)] * x[k];
-            }
-            x[i] = s / a[i * bw];
-        }
-        for i in (0..n).rev() {
-            let last = (i + b).min(n - 1);
-            let mut s = x[i];
-            for j in i + 1..=last {
-                s -= a[i * bw + (j - i)] * x[j];
-            }
-            x[i] = s / a[i * bw];
-        }
-        x
     }
+    // Uᵀ y = rhs, then U x = y.
+    let mut x = rhs.to_vec();
+    for i in 0..n {
+        let mut s = x[i];
+        for k in i.saturating_sub(band)..i {
+            s -= a[k * bw + (i - k)] * x[k];
+        }
+        x[i] = s / a[i * bw];
+    }
+    for i in (0..n).rev() {
+        let last = (i + band).min(n - 1);
+        let mut s = x[i];
+        for j in i + 1..=last {
+            s -= a[i * bw + (j - i)] * x[j];
+        }
+        x[i] = s / a[i * bw];
+    }
+    x
 }
 
 #[cfg(test)]

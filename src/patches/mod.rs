@@ -10,6 +10,7 @@
 
 pub mod extract;
 pub mod fit;
+pub mod knn;
 pub mod shards;
 
 use crate::error::{Error, Location, Result};
@@ -154,6 +155,14 @@ pub struct PatchManifest {
     pub complete: bool,
 }
 
+/// From the tile loop to the writer.
+enum Msg {
+    /// Rows of tile `.0`, in order.
+    Rows(usize, Vec<extract::Row>),
+    /// Tile `.0` is complete.
+    Done(usize, TileResult),
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Serialize)]
 pub struct PatchSummary {
@@ -171,6 +180,25 @@ pub struct PatchSummary {
     pub points_per_sec: f64,
     /// Continued an interrupted run.
     pub resumed: bool,
+    /// This run's time per phase (tiles of earlier runs not included).
+    pub timing: Timing,
+}
+
+/// Where this run's time went. Not in the manifest, so that stays deterministic.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timing {
+    /// Normal estimation (k-NN + PCA), seconds.
+    pub normals_s: f64,
+    /// Normals estimated by PCA.
+    pub normals_estimated: u64,
+    /// PCA normals per second of normal estimation.
+    pub normals_per_sec: f64,
+    /// The seed rule, seconds.
+    pub seeds_s: f64,
+    /// Nearest-seed assignment, seconds.
+    pub assign_s: f64,
+    /// Frames, height fields and fits, seconds.
+    pub fit_s: f64,
 }
 
 /// Runs the patch stage. `bar` advances by tile points processed.
@@ -286,15 +314,36 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
             .sum(),
     );
     let start_tile = m.totals.tiles;
-    let (tx, rx) = bounded::<(usize, TileResult)>(2);
+    let (tx, rx) = bounded::<Msg>(2);
     let out = opts.out.clone();
     let mut totals = m.totals.clone();
+    let mut timing = Timing::default();
     let result = std::thread::scope(|s| -> Result<()> {
         let writer = s.spawn(|| -> Result<()> {
             let source_of =
                 |src: u64| -> i32 { (firsts.partition_point(|&f| f <= src).max(1) - 1) as i32 };
             let mut shard: Option<(shards::Shard, usize)> = None;
-            for (index, r) in rx.iter() {
+            for msg in rx.iter() {
+                let (index, r) = match msg {
+                    Msg::Rows(index, rows) => {
+                        if shard.is_none() {
+                            let name = format!("part-{:05}.parquet", m.shards.len());
+                            let sh = shards::Shard::create(
+                                &out.join(&name),
+                                params.grid * params.grid,
+                                params.radius as f32,
+                                sources.clone(),
+                                metadata.clone(),
+                            )?;
+                            shard = Some((sh, index));
+                        }
+                        if let Some((sh, _)) = shard.as_mut() {
+                            sh.write(&rows, &source_of)?;
+                        }
+                        continue;
+                    }
+                    Msg::Done(index, r) => (index, r),
+                };
                 if shard.is_none() {
                     let name = format!("part-{:05}.parquet", m.shards.len());
                     let sh = shards::Shard::create(
@@ -306,12 +355,9 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
                     )?;
                     shard = Some((sh, index));
                 }
-                if let Some((sh, _)) = shard.as_mut() {
-                    sh.write(&r.rows, &source_of)?;
-                }
                 totals.tiles = index + 1;
                 totals.patches += r.patches;
-                totals.rows += r.rows.len() as u64;
+                totals.rows += r.rows;
                 totals.points += r.points;
                 totals.normals_at_halo_edge += r.normals_at_halo_edge;
                 totals.unassigned += r.unassigned;
@@ -346,12 +392,21 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
                 for (a, k) in t.key.iter().enumerate() {
                     key[a] = *k;
                 }
-                pool.install(|| extract::process(&path, &tile, key, &t.min, &t.max, &p))
+                let mut emit = |rows: Vec<extract::Row>| {
+                    tx.send(Msg::Rows(index, rows))
+                        .map_err(|_| Error::Internal("the shard writer stopped".into()))
+                };
+                pool.install(|| extract::process(&path, &tile, key, &t.min, &t.max, &p, &mut emit))
             })();
             match r {
                 Ok(r) => {
                     bar.inc(t.core + t.halo);
-                    if tx.send((index, r)).is_err() {
+                    timing.normals_s += r.seconds[0];
+                    timing.seeds_s += r.seconds[1];
+                    timing.assign_s += r.seconds[2];
+                    timing.fit_s += r.seconds[3];
+                    timing.normals_estimated += r.normals_estimated;
+                    if tx.send(Msg::Done(index, r)).is_err() {
                         break;
                     }
                 }
@@ -374,7 +429,10 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         write_json(&manifest_path, &m)?;
     }
     let m: PatchManifest = read_json(&manifest_path)?;
-    Ok(summary(opts, &m, started, resumed))
+    timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
+    let mut out = summary(opts, &m, started, resumed);
+    out.timing = timing;
+    Ok(out)
 }
 
 fn m_empty(params: RunParams) -> PatchManifest {
@@ -402,6 +460,7 @@ fn summary(
         patches_per_sec: m.totals.patches as f64 / seconds.max(1e-9),
         points_per_sec: m.totals.points as f64 / seconds.max(1e-9),
         resumed,
+        timing: Timing::default(),
     }
 }
 
