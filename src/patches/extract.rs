@@ -373,7 +373,7 @@ fn normals(
     }
     // (normal, (core point at the halo edge, estimated here))
     let out: Vec<([f64; 3], (bool, bool))> =
-        super::knn::for_each_knn(points, sources, tree, k.get(), |i, nb, kth| {
+        super::knn::for_each_knn(points, sources, tree, k.get(), |i, nb: &[[f64; 3]], kth| {
             if p.normals != NormalSource::Pca {
                 if let Some(n) = input(i) {
                     return (n, (false, false));
@@ -381,13 +381,13 @@ fn normals(
             }
             let q = points[i];
             let mut mean = Vector3::zeros();
-            for &j in nb {
-                mean += Vector3::from(points[j as usize]);
+            for &v in nb {
+                mean += Vector3::from(v);
             }
             mean /= nb.len() as f64;
             let mut cov = Matrix3::zeros();
-            for &j in nb {
-                let d = Vector3::from(points[j as usize]) - mean;
+            for &v in nb {
+                let d = Vector3::from(v) - mean;
                 cov += d * d.transpose();
             }
             let mut n = smallest_eigenvector(&cov);

@@ -1,26 +1,30 @@
 //! Exact k-nearest neighbours of every point of a tile, by a uniform hash grid processed
 //! cell by cell: the points of one cell share their candidate set (the 3×3×3 block of
-//! cells around it), gathered once, so a query costs a scan of ~50–150 candidates instead
-//! of a tree descent. A query whose k-th neighbour lies farther than the block reaches
-//! (the distance from the point to the block's boundary) falls back to the k-d tree, so
-//! the result is always exact.
+//! cells around it), copied once into a contiguous local array, so a query is a
+//! sequential scan of ~50–150 candidates and a selection, instead of a tree descent. A
+//! query whose k-th neighbour lies farther than the block reaches (the distance from the
+//! point to the block's boundary) falls back to the k-d tree, so the result is exact.
 //!
 //! Ties are broken by the points' source index, which every tiling shares, so a point's
 //! neighbourhood, hence its normal, does not depend on the tile it is computed in.
 
+use crate::tiles::bin::KeyHasher;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
+use std::cmp::Ordering;
 use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
 use std::num::NonZeroUsize;
 
-/// Calls `f(i, neighbours)` for every point `i` (in parallel; `neighbours` are indices,
-/// nearest first, the point itself included) and collects the results in point order.
+/// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
+/// the k nearest points' coordinates (the point itself included) and `kth²` the squared
+/// distance of the farthest, and returns the results in point order.
 pub fn for_each_knn<T: Send>(
     points: &[[f64; 3]],
     sources: &[u64],
     tree: &ImmutableKdTree<f64, 3>,
     k: usize,
-    f: impl Fn(usize, &[u32], f64) -> T + Sync,
+    f: impl Fn(usize, &[[f64; 3]], f64) -> T + Sync,
 ) -> Vec<T> {
     let n = points.len();
     let k = k.min(n).max(1);
@@ -28,13 +32,14 @@ pub fn for_each_knn<T: Send>(
     let key = |p: &[f64; 3]| -> [i64; 3] { p.map(|v| (v / cell).floor() as i64) };
     // Points grouped by cell, cells in a deterministic order.
     let mut order: Vec<([i64; 3], u32)> = points
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(i, p)| (key(p), i as u32))
         .collect();
-    order.sort_unstable();
-    let mut cells: HashMap<[i64; 3], (usize, usize)> = HashMap::new();
-    let mut starts = Vec::new();
+    order.par_sort_unstable();
+    let mut cells: HashMap<[i64; 3], (usize, usize), BuildHasherDefault<KeyHasher>> =
+        HashMap::default();
+    let mut runs = Vec::new();
     let mut i = 0;
     while i < order.len() {
         let c = order[i].0;
@@ -43,69 +48,81 @@ pub fn for_each_knn<T: Send>(
             j += 1;
         }
         cells.insert(c, (i, j));
-        starts.push((i, j));
+        runs.push((i, j));
         i = j;
     }
-    let kk = NonZeroUsize::new(k).unwrap_or(NonZeroUsize::MIN);
-    let per_cell: Vec<Vec<(u32, T)>> = starts
+    let per_cell: Vec<Vec<(u32, T)>> = runs
         .par_iter()
-        .map(|&(a, b)| {
+        .map_init(Scratch::default, |sc, &(a, b)| {
             let c = order[a].0;
-            let mut cand: Vec<u32> = Vec::with_capacity(256);
+            sc.pts.clear();
+            sc.src.clear();
             for dz in -1..=1 {
                 for dy in -1..=1 {
                     for dx in -1..=1 {
                         if let Some(&(s, e)) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            cand.extend(order[s..e].iter().map(|o| o.1));
+                            for o in &order[s..e] {
+                                sc.pts.push(points[o.1 as usize]);
+                                sc.src.push(sources[o.1 as usize]);
+                            }
                         }
                     }
                 }
             }
             let lo = c.map(|v| (v - 1) as f64 * cell);
             let hi = c.map(|v| (v + 2) as f64 * cell);
-            let mut best: Vec<(f64, u64, u32)> = Vec::with_capacity(256);
-            let mut ids: Vec<u32> = Vec::with_capacity(k);
             let mut out = Vec::with_capacity(b - a);
             for &(_, qi) in &order[a..b] {
                 let q = points[qi as usize];
-                // All candidates, then a selection of the k nearest: cheaper than keeping
-                // a sorted top-k while scanning.
-                best.clear();
-                best.extend(cand.iter().map(|&ci| {
-                    let p = points[ci as usize];
+                sc.best.clear();
+                sc.best.extend(sc.pts.iter().enumerate().map(|(x, p)| {
                     let d = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
-                    (d, sources[ci as usize], ci)
+                    (d, x as u32)
                 }));
-                if best.len() > k {
-                    best.select_nth_unstable_by(k - 1, order_key);
-                    best.truncate(k);
+                let src = &sc.src;
+                let by = |a: &(f64, u32), b: &(f64, u32)| -> Ordering {
+                    a.0.total_cmp(&b.0)
+                        .then(src[a.1 as usize].cmp(&src[b.1 as usize]))
+                };
+                if sc.best.len() > k {
+                    // Select on distance alone (no source lookups in the hot comparisons);
+                    // only a tie straddling the k-th place needs the full order.
+                    sc.best
+                        .select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+                    let kth = sc.best[k - 1].0;
+                    if sc.best[k..].iter().any(|b| b.0 == kth) {
+                        sc.best.select_nth_unstable_by(k - 1, by);
+                    }
+                    sc.best.truncate(k);
                 }
-                best.sort_unstable_by(order_key);
+                sc.best.sort_unstable_by(by);
                 // The block holds every point within `reach` of q.
                 let reach = (0..3)
                     .map(|a| (q[a] - lo[a]).min(hi[a] - q[a]))
                     .fold(f64::INFINITY, f64::min);
-                let exact = best.len() == k && best[k - 1].0 <= reach * reach;
-                if !exact {
+                sc.nb.clear();
+                let kth = if sc.best.len() == k && sc.best[k - 1].0 <= reach * reach {
+                    sc.nb.extend(sc.best.iter().map(|b| sc.pts[b.1 as usize]));
+                    sc.best[k - 1].0
+                } else {
                     // Rare: a sparse neighbourhood. Ask the tree for more than k, then
                     // apply the same tie rule.
-                    let more = NonZeroUsize::new((2 * k).min(points.len())).unwrap_or(kk);
-                    let found = tree
+                    let more = NonZeroUsize::new((2 * k).min(n)).unwrap_or(NonZeroUsize::MIN);
+                    let mut found: Vec<(f64, u64, u32)> = tree
                         .query(&q)
                         .nearest_n::<SquaredEuclidean<f64>>(more)
-                        .execute();
-                    best.clear();
-                    best.extend(found.iter().map(|r| {
-                        let i = r.item;
-                        (r.distance, sources[i as usize], i)
-                    }));
-                    best.sort_by(order_key);
-                    best.truncate(k);
-                }
-                ids.clear();
-                ids.extend(best.iter().map(|b| b.2));
-                let kth = best.last().map_or(0.0, |b| b.0);
-                out.push((qi, f(qi as usize, &ids, kth)));
+                        .execute()
+                        .iter()
+                        .map(|r| (r.distance, sources[r.item as usize], r.item))
+                        .collect();
+                    found.sort_unstable_by(|a, b| {
+                        a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2)))
+                    });
+                    found.truncate(k);
+                    sc.nb.extend(found.iter().map(|r| points[r.2 as usize]));
+                    found.last().map_or(0.0, |r| r.0)
+                };
+                out.push((qi, f(qi as usize, &sc.nb, kth)));
             }
             out
         })
@@ -119,10 +136,13 @@ pub fn for_each_knn<T: Send>(
     slots.into_iter().flatten().collect()
 }
 
-/// (distance², source, index) order.
-#[inline]
-fn order_key(a: &(f64, u64, u32), b: &(f64, u64, u32)) -> std::cmp::Ordering {
-    a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2)))
+/// Per-thread buffers.
+#[derive(Default)]
+struct Scratch {
+    pts: Vec<[f64; 3]>,
+    src: Vec<u64>,
+    best: Vec<(f64, u32)>,
+    nb: Vec<[f64; 3]>,
 }
 
 /// A cell size such that a cell on a sampled surface holds about k/2 points: the surface
@@ -143,5 +163,46 @@ fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
         c
     } else {
         e.iter().copied().fold(1.0, f64::max)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_knn_equals_brute_force() {
+        let mut s = 5u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // A plane with a few far outliers (these take the fallback).
+        let mut pts: Vec<[f64; 3]> = (0..3000)
+            .map(|_| [rnd() * 10.0, rnd() * 10.0, rnd() * 0.1])
+            .collect();
+        pts.extend((0..20).map(|i| [50.0 + i as f64 * 7.0, -30.0, 9.0]));
+        let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
+        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
+        let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth));
+        for (i, q) in pts.iter().enumerate() {
+            let mut all: Vec<(f64, u64, usize)> = pts
+                .iter()
+                .enumerate()
+                .map(|(j, p)| {
+                    (
+                        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2),
+                        src[j],
+                        j,
+                    )
+                })
+                .collect();
+            all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let want: Vec<[f64; 3]> = all[..16].iter().map(|a| pts[a.2]).collect();
+            assert_eq!(got[i].0, want, "point {i}");
+            assert_eq!(got[i].1, all[15].0);
+        }
     }
 }

@@ -106,7 +106,7 @@ enum Msg {
 /// FxHash-style hasher for tile keys: the default SipHash costs more than the rest of the
 /// per-point work.
 #[derive(Default)]
-struct KeyHasher(u64);
+pub(crate) struct KeyHasher(u64);
 
 impl Hasher for KeyHasher {
     fn finish(&self) -> u64 {
