@@ -521,6 +521,11 @@ fn bad_inputs_give_clear_errors() {
         &["patches", s(&one), "--out", s(&out), "--radius", "0.3"],
         "checksum",
     );
+    // A tile larger than the memory budget allows.
+    fails(
+        &["patches", s(&one), "--out", s(&dir.path().join("small")), "--radius", "0.3", "--memory-budget", "64MiB"],
+        "--memory-budget",
+    );
     // Parameters that differ from a previous run in the same folder.
     let good = dir.path().join("t2");
     ok(&["tile", s(&ply), "--out", s(&good), "--halo", "1", "--quiet"]);
