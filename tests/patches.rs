@@ -364,6 +364,64 @@ fn rows_do_not_depend_on_the_tiling_or_the_threads() {
 }
 
 #[test]
+fn terrain_rows_do_not_depend_on_the_tiling() {
+    let dir = tempfile::tempdir().unwrap();
+    // A rolling 60 m × 60 m terrain, 16 points/m², jittered, no normals.
+    let mut pts = plane(60.0, 0.25, 0.0, 0.0);
+    for p in &mut pts {
+        p[2] = 2.0 * (p[0] / 7.0).sin() * (p[1] / 11.0).cos() + 0.3 * (p[0] * 1.3).sin();
+    }
+    let ply = dir.path().join("terrain.ply");
+    write_ply(&ply, &pts, None);
+    // R = 1, S = 0.66: the halo must be ≥ 2 + 7·0.66 = 6.62.
+    let mut runs = Vec::new();
+    for (i, ts) in ["100", "17", "31"].iter().enumerate() {
+        let tiles = dir.path().join(format!("t{i}"));
+        ok(&[
+            "tile",
+            s(&ply),
+            "--out",
+            s(&tiles),
+            "--mode",
+            "xy",
+            "--halo",
+            "6.7",
+            "--tile-size",
+            ts,
+            "--quiet",
+        ]);
+        let out = dir.path().join(format!("p{i}"));
+        ok(&[
+            "patches",
+            s(&tiles),
+            "--out",
+            s(&out),
+            "--radius",
+            "1",
+            "--quiet",
+        ]);
+        runs.push(by_id(&read_rows(&out)));
+    }
+    assert!(runs[0].len() > 1000, "{}", runs[0].len());
+    for other in &runs[1..] {
+        assert_eq!(
+            other.len(),
+            runs[0].len(),
+            "patch counts differ between tilings"
+        );
+        for (id, (c, co)) in &runs[0] {
+            let (c2, co2) = &other[id];
+            for a in 0..3 {
+                assert!((c[a] - c2[a]).abs() <= 1e-6);
+            }
+            for (x, y) in co.iter().zip(co2) {
+                assert!((x - y).abs() <= 1e-6, "{x} vs {y}");
+            }
+        }
+    }
+}
+
+#[test]
 fn kill_9_then_rerun_gives_the_same_shards() {
     let dir = tempfile::tempdir().unwrap();
     let (p, n) = sphere(40_000, 1.0);
@@ -523,7 +581,16 @@ fn bad_inputs_give_clear_errors() {
     );
     // A tile larger than the memory budget allows.
     fails(
-        &["patches", s(&one), "--out", s(&dir.path().join("small")), "--radius", "0.3", "--memory-budget", "64MiB"],
+        &[
+            "patches",
+            s(&one),
+            "--out",
+            s(&dir.path().join("small")),
+            "--radius",
+            "0.3",
+            "--memory-budget",
+            "64MiB",
+        ],
         "--memory-budget",
     );
     // Parameters that differ from a previous run in the same folder.

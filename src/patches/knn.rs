@@ -17,8 +17,8 @@ use std::hash::BuildHasherDefault;
 use std::num::NonZeroUsize;
 
 /// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
-/// the k nearest points' coordinates (the point itself included) and `kth²` the squared
-/// distance of the farthest, and returns the results in point order.
+/// the k nearest points' coordinates (the point itself included, in no particular order)
+/// and `kth²` the squared distance of the farthest, and returns the results in point order.
 pub fn for_each_knn<T: Send>(
     points: &[[f64; 3]],
     sources: &[u64],
@@ -84,9 +84,10 @@ pub fn for_each_knn<T: Send>(
                     a.0.total_cmp(&b.0)
                         .then(src[a.1 as usize].cmp(&src[b.1 as usize]))
                 };
+                // The k nearest as a set (PCA needs no order): select on distance alone,
+                // with no source lookups in the hot comparisons; only a tie straddling the
+                // k-th place needs the full order.
                 if sc.best.len() > k {
-                    // Select on distance alone (no source lookups in the hot comparisons);
-                    // only a tie straddling the k-th place needs the full order.
                     sc.best
                         .select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
                     let kth = sc.best[k - 1].0;
@@ -95,15 +96,15 @@ pub fn for_each_knn<T: Send>(
                     }
                     sc.best.truncate(k);
                 }
-                sc.best.sort_unstable_by(by);
                 // The block holds every point within `reach` of q.
                 let reach = (0..3)
                     .map(|a| (q[a] - lo[a]).min(hi[a] - q[a]))
                     .fold(f64::INFINITY, f64::min);
                 sc.nb.clear();
-                let kth = if sc.best.len() == k && sc.best[k - 1].0 <= reach * reach {
+                let far = sc.best.iter().fold(0.0f64, |m, b| m.max(b.0));
+                let kth = if sc.best.len() == k && far <= reach * reach {
                     sc.nb.extend(sc.best.iter().map(|b| sc.pts[b.1 as usize]));
-                    sc.best[k - 1].0
+                    far
                 } else {
                     // Rare: a sparse neighbourhood. Ask the tree for more than k, then
                     // apply the same tie rule.
@@ -200,8 +201,12 @@ mod tests {
                 })
                 .collect();
             all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let want: Vec<[f64; 3]> = all[..16].iter().map(|a| pts[a.2]).collect();
-            assert_eq!(got[i].0, want, "point {i}");
+            let mut want: Vec<[f64; 3]> = all[..16].iter().map(|a| pts[a.2]).collect();
+            let mut have = got[i].0.clone();
+            let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
+            want.sort_by_key(key);
+            have.sort_by_key(key);
+            assert_eq!(have, want, "point {i}");
             assert_eq!(got[i].1, all[15].0);
         }
     }
