@@ -157,7 +157,7 @@ pub const SEEDS_PER_BATCH: usize = 2048;
 /// from the tiles manifest.
 pub fn process(
     path: &Path,
-    tile: &TileFile,
+    tile: TileFile,
     key: [i64; 3],
     min: &[f64],
     max: &[f64],
@@ -180,9 +180,11 @@ pub fn process(
     })?;
     let clock = std::time::Instant::now();
     let (normals, at_edge, estimated) =
-        normals(path, tile, &points, &sources, &tree, core, min, max, p)?;
+        normals(path, &tile, &points, &sources, &tree, core, min, max, p)?;
+    // Everything needed is copied out: unmap, so its pages leave the resident set.
+    drop(tile);
     let t_normals = clock.elapsed().as_secs_f64();
-    let seeds = seeds(&points, &sources, &tree, p.spacing);
+    let seeds = seeds(&points, &sources, p.spacing);
     let t_seeds = clock.elapsed().as_secs_f64() - t_normals;
     let mut result = TileResult {
         points: n as u64,
@@ -203,7 +205,7 @@ pub fn process(
     let r2 = p.radius * p.radius;
     // Nearest seed within R for every point (§II.A: "the sampled points are included in
     // the nearest bounding sphere"); ties go to the seed with the smaller source index.
-    let owner: Vec<Option<u32>> = points
+    let owner: Vec<u32> = points
         .par_iter()
         .map(|q| {
             let found = seed_tree
@@ -214,17 +216,18 @@ pub fn process(
                 .iter()
                 .map(|r| (r.distance, sources[seeds[r.item as usize]], r.item))
                 .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
-                .map(|(_, _, s)| s)
+                .map_or(u32::MAX, |(_, _, s)| s)
         })
         .collect();
-    result.unassigned = owner.iter().filter(|o| o.is_none()).count() as u64;
+    result.unassigned = owner.iter().filter(|&&o| o == u32::MAX).count() as u64;
     result.seconds[2] = clock.elapsed().as_secs_f64() - t_normals - t_seeds;
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); seeds.len()];
-    for (i, o) in owner.iter().enumerate() {
-        if let Some(s) = o {
-            members[*s as usize].push(i as u32);
+    for (i, &o) in owner.iter().enumerate() {
+        if o != u32::MAX {
+            members[o as usize].push(i as u32);
         }
     }
+    drop(owner);
     // Core seeds in source order: the row order does not depend on the tiling.
     let mut core_seeds: Vec<usize> = (0..seeds.len()).filter(|&s| seeds[s] < core).collect();
     core_seeds.sort_by_key(|&s| sources[seeds[s]]);
@@ -261,7 +264,7 @@ pub fn process(
 fn patch(
     fitter: &mut Fitter,
     points: &[[f64; 3]],
-    normals: &[[f64; 3]],
+    normals: &[[f32; 3]],
     members: &[u32],
     seed: usize,
     source: u64,
@@ -270,13 +273,14 @@ fn patch(
 ) -> Vec<Row> {
     let c = Vector3::from(points[seed]);
     let mut sum = Vector3::zeros();
+    let f = |n: [f32; 3]| Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
     for &m in members {
-        sum += Vector3::from(normals[m as usize]);
+        sum += f(normals[m as usize]);
     }
     let n = if sum.norm() > 1e-12 {
         sum.normalize()
     } else {
-        Vector3::from(normals[seed])
+        f(normals[seed]).normalize()
     };
     let (t1, t2) = tangents(&n);
     let mut rows = Vec::with_capacity(p.rotations);
@@ -346,7 +350,7 @@ fn normals(
     min: &[f64],
     max: &[f64],
     p: &Params,
-) -> Result<(Vec<[f64; 3]>, u64, u64)> {
+) -> Result<(Vec<[f32; 3]>, u64, u64)> {
     let k = NonZeroUsize::new(p.knn.clamp(3, points.len().max(3)))
         .ok_or_else(|| Error::Usage("--knn must be at least 3".into()))?;
     let input = |i: usize| -> Option<[f64; 3]> {
@@ -367,16 +371,17 @@ fn normals(
             ));
         }
     }
+    let narrow = |n: [f64; 3]| n.map(|v| v as f32);
     if p.normals != NormalSource::Pca && (0..points.len()).all(|i| input(i).is_some()) {
-        let all = (0..points.len()).filter_map(input).collect();
+        let all = (0..points.len()).filter_map(input).map(narrow).collect();
         return Ok((all, 0, 0));
     }
-    // (normal, (core point at the halo edge, estimated here))
-    let out: Vec<([f64; 3], (bool, bool))> =
+    // (normal, flags: 1 = core point at the halo edge, 2 = estimated here)
+    let out: Vec<([f32; 3], u8)> =
         super::knn::for_each_knn(points, sources, tree, k.get(), |i, nb: &[[f64; 3]], kth| {
             if p.normals != NormalSource::Pca {
                 if let Some(n) = input(i) {
-                    return (n, (false, false));
+                    return (narrow(n), 0);
                 }
             }
             let q = points[i];
@@ -404,10 +409,10 @@ fn normals(
                 let r = kth.sqrt();
                 (0..p.dims).any(|a| q[a] - r < min[a] - p.halo || q[a] + r > max[a] + p.halo)
             };
-            (n.into(), (edge, true))
+            (narrow(n.into()), 2 | u8::from(edge))
         });
-    let at_edge = out.iter().filter(|(_, e)| e.0).count() as u64;
-    let estimated = out.iter().filter(|(_, e)| e.1).count() as u64;
+    let at_edge = out.iter().filter(|(_, e)| e & 1 != 0).count() as u64;
+    let estimated = out.iter().filter(|(_, e)| e & 2 != 0).count() as u64;
     Ok((
         out.into_iter().map(|(n, _)| n).collect(),
         at_edge,
@@ -475,12 +480,7 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
 /// Reach: whether a point is a candidate after round r depends only on points within 2rS,
 /// so the final decision depends only on points within D = (2·SEED_ROUNDS − 1)·S = 7S.
 /// Seeds are more than S apart.
-pub fn seeds(
-    points: &[[f64; 3]],
-    sources: &[u64],
-    tree: &ImmutableKdTree<f64, 3>,
-    spacing: f64,
-) -> Vec<usize> {
+pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     let prio: Vec<(u64, u64)> = points
         .iter()
         .zip(sources)
@@ -496,47 +496,63 @@ pub fn seeds(
     const SEED: u8 = 1;
     const GONE: u8 = 2;
     let s2 = spacing * spacing;
+    let near = |i: usize, j: u32| {
+        let (p, q) = (points[i], points[j as usize]);
+        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= s2
+    };
+    // Cells of edge S: every point within S of a point is in its cell's 3×3×3 block.
+    let grid = super::knn::CellGrid::new(points, spacing);
     let mut state = vec![CAND; points.len()];
     for _ in 0..SEED_ROUNDS {
-        let new: Vec<bool> = (0..points.len())
-            .into_par_iter()
-            .map(|i| {
-                state[i] == CAND
-                    && tree
-                        .query(&points[i])
-                        .within::<SquaredEuclidean<f64>>(s2)
-                        .execute()
-                        .iter()
-                        .all(|r| {
-                            let j = r.item as usize;
-                            j == i || state[j] != CAND || prio[i] > prio[j]
-                        })
+        // A candidate becomes a seed when it outranks every candidate within S.
+        let new: Vec<u32> = grid
+            .runs()
+            .par_iter()
+            .flat_map_iter(|&run| {
+                let c = grid.key_of(run);
+                let mut block = Vec::new();
+                grid.block(c, |j| {
+                    if state[j as usize] == CAND {
+                        block.push(j);
+                    }
+                });
+                grid.points_of(run)
+                    .filter(|&i| state[i as usize] == CAND)
+                    .filter(|&i| {
+                        let i = i as usize;
+                        block
+                            .iter()
+                            .all(|&j| j as usize == i || !near(i, j) || prio[i] > prio[j as usize])
+                    })
+                    .collect::<Vec<u32>>()
             })
             .collect();
-        let gone: Vec<bool> = (0..points.len())
-            .into_par_iter()
-            .map(|i| {
-                state[i] == CAND
-                    && !new[i]
-                    && tree
-                        .query(&points[i])
-                        .within::<SquaredEuclidean<f64>>(s2)
-                        .execute()
-                        .iter()
-                        .any(|r| new[r.item as usize])
-            })
-            .collect();
-        let mut left = 0;
-        for i in 0..points.len() {
-            if new[i] {
-                state[i] = SEED;
-            } else if gone[i] {
-                state[i] = GONE;
-            } else if state[i] == CAND {
-                left += 1;
-            }
+        for &i in &new {
+            state[i as usize] = SEED;
         }
-        if left == 0 {
+        // Every candidate within S of a new seed is removed. (A candidate within S of an
+        // older seed was removed in that seed's round, so any seed will do.)
+        let gone: Vec<u32> = grid
+            .runs()
+            .par_iter()
+            .flat_map_iter(|&run| {
+                let c = grid.key_of(run);
+                let mut block = Vec::new();
+                grid.block(c, |j| {
+                    if state[j as usize] == SEED {
+                        block.push(j);
+                    }
+                });
+                grid.points_of(run)
+                    .filter(|&i| state[i as usize] == CAND)
+                    .filter(|&i| block.iter().any(|&j| near(i as usize, j)))
+                    .collect::<Vec<u32>>()
+            })
+            .collect();
+        for &i in &gone {
+            state[i as usize] = GONE;
+        }
+        if !state.contains(&CAND) {
             break;
         }
     }

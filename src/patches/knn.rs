@@ -19,7 +19,7 @@ use std::num::NonZeroUsize;
 /// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
 /// the k nearest points' coordinates (the point itself included, in no particular order)
 /// and `kth²` the squared distance of the farthest, and returns the results in point order.
-pub fn for_each_knn<T: Send>(
+pub fn for_each_knn<T: Send + Clone + Default>(
     points: &[[f64; 3]],
     sources: &[u64],
     tree: &ImmutableKdTree<f64, 3>,
@@ -28,51 +28,21 @@ pub fn for_each_knn<T: Send>(
 ) -> Vec<T> {
     let n = points.len();
     let k = k.min(n).max(1);
-    let cell = cell_size(points, k);
-    let key = |p: &[f64; 3]| -> [i64; 3] { p.map(|v| (v / cell).floor() as i64) };
-    // Points grouped by cell, cells in a deterministic order.
-    let mut order: Vec<([i64; 3], u32)> = points
+    let grid = CellGrid::new(points, cell_size(points, k));
+    let per_cell: Vec<Vec<(u32, T)>> = grid
+        .runs()
         .par_iter()
-        .enumerate()
-        .map(|(i, p)| (key(p), i as u32))
-        .collect();
-    order.par_sort_unstable();
-    let mut cells: HashMap<[i64; 3], (usize, usize), BuildHasherDefault<KeyHasher>> =
-        HashMap::default();
-    let mut runs = Vec::new();
-    let mut i = 0;
-    while i < order.len() {
-        let c = order[i].0;
-        let mut j = i;
-        while j < order.len() && order[j].0 == c {
-            j += 1;
-        }
-        cells.insert(c, (i, j));
-        runs.push((i, j));
-        i = j;
-    }
-    let per_cell: Vec<Vec<(u32, T)>> = runs
-        .par_iter()
-        .map_init(Scratch::default, |sc, &(a, b)| {
-            let c = order[a].0;
+        .map_init(Scratch::default, |sc, &run| {
+            let c = grid.key_of(run);
             sc.pts.clear();
             sc.src.clear();
-            for dz in -1..=1 {
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        if let Some(&(s, e)) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            for o in &order[s..e] {
-                                sc.pts.push(points[o.1 as usize]);
-                                sc.src.push(sources[o.1 as usize]);
-                            }
-                        }
-                    }
-                }
-            }
-            let lo = c.map(|v| (v - 1) as f64 * cell);
-            let hi = c.map(|v| (v + 2) as f64 * cell);
-            let mut out = Vec::with_capacity(b - a);
-            for &(_, qi) in &order[a..b] {
+            grid.block(c, |j| {
+                sc.pts.push(points[j as usize]);
+                sc.src.push(sources[j as usize]);
+            });
+            let (lo, hi) = grid.block_bounds(c);
+            let mut out = Vec::with_capacity((run.1 - run.0) as usize);
+            for qi in grid.points_of(run) {
                 let q = points[qi as usize];
                 sc.best.clear();
                 sc.best.extend(sc.pts.iter().enumerate().map(|(x, p)| {
@@ -128,13 +98,138 @@ pub fn for_each_knn<T: Send>(
             out
         })
         .collect();
-    let mut slots: Vec<Option<T>> = (0..n).map(|_| None).collect();
+    let mut all = vec![T::default(); n];
     for v in per_cell {
         for (i, t) in v {
-            slots[i as usize] = Some(t);
+            all[i as usize] = t;
         }
     }
-    slots.into_iter().flatten().collect()
+    all
+}
+
+/// Points bucketed into cubic cells of (at least) a given size, for neighbourhood scans:
+/// every point within `cell` of a point lies in the 3×3×3 block of cells around the
+/// point's cell. Cell keys are packed into a u64 (21 bits an axis, counted from the
+/// points' minimum corner), so the sort and the map stay at 16 bytes a point.
+pub struct CellGrid {
+    cell: f64,
+    origin: [f64; 3],
+    /// (packed cell key, point index), sorted.
+    order: Vec<(u64, u32)>,
+    cells: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
+    runs: Vec<(u32, u32)>,
+}
+
+const AXIS_BITS: u32 = 21;
+
+#[inline]
+fn pack(c: [i64; 3]) -> u64 {
+    ((c[0] as u64) << (2 * AXIS_BITS)) | ((c[1] as u64) << AXIS_BITS) | c[2] as u64
+}
+
+#[inline]
+fn unpack(k: u64) -> [i64; 3] {
+    let m = (1u64 << AXIS_BITS) - 1;
+    [
+        (k >> (2 * AXIS_BITS)) as i64,
+        ((k >> AXIS_BITS) & m) as i64,
+        (k & m) as i64,
+    ]
+}
+
+impl CellGrid {
+    /// Buckets `points` into cells of edge `cell`, enlarged if the points span more than
+    /// 2^21 − 3 cells on an axis.
+    pub fn new(points: &[[f64; 3]], cell: f64) -> CellGrid {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in points {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let span = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+        let max_cells = ((1u64 << AXIS_BITS) - 3) as f64;
+        let cell = if span / cell >= max_cells {
+            span / (max_cells - 1.0)
+        } else {
+            cell
+        };
+        let origin = if points.is_empty() { [0.0; 3] } else { lo };
+        // Index + 1, so the block's neighbours at −1 stay non-negative.
+        let key = |p: &[f64; 3]| -> u64 {
+            pack([0, 1, 2].map(|a| ((p[a] - origin[a]) / cell).floor() as i64 + 1))
+        };
+        let mut order: Vec<(u64, u32)> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| (key(p), i as u32))
+            .collect();
+        order.par_sort_unstable();
+        let mut cells = HashMap::default();
+        let mut runs = Vec::new();
+        let mut i = 0;
+        while i < order.len() {
+            let c = order[i].0;
+            let mut j = i;
+            while j < order.len() && order[j].0 == c {
+                j += 1;
+            }
+            cells.insert(c, (i as u32, j as u32));
+            runs.push((i as u32, j as u32));
+            i = j;
+        }
+        CellGrid {
+            cell,
+            origin,
+            order,
+            cells,
+            runs,
+        }
+    }
+
+    /// The non-empty cells, as ranges of [`CellGrid::points_of`].
+    pub fn runs(&self) -> &[(u32, u32)] {
+        &self.runs
+    }
+
+    /// The point indices of a run.
+    pub fn points_of(&self, run: (u32, u32)) -> impl Iterator<Item = u32> + '_ {
+        self.order[run.0 as usize..run.1 as usize]
+            .iter()
+            .map(|o| o.1)
+    }
+
+    /// The cell of a run.
+    pub fn key_of(&self, run: (u32, u32)) -> [i64; 3] {
+        unpack(self.order[run.0 as usize].0)
+    }
+
+    /// Calls `f` with every point index in the 3×3×3 block around cell `c`.
+    pub fn block(&self, c: [i64; 3], mut f: impl FnMut(u32)) {
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let k = pack([c[0] + dx, c[1] + dy, c[2] + dz]);
+                    if let Some(&(s, e)) = self.cells.get(&k) {
+                        for o in &self.order[s as usize..e as usize] {
+                            f(o.1);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The block's bounds around cell `c`: every point within `min(q − lo, hi − q)` of a
+    /// point q of the cell lies in the block.
+    pub fn block_bounds(&self, c: [i64; 3]) -> ([f64; 3], [f64; 3]) {
+        (
+            [0, 1, 2].map(|a| self.origin[a] + (c[a] - 2) as f64 * self.cell),
+            [0, 1, 2].map(|a| self.origin[a] + (c[a] + 1) as f64 * self.cell),
+        )
+    }
 }
 
 /// Per-thread buffers.

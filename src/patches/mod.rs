@@ -396,7 +396,7 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
                     tx.send(Msg::Rows(index, rows))
                         .map_err(|_| Error::Internal("the shard writer stopped".into()))
                 };
-                pool.install(|| extract::process(&path, &tile, key, &t.min, &t.max, &p, &mut emit))
+                pool.install(|| extract::process(&path, tile, key, &t.min, &t.max, &p, &mut emit))
             })();
             match r {
                 Ok(r) => {

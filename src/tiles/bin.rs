@@ -110,7 +110,14 @@ pub(crate) struct KeyHasher(u64);
 
 impl Hasher for KeyHasher {
     fn finish(&self) -> u64 {
-        self.0
+        // A multiply moves entropy only upwards, and hashbrown picks buckets from the low
+        // bits: finish with murmur3's fmix64 so small keys spread.
+        let mut h = self.0;
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+        h ^ (h >> 33)
     }
     fn write(&mut self, bytes: &[u8]) {
         // `[i64; 3]` hashes as one 24-byte slice: take it 8 bytes at a time.

@@ -1,0 +1,110 @@
+#!/usr/bin/env python3
+"""Patch-stage benchmark: normal estimation against Open3D on the same file in the same
+run, and the whole stage's patches/s, points/s and peak RSS.
+
+Usage: benches/patch_bench.py [--points N] [--runs R] [--radius 1] [--budget 1GiB]
+                              [--work DIR] [--python PY] [--delete-input]
+
+Makes (once) an N-point terrain (LAS and LAZ) with `datasets-tools terrain`, tiles it
+with the halo the radius needs (2R + 7·0.66R, rounded up), then R times, interleaved:
+  * `../shared/bench/anchor_io.py LAS LAZ` with PY (a venv with laspy[lazrs] and open3d):
+    Open3D `estimate_normals(KNN(16))` on the file's first 2M points, 2 threads;
+  * `patchdict patches TILES --radius R --json`: its own timing of normal estimation
+    (`timing.normals_per_sec`, PCA over 16 neighbours, grid kNN included) and the whole
+    stage (patches/s, tile points/s), with peak RSS (wait4 ru_maxrss, mapped pages count).
+Prints JSON lines with medians and the ratio normals/s ÷ Open3D's.
+"""
+import argparse, json, math, os, shutil, statistics, subprocess, sys, time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def timed(cmd, env=None):
+    t = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    out, err = p.communicate()
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
+    return wall, out.decode()
+
+
+def timed_rss(cmd):
+    t = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out = p.stdout.read()
+    err = p.stderr.read()
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    if os.waitstatus_to_exitcode(status) != 0:
+        sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
+    return wall, ru.ru_maxrss / 1024.0, out.decode()
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--points", type=int, default=2_000_000)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--radius", type=float, default=1.0)
+    ap.add_argument("--budget", default="1GiB")
+    ap.add_argument("--work", default=os.path.join(ROOT, "target", "bench"))
+    ap.add_argument("--python", default=os.path.join(ROOT, "target", "pyenv", "bin", "python"))
+    ap.add_argument("--no-anchor", action="store_true")
+    ap.add_argument("--delete-input", action="store_true")
+    a = ap.parse_args()
+    os.makedirs(a.work, exist_ok=True)
+    rel = os.path.join(ROOT, "target", "release")
+    pd, dt = os.path.join(rel, "patchdict"), os.path.join(rel, "datasets-tools")
+    files = {}
+    for ext in ("las", "laz"):
+        f = os.path.join(a.work, f"terrain{a.points}.{ext}")
+        if not os.path.exists(f):
+            subprocess.run([dt, "terrain", "--points", str(a.points), "--out", f], check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        files[ext] = f
+    halo = math.ceil((2 + 7 * 0.66) * a.radius * 10) / 10
+    tiles = os.path.join(a.work, f"patch-tiles{a.points}")
+    shutil.rmtree(tiles, ignore_errors=True)
+    w, r, text = timed_rss([pd, "tile", files["las"], "--out", tiles, "--halo", str(halo), "--quiet", "--json"])
+    t = json.loads(text)
+    print(json.dumps({"what": "patchdict tile", "points": a.points, "halo": halo, "tiles": t["tiles"],
+                      "s": round(w, 2), "peak_rss_mib": round(r, 1)}), flush=True)
+    out = os.path.join(a.work, "patch-out")
+    anchor = os.path.join(ROOT, "..", "shared", "bench", "anchor_io.py")
+    o3d, ours, whole = [], [], []
+    env = dict(os.environ, OMP_NUM_THREADS="2")
+    for _ in range(a.runs):
+        if not a.no_anchor:
+            _, text = timed([a.python, anchor, files["las"], files["laz"]], env=env)
+            for line in text.splitlines():
+                rec = json.loads(line)
+                if rec.get("what", "").startswith("open3d estimate_normals"):
+                    o3d.append(rec["points_per_s"])
+        shutil.rmtree(out, ignore_errors=True)
+        w, rss, text = timed_rss([pd, "patches", tiles, "--out", out, "--radius", str(a.radius),
+                                  "--memory-budget", a.budget, "--quiet", "--json"])
+        s = json.loads(text)
+        ours.append(s["timing"]["normals_per_sec"])
+        whole.append((w, rss, s))
+    med = statistics.median
+    w, rss, s = sorted(whole, key=lambda x: x[0])[len(whole) // 2]
+    print(json.dumps({"what": "patchdict patches", "points": s["totals"]["points"],
+                      "patches": s["totals"]["patches"], "median_s": round(med(x[0] for x in whole), 2),
+                      "patches_per_s": round(s["totals"]["patches"] / med(x[0] for x in whole)),
+                      "tile_points_per_s": round(s["totals"]["points"] / med(x[0] for x in whole)),
+                      "timing_of_median_run": s["timing"],
+                      "peak_rss_mib_max": round(max(x[1] for x in whole), 1), "budget": a.budget,
+                      "runs": a.runs}), flush=True)
+    line = {"what": "normal estimation, kNN(16) + PCA", "patchdict_points_per_s_median": round(med(ours))}
+    if o3d:
+        line.update({"open3d_points_per_s_median": round(med(o3d)), "ratio": round(med(ours) / med(o3d), 2)})
+    print(json.dumps(line))
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.rmtree(tiles, ignore_errors=True)
+    if a.delete_input:
+        for f in files.values():
+            os.remove(f)
+
+
+if __name__ == "__main__":
+    main()
