@@ -13,6 +13,10 @@ with the halo the radius needs (2R + 7·0.66R, rounded up), then R times, interl
     (`timing.normals_per_sec`, PCA over 16 neighbours, grid kNN included) and the whole
     stage (patches/s, tile points/s), with peak RSS (wait4 ru_maxrss, mapped pages count).
 Prints JSON lines with medians and the ratio normals/s ÷ Open3D's.
+
+With --anchor-data the file is instead the anchor script's own synthetic terrain
+(`anchor_io.py DIR N`: N points uniformly random over 1 km², in random order), written
+once under WORK/anchor-terrain; Open3D then takes its first 2M points, patchdict all N.
 """
 import argparse, json, math, os, shutil, statistics, subprocess, sys, time
 
@@ -51,12 +55,19 @@ def main():
     ap.add_argument("--python", default=os.path.join(ROOT, "target", "pyenv", "bin", "python"))
     ap.add_argument("--no-anchor", action="store_true")
     ap.add_argument("--delete-input", action="store_true")
+    ap.add_argument("--anchor-data", action="store_true")
     a = ap.parse_args()
     os.makedirs(a.work, exist_ok=True)
     rel = os.path.join(ROOT, "target", "release")
     pd, dt = os.path.join(rel, "patchdict"), os.path.join(rel, "datasets-tools")
     files = {}
-    for ext in ("las", "laz"):
+    if a.anchor_data:
+        d = os.path.join(a.work, "anchor-terrain")
+        files = {"las": os.path.join(d, "scan.las"), "laz": os.path.join(d, "scan.laz")}
+        if not os.path.exists(files["las"]):
+            subprocess.run([a.python, os.path.join(ROOT, "..", "shared", "bench", "anchor_io.py"), d,
+                            str(a.points)], check=True, stdout=subprocess.DEVNULL)
+    for ext in ("las", "laz") if not a.anchor_data else ():
         f = os.path.join(a.work, f"terrain{a.points}.{ext}")
         if not os.path.exists(f):
             subprocess.run([dt, "terrain", "--points", str(a.points), "--out", f], check=True,
