@@ -9,49 +9,6 @@ use crate::tiles::format::TileFile;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn closed_form_eigenvector_matches_nalgebra() {
-        let mut s = 11u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
-        for t in 0..2000 {
-            // Covariances of flattened clouds (a surface's), and a few generic ones.
-            let flat = if t % 4 == 0 { 1.0 } else { 1e-3 };
-            let mut m = Matrix3::zeros();
-            for _ in 0..16 {
-                let v = Vector3::new(rnd(), rnd(), rnd() * flat);
-                let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1);
-                let w = rot * v;
-                m += w * w.transpose();
-            }
-            let ours = smallest_eigenvector(&m);
-            let eig = m.symmetric_eigen();
-            let k = (0..3)
-                .min_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]))
-                .unwrap();
-            let theirs = eig.eigenvectors.column(k).into_owned();
-            let gap = {
-                let mut e: Vec<f64> = eig.eigenvalues.iter().copied().collect();
-                e.sort_by(f64::total_cmp);
-                (e[1] - e[0]) / e[2]
-            };
-            if gap > 1e-6 {
-                assert!(
-                    ours.dot(&theirs).abs() > 1.0 - 1e-8,
-                    "{t}: {ours:?} vs {theirs:?}"
-                );
-            }
-        }
-    }
-}
 use rayon::prelude::*;
 use std::hash::Hasher;
 use std::num::NonZeroUsize;
@@ -557,4 +514,48 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         }
     }
     (0..points.len()).filter(|&i| state[i] == SEED).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_form_eigenvector_matches_nalgebra() {
+        let mut s = 11u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for t in 0..2000 {
+            // Covariances of flattened clouds (a surface's), and a few generic ones.
+            let flat = if t % 4 == 0 { 1.0 } else { 1e-3 };
+            let mut m = Matrix3::zeros();
+            for _ in 0..16 {
+                let v = Vector3::new(rnd(), rnd(), rnd() * flat);
+                let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1);
+                let w = rot * v;
+                m += w * w.transpose();
+            }
+            let ours = smallest_eigenvector(&m);
+            let eig = m.symmetric_eigen();
+            let k = (0..3)
+                .min_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]))
+                .unwrap();
+            let theirs = eig.eigenvectors.column(k).into_owned();
+            let gap = {
+                let mut e: Vec<f64> = eig.eigenvalues.iter().copied().collect();
+                e.sort_by(f64::total_cmp);
+                (e[1] - e[0]) / e[2]
+            };
+            if gap > 1e-6 {
+                assert!(
+                    ours.dot(&theirs).abs() > 1.0 - 1e-8,
+                    "{t}: {ours:?} vs {theirs:?}"
+                );
+            }
+        }
+    }
 }
