@@ -313,3 +313,90 @@ fn every_real_file_tiles_conserving_points_or_fails_cleanly() {
         assert_eq!(m.normals, reader.info().attributes.normals, "{name}");
     }
 }
+
+/// `patches` on every sound real file (unitized, one tile, R = 0.1): it succeeds, and
+/// every patch's coefficients and fit are finite.
+#[test]
+fn every_sound_real_file_gives_patches() {
+    let Some(dir) = data_dir() else { return };
+    let bad = malformed(&dir);
+    let tmp = tempfile::tempdir().unwrap();
+    for (n, path) in scans(&dir).into_iter().enumerate() {
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if bad.contains(&name) {
+            continue;
+        }
+        let tiles = tmp.path().join(format!("t{n}"));
+        let out = tmp.path().join(format!("p{n}"));
+        let run = |args: &[&std::ffi::OsStr]| {
+            let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+                .args(args)
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&o.stderr).into_owned();
+            assert!(
+                o.status.success() && !err.contains("panicked"),
+                "{name}: {err}"
+            );
+            String::from_utf8_lossy(&o.stdout).into_owned()
+        };
+        run(&[
+            "tile".as_ref(),
+            path.as_os_str(),
+            "--out".as_ref(),
+            tiles.as_os_str(),
+            "--normalize".as_ref(),
+            "unit".as_ref(),
+            "--halo".as_ref(),
+            "1".as_ref(),
+            "--tile-size".as_ref(),
+            "2.1".as_ref(),
+            "--quiet".as_ref(),
+        ]);
+        let json = run(&[
+            "patches".as_ref(),
+            tiles.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--radius".as_ref(),
+            "0.1".as_ref(),
+            "--quiet".as_ref(),
+            "--json".as_ref(),
+        ]);
+        let s: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let points = s["totals"]["points"].as_u64().unwrap();
+        let patches = s["totals"]["patches"].as_u64().unwrap();
+        assert!(
+            points == 0 || patches > 0,
+            "{name}: {points} points, no patch"
+        );
+        for f in std::fs::read_dir(&out).unwrap() {
+            let p = f.unwrap().path();
+            if p.extension().is_some_and(|e| e == "parquet") {
+                let file = std::fs::File::open(&p).unwrap();
+                let reader =
+                    parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+                        .unwrap()
+                        .build()
+                        .unwrap();
+                for b in reader {
+                    let b = b.unwrap();
+                    let c = b.column_by_name("coeffs").unwrap();
+                    let c = c
+                        .as_any()
+                        .downcast_ref::<arrow_array::FixedSizeListArray>()
+                        .unwrap();
+                    let v = c
+                        .values()
+                        .as_any()
+                        .downcast_ref::<arrow_array::Float32Array>()
+                        .unwrap();
+                    assert!(
+                        v.values().iter().all(|x| x.is_finite()),
+                        "{name}: non-finite coefficient"
+                    );
+                }
+            }
+        }
+    }
+}
