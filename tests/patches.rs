@@ -610,4 +610,50 @@ fn bad_inputs_give_clear_errors() {
         &["patches", s(&good), "--out", s(&out2), "--radius", "0.4"],
         "other parameters",
     );
+    // A retiling with the same tile count is noticed too.
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&good),
+        "--halo",
+        "1.1",
+        "--force",
+        "--quiet",
+    ]);
+    fails(
+        &["patches", s(&good), "--out", s(&out2), "--radius", "0.3"],
+        "other parameters",
+    );
+    // Files in --out that are not ours survive a run.
+    let out3 = dir.path().join("p3");
+    std::fs::create_dir_all(&out3).unwrap();
+    std::fs::write(out3.join("part-notes.txt"), "mine").unwrap();
+    ok(&[
+        "patches",
+        s(&good),
+        "--out",
+        s(&out3),
+        "--radius",
+        "0.3",
+        "--quiet",
+    ]);
+    assert!(out3.join("part-notes.txt").exists());
+    // A hand-edited tiles manifest with a malformed key is an error, not a panic.
+    let m = good.join("manifest.json");
+    let text = std::fs::read_to_string(&m).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["tiles"][0]["key"] = serde_json::json!([0, 0, 0, 0]);
+    std::fs::write(&m, serde_json::to_string(&v).unwrap()).unwrap();
+    fails(
+        &[
+            "patches",
+            s(&good),
+            "--out",
+            s(&dir.path().join("p4")),
+            "--radius",
+            "0.3",
+        ],
+        "entries",
+    );
 }

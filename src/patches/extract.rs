@@ -1,7 +1,8 @@
 //! One tile's patches (paper §II.A–B): normals, seeds, nearest-seed assignment, local
 //! frames, height fields and their RBF signals. Everything here is a pure function of the
-//! tile's points, so the result depends neither on the thread count nor (given a wide
-//! enough halo) on the tiling.
+//! tile's points, so the bytes do not depend on the thread count; given a wide enough halo
+//! the same patches come out of any tiling, equal to rounding (sums over a patch's points
+//! run in tile order, which differs between tilings: ~1e-16 relative).
 
 use super::fit::{Fit, Fitter};
 use crate::error::{Error, Location, Result};
@@ -106,11 +107,14 @@ pub struct TileResult {
     pub seconds: [f64; 4],
 }
 
-/// Core seeds fitted per batch handed to `emit`: bounds the rows held at once.
+/// Core seeds fitted per batch handed to `emit`, at most: bounds the rows held at once.
 pub const SEEDS_PER_BATCH: usize = 2048;
+/// Bytes of rows in one batch, at most (fewer seeds a batch for large G or many
+/// rotations).
+pub const BATCH_BYTES: usize = 16 << 20;
 
 /// Processes one tile, handing its rows to `emit` in order (seed order, rotations
-/// innermost), in batches of [`SEEDS_PER_BATCH`] patches. `min`/`max` are its core box
+/// innermost), in batches of at most [`SEEDS_PER_BATCH`] patches and [`BATCH_BYTES`]. `min`/`max` are its core box
 /// from the tiles manifest.
 pub fn process(
     path: &Path,
@@ -125,6 +129,16 @@ pub fn process(
     let core = tile.header().core as usize;
     let points: Vec<[f64; 3]> = (0..n).map(|i| tile.point(i)).collect();
     let sources: Vec<u64> = (0..n).map(|i| tile.source(i)).collect();
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(Error::malformed(
+            path,
+            Location::Record {
+                what: "point",
+                index: i as u64,
+            },
+            "has a NaN or infinite coordinate (patchdict tile never writes one: the file was altered)",
+        ));
+    }
     if n == 0 || core == 0 {
         return Ok(TileResult::default());
     }
@@ -189,7 +203,9 @@ pub fn process(
     let mut core_seeds: Vec<usize> = (0..seeds.len()).filter(|&s| seeds[s] < core).collect();
     core_seeds.sort_by_key(|&s| sources[seeds[s]]);
     result.patches = core_seeds.len() as u64;
-    for batch in core_seeds.chunks(SEEDS_PER_BATCH) {
+    let row_bytes = p.grid * p.grid * 4 + 128;
+    let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
+    for batch in core_seeds.chunks(per_batch) {
         let rows: Vec<Vec<Row>> = batch
             .par_iter()
             .map_init(
@@ -457,8 +473,9 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         let (p, q) = (points[i], points[j as usize]);
         (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= s2
     };
-    // Cells of edge S: every point within S of a point is in its cell's 3×3×3 block.
-    let grid = super::knn::CellGrid::new(points, spacing);
+    // Cells a hair wider than S: every point within S of a point is in its cell's 3×3×3
+    // block even when `floor((p − o)/cell)` rounds at a cell edge.
+    let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
     let mut state = vec![CAND; points.len()];
     for _ in 0..SEED_ROUNDS {
         // A candidate becomes a seed when it outranks every candidate within S.
@@ -555,6 +572,80 @@ mod tests {
                     ours.dot(&theirs).abs() > 1.0 - 1e-8,
                     "{t}: {ours:?} vs {theirs:?}"
                 );
+            }
+        }
+    }
+
+    /// The seed rule by brute force: the documented rounds over all pairs.
+    fn seeds_brute(points: &[[f64; 3]], sources: &[u64], s: f64) -> Vec<usize> {
+        let prio: Vec<(u64, u64)> = points
+            .iter()
+            .zip(sources)
+            .map(|(p, &src)| {
+                let mut h = twox_hash::XxHash64::with_seed(0x7365_6564);
+                for v in p {
+                    h.write_u64(v.to_bits());
+                }
+                (h.finish(), src)
+            })
+            .collect();
+        let n = points.len();
+        let near = |i: usize, j: usize| {
+            let (p, q) = (points[i], points[j]);
+            (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= s * s
+        };
+        let mut state = vec![0u8; n];
+        for _ in 0..SEED_ROUNDS {
+            let new: Vec<usize> = (0..n)
+                .filter(|&i| state[i] == 0)
+                .filter(|&i| {
+                    (0..n).all(|j| j == i || state[j] != 0 || !near(i, j) || prio[i] > prio[j])
+                })
+                .collect();
+            for &i in &new {
+                state[i] = 1;
+            }
+            for (i, st) in state.iter_mut().enumerate() {
+                if *st == 0 && new.iter().any(|&j| near(i, j)) {
+                    *st = 2;
+                }
+            }
+        }
+        (0..n).filter(|&i| state[i] == 1).collect()
+    }
+
+    #[test]
+    fn grid_seeds_equal_brute_force_on_lattices_and_noise() {
+        // A lattice whose spacing equals S, with an origin that makes floor() round at
+        // cell edges, and a jittered cloud.
+        let mut lattice = Vec::new();
+        for j in 0..10 {
+            for i in 0..200 {
+                // Decimal coordinates, as a text file would give them.
+                lattice.push([(28 + i) as f64 / 10.0, (13 + j) as f64 / 10.0, 0.0]);
+            }
+        }
+        let mut s = 9u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let cloud: Vec<[f64; 3]> = (0..1500)
+            .map(|_| [rnd() * 3.0, rnd() * 3.0, rnd() * 0.2])
+            .collect();
+        for (pts, spacing) in [(&lattice, 0.1), (&lattice, 0.25), (&cloud, 0.2)] {
+            let src: Vec<u64> = (0..pts.len() as u64).collect();
+            let grid = seeds(pts, &src, spacing);
+            let brute = seeds_brute(pts, &src, spacing);
+            assert_eq!(grid, brute, "spacing {spacing}");
+            for (x, &a) in grid.iter().enumerate() {
+                for &b in &grid[x + 1..] {
+                    let (p, q) = (pts[a], pts[b]);
+                    let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+                    assert!(d2 > spacing * spacing, "seeds {a} and {b} are within S");
+                }
             }
         }
     }

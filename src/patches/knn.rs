@@ -72,7 +72,10 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     .fold(f64::INFINITY, f64::min);
                 sc.nb.clear();
                 let far = sc.best.iter().fold(0.0f64, |m, b| m.max(b.0));
-                let kth = if sc.best.len() == k && far <= reach * reach {
+                // A relative margin: the block's bounds and a point's cell come from
+                // separately rounded products.
+                let reach = reach - 1e-9 * grid.cell.max(reach.abs());
+                let kth = if sc.best.len() == k && reach > 0.0 && far < reach * reach {
                     sc.nb.extend(sc.best.iter().map(|b| sc.pts[b.1 as usize]));
                     far
                 } else {
@@ -112,7 +115,7 @@ pub fn for_each_knn<T: Send + Clone + Default>(
 /// point's cell. Cell keys are packed into a u64 (21 bits an axis, counted from the
 /// points' minimum corner), so the sort and the map stay at 16 bytes a point.
 pub struct CellGrid {
-    cell: f64,
+    pub(crate) cell: f64,
     origin: [f64; 3],
     /// (packed cell key, point index), sorted.
     order: Vec<(u64, u32)>,

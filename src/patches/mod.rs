@@ -73,13 +73,17 @@ pub struct PatchOptions {
 }
 
 /// The default seed spacing as a fraction of R, calibrated on the paper's Experiment A
-/// (§III.A, 5,500-point unit sphere): with our seed rule it gives exactly the paper's
-/// 196/74/38 patches for R = 0.3/0.5/0.7 (0.7 gave 175/69/34). Tested in
-/// `tests/patches.rs`.
+/// (§III.A, 5,500-point unit sphere): with our seed rule it gives the paper's 196/74/38
+/// patches for R = 0.3/0.5/0.7 exactly (0.7 gave 175/69/34).
+/// `datasets-tools/tests/paper_counts.rs` asserts the issue's ±12%.
 pub const DEFAULT_SPACING: f64 = 0.66;
 /// Bytes one tile point costs while its tile is processed (its copy, normal, k-d tree
 /// node, priority, assignment and the mapped record).
 pub const BYTES_PER_POINT: u64 = 200;
+/// Bytes held for output besides the tile: the writer's open row group (at most
+/// [`shards::ROW_GROUP_BYTES`]) and three row batches in flight (at most
+/// [`extract::BATCH_BYTES`] each).
+pub const OUTPUT_RESERVE: u64 = shards::ROW_GROUP_BYTES as u64 + 3 * extract::BATCH_BYTES as u64;
 
 /// The resolved parameters, as recorded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -110,6 +114,9 @@ pub struct RunParams {
     pub tiles: usize,
     /// Points in the tiling.
     pub points: u64,
+    /// XXH64 of the tiles' manifest.json: a retiling, even one with the same tile count,
+    /// is noticed.
+    pub tiles_manifest: String,
 }
 
 /// One closed shard.
@@ -213,7 +220,15 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         ));
     }
     let tm: TilesManifest = TilesManifest::read(&tiles_manifest_path)?;
-    let params = resolve(opts, &tm)?;
+    check_entries(&tiles_manifest_path, &tm)?;
+    let tm_bytes = std::fs::read(&tiles_manifest_path)
+        .map_err(|e| Error::io(&tiles_manifest_path, "cannot read", e))?;
+    let mut params = resolve(opts, &tm)?;
+    params.tiles_manifest = {
+        let mut h = twox_hash::XxHash64::with_seed(0);
+        std::hash::Hasher::write(&mut h, &tm_bytes);
+        format!("{:016x}", std::hash::Hasher::finish(&h))
+    };
     let required = 2.0 * params.radius + params.seed_reach;
     if tm.tiles.len() > 1 && tm.halo < required {
         return Err(Error::Usage(format!(
@@ -226,6 +241,7 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     }
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| Error::io(&opts.out, "cannot create output folder", e))?;
+    let _lock = crate::tiles::lock(&opts.out)?;
     let manifest_path = opts.out.join("_manifest.json");
     let mut m = if manifest_path.exists() {
         let m: PatchManifest = read_json(&manifest_path)?;
@@ -247,7 +263,13 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     for e in std::fs::read_dir(&opts.out).map_err(|e| Error::io(&opts.out, "cannot list", e))? {
         let e = e.map_err(|e| Error::io(&opts.out, "cannot list", e))?;
         let name = e.file_name().to_string_lossy().into_owned();
-        let ours = name.starts_with("part-") || name.contains(".partial-");
+        let ours = is_shard_name(&name)
+            || name
+                .strip_prefix('.')
+                .and_then(|n| n.split_once(".partial-"))
+                .is_some_and(|(shard, pid)| {
+                    is_shard_name(shard) && pid.bytes().all(|b| b.is_ascii_digit())
+                });
         if ours && !listed.contains(&name) {
             let p = e.path();
             std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
@@ -288,8 +310,10 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     };
     // The budget: one tile in flight (its results queue behind it, two at most).
     for t in &tm.tiles {
-        let need = (t.core + t.halo) * BYTES_PER_POINT;
-        if need + (64 << 20) > opts.memory_budget {
+        let need = (t.core.saturating_add(t.halo))
+            .saturating_mul(BYTES_PER_POINT)
+            .saturating_add(OUTPUT_RESERVE);
+        if need.saturating_add(64 << 20) > opts.memory_budget {
             return Err(Error::Usage(format!(
                 "tile {} ({} points) needs about {} MiB, more than --memory-budget {} MiB allows; retile with a smaller --tile-size or give more memory",
                 t.file,
@@ -388,6 +412,14 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
             let r = (|| {
                 let tile = TileFile::open(&path)?;
                 tile.verify()?;
+                let h = tile.header();
+                if h.core != t.core || h.halo != t.halo || h.key[..t.key.len()] != t.key[..] {
+                    return Err(Error::malformed(
+                        &path,
+                        Location::File,
+                        format!("the tile holds key {:?} with {} core and {} halo points, the tiles manifest says {:?}, {} and {}", h.key, h.core, h.halo, t.key, t.core, t.halo),
+                    ));
+                }
                 let mut key = [0i64; 3];
                 for (a, k) in t.key.iter().enumerate() {
                     key[a] = *k;
@@ -420,7 +452,11 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         let w = writer
             .join()
             .unwrap_or_else(|_| Err(Error::Internal("the shard writer panicked".into())));
-        outcome.and(w)
+        // The writer's own error (a full disk) explains a "writer stopped".
+        match (outcome, w) {
+            (_, Err(e)) => Err(e),
+            (o, Ok(())) => o,
+        }
     });
     result?;
     if tm.tiles.is_empty() {
@@ -433,6 +469,45 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     let mut out = summary(opts, &m, started, resumed);
     out.timing = timing;
     Ok(out)
+}
+
+/// `part-NNNNN.parquet`.
+fn is_shard_name(name: &str) -> bool {
+    name.strip_prefix("part-")
+        .and_then(|n| n.strip_suffix(".parquet"))
+        .is_some_and(|d| d.len() == 5 && d.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// Tiles-manifest entries whose shape would break the stage (a hostile or hand-edited
+/// manifest): key, min and max must have one entry per tiled axis.
+fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
+    let dims = tm.mode.dims();
+    for (i, t) in tm.tiles.iter().enumerate() {
+        if t.key.len() != dims || t.min.len() != dims || t.max.len() != dims {
+            return Err(Error::malformed(
+                path,
+                Location::Record {
+                    what: "tile",
+                    index: i as u64,
+                },
+                format!(
+                    "key, min and max need {dims} entries each for a {} tiling",
+                    tm.mode.name()
+                ),
+            ));
+        }
+        if t.key.iter().any(|k| i32::try_from(*k).is_err()) {
+            return Err(Error::malformed(
+                path,
+                Location::Record {
+                    what: "tile",
+                    index: i as u64,
+                },
+                format!("key {:?} does not fit the shards' i32 tile columns", t.key),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn m_empty(params: RunParams) -> PatchManifest {
@@ -503,6 +578,11 @@ fn resolve(opts: &PatchOptions, tm: &TilesManifest) -> Result<RunParams> {
         return Err(Error::Usage(format!("--seed-spacing {s} must be > 0")));
     }
     let w = opts.rbf_width.unwrap_or(2.0 * r / (opts.grid - 1) as f64);
+    if !(r * r).is_normal() || !(w * w).is_normal() || !(s * s).is_normal() {
+        return Err(Error::Usage(format!(
+            "--radius {r}, spacing {s} and RBF width {w} must have squares that are normal f64 numbers"
+        )));
+    }
     if !(w.is_finite() && w > 0.0) {
         return Err(Error::Usage(format!("--rbf-width {w} must be > 0")));
     }
@@ -530,6 +610,7 @@ fn resolve(opts: &PatchOptions, tm: &TilesManifest) -> Result<RunParams> {
         shard_rows: opts.shard_rows,
         tiles: tm.tiles.len(),
         points: tm.points,
+        tiles_manifest: String::new(),
     })
 }
 

@@ -18,8 +18,16 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Rows per Parquet row group.
+/// Rows per Parquet row group, at most.
 pub const ROW_GROUP_ROWS: usize = 64 * 1024;
+/// Bytes a row group may buffer in the writer: 64Ki rows at G = 16 (~1.1 KB a row),
+/// fewer rows for larger grids, so memory stays bounded whatever G.
+pub const ROW_GROUP_BYTES: usize = 80 << 20;
+
+/// Rows per row group for a G² signal.
+pub fn row_group_rows(g2: usize) -> usize {
+    (ROW_GROUP_BYTES / (g2 * 4 + 128)).clamp(1024, ROW_GROUP_ROWS)
+}
 
 /// The schema for a G×G signal.
 pub fn schema(g2: usize) -> Arc<Schema> {
@@ -79,7 +87,7 @@ impl Shard {
         let schema = schema(g2);
         let props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
-            .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+            .set_max_row_group_row_count(Some(row_group_rows(g2)))
             .set_key_value_metadata(Some(
                 metadata
                     .into_iter()

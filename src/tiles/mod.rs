@@ -419,7 +419,7 @@ fn check_options(opts: &TileOptions) -> Result<()> {
 
 /// Holds an exclusive `flock` on `DIR/.lock`. The kernel drops it when the process dies,
 /// however it dies, so a `kill -9` never blocks the rerun.
-fn lock(out: &Path) -> Result<File> {
+pub(crate) fn lock(out: &Path) -> Result<File> {
     let path = out.join(".lock");
     let f = std::fs::OpenOptions::new()
         .create(true)
@@ -430,7 +430,7 @@ fn lock(out: &Path) -> Result<File> {
     match f.try_lock() {
         Ok(()) => Ok(f),
         Err(std::fs::TryLockError::WouldBlock) => Err(Error::Usage(format!(
-            "{} is in use by another running `patchdict tile` (it holds {}); wait for it or use another --out",
+            "{} is in use by another running patchdict (it holds {}); wait for it or use another --out",
             out.display(),
             path.display()
         ))),
