@@ -347,20 +347,25 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
             let source_of =
                 |src: u64| -> i32 { (firsts.partition_point(|&f| f <= src).max(1) - 1) as i32 };
             let mut shard: Option<(shards::Shard, usize)> = None;
+            // The open shard, created at the first tile it will hold; `count` is the
+            // number of shards already closed, which names the next one.
+            let open = |shard: &mut Option<(shards::Shard, usize)>, index: usize, count: usize| {
+                if shard.is_none() {
+                    let sh = shards::Shard::create(
+                        &out.join(format!("part-{count:05}.parquet")),
+                        params.grid * params.grid,
+                        params.radius as f32,
+                        sources.clone(),
+                        metadata.clone(),
+                    )?;
+                    *shard = Some((sh, index));
+                }
+                Ok::<(), Error>(())
+            };
             for msg in rx.iter() {
                 let (index, r) = match msg {
                     Msg::Rows(index, rows) => {
-                        if shard.is_none() {
-                            let name = format!("part-{:05}.parquet", m.shards.len());
-                            let sh = shards::Shard::create(
-                                &out.join(&name),
-                                params.grid * params.grid,
-                                params.radius as f32,
-                                sources.clone(),
-                                metadata.clone(),
-                            )?;
-                            shard = Some((sh, index));
-                        }
+                        open(&mut shard, index, m.shards.len())?;
                         if let Some((sh, _)) = shard.as_mut() {
                             sh.write(&rows, &source_of)?;
                         }
@@ -368,17 +373,8 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
                     }
                     Msg::Done(index, r) => (index, r),
                 };
-                if shard.is_none() {
-                    let name = format!("part-{:05}.parquet", m.shards.len());
-                    let sh = shards::Shard::create(
-                        &out.join(&name),
-                        params.grid * params.grid,
-                        params.radius as f32,
-                        sources.clone(),
-                        metadata.clone(),
-                    )?;
-                    shard = Some((sh, index));
-                }
+                // A tile without rows still belongs to a shard.
+                open(&mut shard, index, m.shards.len())?;
                 totals.tiles = index + 1;
                 totals.patches += r.patches;
                 totals.rows += r.rows;
