@@ -21,28 +21,8 @@ once under WORK/anchor-terrain; Open3D then takes its first 2M points, patchdict
 import argparse, json, math, os, shutil, statistics, subprocess, sys, time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def timed(cmd, env=None):
-    t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    out, err = p.communicate()
-    wall = time.perf_counter() - t
-    if p.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
-    return wall, out.decode()
-
-
-def timed_rss(cmd):
-    t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    out = p.stdout.read()
-    err = p.stderr.read()
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
-    return wall, ru.ru_maxrss / 1024.0, out.decode()
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchlib import timed  # noqa: E402
 
 
 def main():
@@ -76,7 +56,7 @@ def main():
     halo = math.ceil((2 + 7 * 0.66) * a.radius * 10) / 10
     tiles = os.path.join(a.work, f"patch-tiles{a.points}")
     shutil.rmtree(tiles, ignore_errors=True)
-    w, r, text = timed_rss([pd, "tile", files["las"], "--out", tiles, "--halo", str(halo), "--quiet", "--json"])
+    w, r, text = timed([pd, "tile", files["las"], "--out", tiles, "--halo", str(halo), "--quiet", "--json"])
     t = json.loads(text)
     print(json.dumps({"what": "patchdict tile", "points": a.points, "halo": halo, "tiles": t["tiles"],
                       "s": round(w, 2), "peak_rss_mib": round(r, 1)}), flush=True)
@@ -86,13 +66,13 @@ def main():
     env = dict(os.environ, OMP_NUM_THREADS="2")
     for _ in range(a.runs):
         if not a.no_anchor:
-            _, text = timed([a.python, anchor, files["las"], files["laz"]], env=env)
+            _, _, text = timed([a.python, anchor, files["las"], files["laz"]], env=env)
             for line in text.splitlines():
                 rec = json.loads(line)
                 if rec.get("what", "").startswith("open3d estimate_normals"):
                     o3d.append(rec["points_per_s"])
         shutil.rmtree(out, ignore_errors=True)
-        w, rss, text = timed_rss([pd, "patches", tiles, "--out", out, "--radius", str(a.radius),
+        w, rss, text = timed([pd, "patches", tiles, "--out", out, "--radius", str(a.radius),
                                   "--memory-budget", a.budget, "--quiet", "--json"])
         s = json.loads(text)
         ours.append(s["timing"]["normals_per_sec"])

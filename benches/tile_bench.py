@@ -21,19 +21,8 @@ at the end (use it for the 200M-point run: keep benchmark data small).
 import argparse, json, os, shutil, statistics, subprocess, sys, time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def timed(cmd, stdout=subprocess.PIPE):
-    """Runs cmd, returns (wall seconds, peak RSS MiB, stdout)."""
-    t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=stdout, stderr=subprocess.PIPE)
-    out = p.stdout.read() if p.stdout else b""
-    err = p.stderr.read()
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
-    return wall, ru.ru_maxrss / 1024.0, out.decode()
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchlib import timed  # noqa: E402
 
 
 def parse_budget(s):
