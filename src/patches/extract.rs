@@ -477,52 +477,37 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     // block even when `floor((p − o)/cell)` rounds at a cell edge.
     let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
     let mut state = vec![CAND; points.len()];
-    for _ in 0..SEED_ROUNDS {
-        // A candidate becomes a seed when it outranks every candidate within S.
-        let new: Vec<u32> = grid
-            .runs()
+    // One pass over the cells: the candidates `i` of each cell for which `keep(i, block)`
+    // holds, `block` being the points of state `of` in the cell's 3×3×3 block.
+    let pass = |state: &[u8], of: u8, keep: &(dyn Fn(usize, &[u32]) -> bool + Sync)| -> Vec<u32> {
+        grid.runs()
             .par_iter()
             .flat_map_iter(|&run| {
-                let c = grid.key_of(run);
                 let mut block = Vec::new();
-                grid.block(c, |j| {
-                    if state[j as usize] == CAND {
+                grid.block(grid.key_of(run), |j| {
+                    if state[j as usize] == of {
                         block.push(j);
                     }
                 });
                 grid.points_of(run)
-                    .filter(|&i| state[i as usize] == CAND)
-                    .filter(|&i| {
-                        let i = i as usize;
-                        block
-                            .iter()
-                            .all(|&j| j as usize == i || !near(i, j) || prio[i] > prio[j as usize])
-                    })
+                    .filter(|&i| state[i as usize] == CAND && keep(i as usize, &block))
                     .collect::<Vec<u32>>()
             })
-            .collect();
+            .collect()
+    };
+    for _ in 0..SEED_ROUNDS {
+        // A candidate becomes a seed when it outranks every candidate within S.
+        let new = pass(&state, CAND, &|i, block| {
+            block
+                .iter()
+                .all(|&j| j as usize == i || !near(i, j) || prio[i] > prio[j as usize])
+        });
         for &i in &new {
             state[i as usize] = SEED;
         }
         // Every candidate within S of a new seed is removed. (A candidate within S of an
         // older seed was removed in that seed's round, so any seed will do.)
-        let gone: Vec<u32> = grid
-            .runs()
-            .par_iter()
-            .flat_map_iter(|&run| {
-                let c = grid.key_of(run);
-                let mut block = Vec::new();
-                grid.block(c, |j| {
-                    if state[j as usize] == SEED {
-                        block.push(j);
-                    }
-                });
-                grid.points_of(run)
-                    .filter(|&i| state[i as usize] == CAND)
-                    .filter(|&i| block.iter().any(|&j| near(i as usize, j)))
-                    .collect::<Vec<u32>>()
-            })
-            .collect();
+        let gone = pass(&state, SEED, &|i, block| block.iter().any(|&j| near(i, j)));
         for &i in &gone {
             state[i as usize] = GONE;
         }

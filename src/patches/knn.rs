@@ -144,14 +144,7 @@ impl CellGrid {
     /// Buckets `points` into cells of edge `cell`, enlarged if the points span more than
     /// 2^21 − 3 cells on an axis.
     pub fn new(points: &[[f64; 3]], cell: f64) -> CellGrid {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in points {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
+        let (lo, hi) = bounds(points);
         let span = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
         let max_cells = ((1u64 << AXIS_BITS) - 3) as f64;
         let cell = if span / cell >= max_cells {
@@ -244,9 +237,8 @@ struct Scratch {
     nb: Vec<[f64; 3]>,
 }
 
-/// A cell size such that a cell on a sampled surface holds about k/2 points: the surface
-/// is estimated as in the tiler (half the bounding box's surface).
-fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
+/// The smallest and largest coordinates per axis (infinite when `points` is empty).
+fn bounds(points: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for p in points {
@@ -255,6 +247,13 @@ fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
             hi[a] = hi[a].max(p[a]);
         }
     }
+    (lo, hi)
+}
+
+/// A cell size such that a cell on a sampled surface holds about k/2 points: the surface
+/// is estimated as in the tiler (half the bounding box's surface).
+fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
+    let (lo, hi) = bounds(points);
     let e: Vec<f64> = (0..3).map(|a| (hi[a] - lo[a]).max(0.0)).collect();
     let area = e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
     let c = (area * k as f64 / 2.0 / points.len().max(1) as f64).sqrt();
