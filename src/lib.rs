@@ -13,6 +13,8 @@
 //!   `manifest.json`.
 //! - [`patches`]: patch extraction per tile (normals, seeds, frames, RBF signals) into
 //!   Parquet shards (`patchdict patches`).
+//! - [`dict`]: Batch-OMP sparse coding, exact and streaming mini-batch K-SVD with
+//!   checkpoints (`patchdict train`), and `patchdict encode`.
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
 //! Reading a file in bounded chunks:
@@ -31,6 +33,7 @@
 
 pub mod atomic;
 pub mod cli;
+pub mod dict;
 pub mod error;
 pub mod patches;
 pub mod points;

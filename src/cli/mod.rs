@@ -6,6 +6,7 @@
 mod info;
 mod patches;
 mod tile;
+mod train;
 
 use crate::error::{Error, Result};
 use crate::points::ReadOptions;
@@ -105,6 +106,30 @@ enum Command {
         duckdb -c \"select count(*), avg(fit_rmse) from 'patches/*.parquet'\""
     )]
     Patches(patches::PatchArgs),
+    /// Learn a dictionary from Parquet signals: Batch-OMP coding with online (streaming
+    /// mini-batch) or batch K-SVD, under a memory budget, with checkpoints.
+    #[command(
+        after_help = "Output in --out: dictionary.parquet (atom, coeffs, usage; training parameters\n\
+        in its metadata), dictionary.npy (K × n float32), metrics.csv (one row per step: RMSE,\n\
+        held-out RMSE, atoms replaced, coherence, signals/s) and train.json. A killed run\n\
+        continues with --resume and ends with the same bytes as an uninterrupted one.\n\n\
+        Examples:\n  \
+        patchdict train patches/ --out model --atoms 256 --sparsity 8\n  \
+        patchdict train patches/ --out model --atoms 256 --sparsity 8 --resume\n  \
+        patchdict train sphere-patches --out m --atoms 64 --sparsity 4 --algorithm batch --iterations 25\n  \
+        duckdb -c \"select step, heldout_rmse from 'model/metrics.csv' where heldout_rmse is not null\""
+    )]
+    Train(train::TrainArgs),
+    /// Sparse-code every row of Parquet signals with a trained dictionary.
+    #[command(
+        after_help = "Output: DIR/part-NNNNN.parquet with source (input file name), row, patch_id\n\
+        (when the input has it), atoms (list<u16>), values (list<f32>) and residual_norm,\n\
+        then DIR/_manifest.json.\n\n\
+        Examples:\n  \
+        patchdict encode patches/ --model model --out codes\n  \
+        duckdb -c \"select avg(residual_norm) from 'codes/*.parquet'\""
+    )]
+    Encode(train::EncodeArgs),
 }
 
 /// Runs the command line and returns the process exit code.
@@ -143,6 +168,8 @@ fn run(cli: Cli) -> Result<()> {
         } => convert(&file, &out, chunk_points, cli.quiet),
         Command::Tile(args) => tile::run(args, cli.quiet),
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
+        Command::Train(args) => train::run_train(args, cli.quiet),
+        Command::Encode(args) => train::run_encode(args, cli.quiet),
     }
 }
 

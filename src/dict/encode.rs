@@ -1,0 +1,440 @@
+//! `patchdict encode`: the sparse code of every input row under a trained dictionary,
+//! written to `OUT/part-NNNNN.parquet` with `OUT/_manifest.json` last.
+//!
+//! A reader thread decodes Parquet into fixed-size blocks that flow through a bounded
+//! channel to the coder (Batch-OMP on the rayon pool) and on to a writer thread, so memory
+//! is a few blocks whatever the input size.
+
+use super::omp::{self, Codes, Dictionary};
+use super::output;
+use super::signals::{self, Cursor, SignalSet};
+use crate::atomic::AtomicFile;
+use crate::error::{Error, Result};
+use arrow_array::builder::{Float32Builder, ListBuilder, UInt16Builder};
+use arrow_array::{ArrayRef, Float32Array, RecordBatch, StringArray, UInt64Array};
+use arrow_schema::{DataType, Field, Schema};
+use crossbeam::channel::bounded;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Rows coded per block.
+pub const BLOCK_ROWS: usize = 8192;
+
+/// What to encode.
+#[derive(Debug, Clone)]
+pub struct EncodeOptions {
+    /// Parquet files or folders.
+    pub inputs: Vec<PathBuf>,
+    /// The model folder (`dictionary.npy`, `train.json`).
+    pub model: PathBuf,
+    /// The output folder.
+    pub out: PathBuf,
+    /// Non-zeros per code; the training sparsity by default.
+    pub sparsity: Option<usize>,
+    /// The signal column; the training column by default.
+    pub column: Option<String>,
+    /// Rows per output shard.
+    pub shard_rows: u64,
+    /// Worker threads (0: all cores).
+    pub threads: usize,
+}
+
+/// The outcome.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EncodeSummary {
+    /// Rows coded.
+    pub rows: u64,
+    /// Output shards.
+    pub shards: Vec<String>,
+    /// s used.
+    pub sparsity: usize,
+    /// RMSE of the reconstructions over every row.
+    pub rmse: f64,
+    /// Wall seconds.
+    pub seconds: f64,
+    /// Rows per second, whole process.
+    pub signals_per_sec: f64,
+    /// Rows per second of the coding alone.
+    pub coding_signals_per_sec: f64,
+    /// Whether `patch_id` was copied.
+    pub patch_id: bool,
+}
+
+#[derive(Serialize)]
+struct Manifest<'a> {
+    version: u32,
+    complete: bool,
+    model: String,
+    dictionary_xxh64: String,
+    column: &'a str,
+    inputs: Vec<String>,
+    summary: &'a EncodeSummary,
+}
+
+struct Block {
+    signals: Vec<f32>,
+    file: Vec<u32>,
+    row: Vec<u64>,
+    patch_id: Vec<u64>,
+}
+
+fn schema(with_patch_id: bool) -> Arc<Schema> {
+    let mut f = vec![
+        Field::new("source", DataType::Utf8, false),
+        Field::new("row", DataType::UInt64, false),
+    ];
+    if with_patch_id {
+        f.push(Field::new("patch_id", DataType::UInt64, false));
+    }
+    f.push(Field::new(
+        "atoms",
+        DataType::List(Arc::new(Field::new("item", DataType::UInt16, true))),
+        false,
+    ));
+    f.push(Field::new(
+        "values",
+        DataType::List(Arc::new(Field::new("item", DataType::Float32, true))),
+        false,
+    ));
+    f.push(Field::new("residual_norm", DataType::Float32, false));
+    Arc::new(Schema::new(f))
+}
+
+fn pq(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Parquet {
+        path: path.to_path_buf(),
+        what: e.to_string(),
+    }
+}
+
+/// Encodes every row of the inputs.
+pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Result<EncodeSummary> {
+    let started = Instant::now();
+    let tj = output::read_train_json(&opts.model).ok();
+    let (k, n, atoms, dict_path) = output::read_dictionary(&opts.model)?;
+    let column = opts
+        .column
+        .clone()
+        .or_else(|| tj.as_ref().map(|t| t.params.column.clone()))
+        .unwrap_or_else(|| "coeffs".into());
+    let s = match (opts.sparsity, &tj) {
+        (Some(s), _) => s,
+        (None, Some(t)) => t.params.sparsity,
+        (None, None) => {
+            return Err(Error::Usage(format!(
+                "{} has no train.json; give --sparsity",
+                opts.model.display()
+            )))
+        }
+    };
+    if s == 0 || s > k.min(n) {
+        return Err(Error::Usage(format!(
+            "--sparsity {s}: must be between 1 and min(atoms, dimension) = {}",
+            k.min(n)
+        )));
+    }
+    if k > u16::MAX as usize + 1 {
+        return Err(Error::Usage(format!(
+            "{}: {k} atoms do not fit the u16 atom column",
+            dict_path.display()
+        )));
+    }
+    if atoms.iter().any(|v| !v.is_finite()) {
+        return Err(Error::malformed(
+            &dict_path,
+            crate::error::Location::File,
+            "the dictionary holds NaN or infinite values",
+        ));
+    }
+    let set = SignalSet::open(&opts.inputs, &column)?;
+    if set.dim != n {
+        return Err(Error::Usage(format!(
+            "the inputs' `{column}` has {} values per row, but {} has atoms of dimension {n}",
+            set.dim,
+            dict_path.display()
+        )));
+    }
+    if opts.shard_rows == 0 {
+        return Err(Error::Usage("--shard-rows must be at least 1".into()));
+    }
+    let dict_hash = twox_hash::XxHash64::oneshot(
+        0,
+        &atoms
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    );
+    let dict = Dictionary::new(n, k, atoms);
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
+    let _lock = crate::tiles::lock(&opts.out)?;
+    clean(&opts.out)?;
+    let with_pid = set.has_patch_id();
+    let threads = if opts.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |t| t.get())
+    } else {
+        opts.threads
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
+    let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());
+    let total = set.total_rows;
+    let (tx, rx) = bounded::<Result<Block>>(2);
+    let (wtx, wrx) = bounded::<(Block, Codes)>(2);
+    let mut coding = 0f64;
+    let mut err2 = 0f64;
+    let mut rows_done = 0u64;
+    let schema = schema(with_pid);
+    let out = opts.out.clone();
+    let shard_rows = opts.shard_rows;
+    let result: Result<Vec<(String, u64)>> = std::thread::scope(|scope| {
+        let set_ref = &set;
+        scope.spawn(move || read_blocks(set_ref, n, with_pid, tx));
+        let names_w = names.clone();
+        let writer = scope.spawn(move || write_shards(&out, schema, names_w, shard_rows, wrx));
+        let mut fail = None;
+        for block in rx.iter() {
+            let block = match block {
+                Ok(b) => b,
+                Err(e) => {
+                    fail = Some(e);
+                    break;
+                }
+            };
+            let t = Instant::now();
+            let mut codes = Codes::default();
+            pool.install(|| omp::encode(&dict, &block.signals, s, &mut codes));
+            coding += t.elapsed().as_secs_f64();
+            err2 += codes.residual2.iter().sum::<f64>();
+            rows_done += codes.len() as u64;
+            progress(rows_done, total);
+            if wtx.send((block, codes)).is_err() {
+                break;
+            }
+        }
+        drop(rx);
+        drop(wtx);
+        let shards = writer
+            .join()
+            .map_err(|_| Error::Internal("the shard writer panicked".into()))?;
+        match fail {
+            Some(e) => Err(e),
+            None => shards,
+        }
+    });
+    let shards = match result {
+        Ok(s) => s,
+        Err(e) => {
+            // Leave no shard set that could pass for a finished one.
+            let _ = clean(&opts.out);
+            return Err(e);
+        }
+    };
+    let seconds = started.elapsed().as_secs_f64();
+    let summary = EncodeSummary {
+        rows: rows_done,
+        shards: shards.iter().map(|s| s.0.clone()).collect(),
+        sparsity: s,
+        rmse: if rows_done > 0 {
+            (err2 / (rows_done as f64 * n as f64)).sqrt()
+        } else {
+            f64::NAN
+        },
+        seconds,
+        signals_per_sec: rows_done as f64 / seconds.max(1e-9),
+        coding_signals_per_sec: rows_done as f64 / coding.max(1e-9),
+        patch_id: with_pid,
+    };
+    let m = Manifest {
+        version: 1,
+        complete: true,
+        model: opts.model.display().to_string(),
+        dictionary_xxh64: format!("{dict_hash:016x}"),
+        column: &column,
+        inputs: set
+            .files
+            .iter()
+            .map(|f| f.path.display().to_string())
+            .collect(),
+        summary: &summary,
+    };
+    crate::tiles::manifest::write_json(&opts.out.join("_manifest.json"), &m)?;
+    Ok(summary)
+}
+
+/// Removes a previous run's shards and manifest (only files this stage writes).
+fn clean(dir: &Path) -> Result<()> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, "cannot list", e))?;
+    for e in rd {
+        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        let ours = name == "_manifest.json"
+            || (name.starts_with("part-") && name.ends_with(".parquet"))
+            || (name.starts_with(".part-") && name.contains(".parquet.partial-"));
+        if ours {
+            let p = e.path();
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
+        }
+    }
+    Ok(())
+}
+
+fn read_blocks(
+    set: &SignalSet,
+    n: usize,
+    with_pid: bool,
+    tx: crossbeam::channel::Sender<Result<Block>>,
+) {
+    let mut stream = set.stream(Cursor::default(), with_pid);
+    let new_block = || Block {
+        signals: Vec::with_capacity(BLOCK_ROWS * n),
+        file: Vec::with_capacity(BLOCK_ROWS),
+        row: Vec::with_capacity(BLOCK_ROWS),
+        patch_id: Vec::new(),
+    };
+    let mut block = new_block();
+    let mut row = vec![0f32; n];
+    loop {
+        let d = match stream.next_batch() {
+            Ok(Some(d)) => d,
+            Ok(None) => break,
+            Err(e) => {
+                let _ = tx.send(Err(e));
+                return;
+            }
+        };
+        for i in 0..d.batch.num_rows() {
+            if let Err(w) = signals::row_values(set, &d, i, &mut row) {
+                let _ = tx.send(Err(signals::decoded_row_error(set, &d, i, w)));
+                return;
+            }
+            block.signals.extend_from_slice(&row);
+            block.file.push(d.file as u32);
+            block.row.push(d.first_row + i as u64);
+            if with_pid {
+                block
+                    .patch_id
+                    .push(signals::row_patch_id(&d, i).unwrap_or(0));
+            }
+            if block.row.len() == BLOCK_ROWS {
+                let full = std::mem::replace(&mut block, new_block());
+                if tx.send(Ok(full)).is_err() {
+                    return;
+                }
+            }
+        }
+    }
+    if !block.row.is_empty() {
+        let _ = tx.send(Ok(block));
+    }
+}
+
+struct Open {
+    name: String,
+    file: AtomicFile,
+    writer: ArrowWriter<File>,
+    rows: u64,
+}
+
+fn write_shards(
+    out: &Path,
+    schema: Arc<Schema>,
+    names: Arc<Vec<String>>,
+    shard_rows: u64,
+    rx: crossbeam::channel::Receiver<(Block, Codes)>,
+) -> Result<Vec<(String, u64)>> {
+    let mut done = Vec::new();
+    let mut open: Option<Open> = None;
+    let with_pid = schema.fields().len() == 6;
+    for (block, codes) in rx.iter() {
+        let mut start = 0usize;
+        while start < block.row.len() {
+            if open.is_none() {
+                let name = format!("part-{:05}.parquet", done.len());
+                let path = out.join(&name);
+                let props = WriterProperties::builder()
+                    .set_compression(Compression::ZSTD(ZstdLevel::default()))
+                    .set_max_row_group_row_count(Some(64 * 1024))
+                    // Dictionary encoding pays only for the repeated file names; codes
+                    // and values would spend time building dictionaries they then drop.
+                    .set_dictionary_enabled(false)
+                    .set_column_dictionary_enabled("source".into(), true)
+                    .set_key_value_metadata(Some(vec![KeyValue::new(
+                        "patchdict.version".to_string(),
+                        env!("CARGO_PKG_VERSION").to_string(),
+                    )]))
+                    .build();
+                let file = AtomicFile::create(&path)?;
+                let writer = ArrowWriter::try_new(file.handle()?, schema.clone(), Some(props))
+                    .map_err(|e| pq(&path, e))?;
+                open = Some(Open {
+                    name,
+                    file,
+                    writer,
+                    rows: 0,
+                });
+            }
+            let Some(o) = open.as_mut() else { break };
+            let room = (shard_rows - o.rows) as usize;
+            let end = (start + room).min(block.row.len());
+            let path = out.join(&o.name);
+            let mut atoms = ListBuilder::new(UInt16Builder::new());
+            let mut values = ListBuilder::new(Float32Builder::new());
+            for i in start..end {
+                let (a, v) = codes.get(i);
+                atoms
+                    .values()
+                    .append_slice(&a.iter().map(|&x| x as u16).collect::<Vec<_>>());
+                atoms.append(true);
+                values.values().append_slice(v);
+                values.append(true);
+            }
+            let mut cols: Vec<ArrayRef> = vec![
+                Arc::new(StringArray::from_iter_values(
+                    block.file[start..end]
+                        .iter()
+                        .map(|&f| names[f as usize].as_str()),
+                )),
+                Arc::new(UInt64Array::from(block.row[start..end].to_vec())),
+            ];
+            if with_pid {
+                cols.push(Arc::new(UInt64Array::from(
+                    block.patch_id[start..end].to_vec(),
+                )));
+            }
+            cols.push(Arc::new(atoms.finish()));
+            cols.push(Arc::new(values.finish()));
+            cols.push(Arc::new(Float32Array::from_iter_values(
+                codes.residual2[start..end].iter().map(|&r| r.sqrt() as f32),
+            )));
+            let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|e| pq(&path, e))?;
+            o.writer.write(&batch).map_err(|e| pq(&path, e))?;
+            o.rows += (end - start) as u64;
+            start = end;
+            if o.rows >= shard_rows {
+                if let Some(o) = open.take() {
+                    done.push(close(o, out)?);
+                }
+            }
+        }
+    }
+    if let Some(o) = open.take() {
+        done.push(close(o, out)?);
+    }
+    Ok(done)
+}
+
+fn close(o: Open, out: &Path) -> Result<(String, u64)> {
+    let path = out.join(&o.name);
+    o.writer.close().map_err(|e| pq(&path, e))?;
+    o.file.commit()?;
+    Ok((o.name, o.rows))
+}

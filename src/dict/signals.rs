@@ -1,0 +1,507 @@
+//! Signals from Parquet: any column that is a fixed-size list, list or large list of f32 or
+//! f64, read with a column projection and row-group/row selection so that a resumed run
+//! seeks straight to its cursor and no file is ever loaded whole.
+//!
+//! Files are taken in name order (folders expand to their `*.parquet` files), rows in file
+//! order. A null, ragged, NaN or infinite row is an error naming the file and the row.
+
+use crate::error::{Error, Location, Result};
+use arrow_array::{Array, ArrayRef, FixedSizeListArray, LargeListArray, ListArray, RecordBatch};
+use arrow_schema::DataType;
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
+    ParquetRecordBatchReaderBuilder, RowSelection, RowSelector,
+};
+use parquet::arrow::ProjectionMask;
+use std::fs::File;
+use std::hash::Hasher;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Rows decoded per Arrow batch: bounds the decode buffers at `DECODE_ROWS · n · 8` bytes.
+pub const DECODE_ROWS: usize = 2048;
+/// Bytes reserved for the Parquet reader's page buffers (compressed and decompressed page,
+/// level buffers) on top of the decoded batch; pages are ~1 MiB by default in every writer
+/// we know of.
+pub const PAGE_RESERVE: u64 = 16 << 20;
+
+/// One input file.
+#[derive(Debug, Clone)]
+pub struct SignalFile {
+    /// The path as given (or found in a folder).
+    pub path: PathBuf,
+    /// The file name, used as the `source` label and in the held-out hash.
+    pub name: String,
+    /// Rows in the file.
+    pub rows: u64,
+    /// Bytes of the file.
+    pub bytes: u64,
+    /// XXH64 of the file's last 64 KiB (its footer): detects a changed input cheaply.
+    pub footer_hash: u64,
+    /// Rows in each row group.
+    pub row_groups: Vec<u64>,
+    meta: ArrowReaderMetadata,
+    column: usize,
+    patch_id: Option<usize>,
+}
+
+/// The inputs, validated against one another.
+#[derive(Debug, Clone)]
+pub struct SignalSet {
+    /// In name order.
+    pub files: Vec<SignalFile>,
+    /// The signal dimension.
+    pub dim: usize,
+    /// The column read.
+    pub column: String,
+    /// `patchdict.grid` from the file metadata, when every file has the same one.
+    pub grid: Option<usize>,
+    /// Sum of the files' rows.
+    pub total_rows: u64,
+}
+
+/// Where a stream stands: the next row to read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Cursor {
+    /// Index into [`SignalSet::files`].
+    pub file: usize,
+    /// Row within that file.
+    pub row: u64,
+}
+
+fn bad(path: &Path, what: impl Into<String>) -> Error {
+    Error::malformed(path, Location::File, what)
+}
+
+fn row_err(path: &Path, row: u64, what: impl Into<String>) -> Error {
+    Error::malformed(
+        path,
+        Location::Record {
+            what: "row",
+            index: row,
+        },
+        what,
+    )
+}
+
+/// Expands folders to their `*.parquet` files; every file sorted by name.
+pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        let md = std::fs::metadata(p).map_err(|e| Error::io(p, "cannot open", e))?;
+        if md.is_dir() {
+            let mut found = Vec::new();
+            for e in std::fs::read_dir(p).map_err(|e| Error::io(p, "cannot list", e))? {
+                let e = e.map_err(|e| Error::io(p, "cannot list", e))?;
+                let path = e.path();
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.ends_with(".parquet") && !name.starts_with('.') && path.is_file() {
+                    found.push(path);
+                }
+            }
+            if found.is_empty() {
+                return Err(Error::Usage(format!(
+                    "{}: folder holds no *.parquet file",
+                    p.display()
+                )));
+            }
+            out.extend(found);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    out.sort_by(|a, b| a.file_name().cmp(&b.file_name()).then(a.cmp(b)));
+    out.dedup();
+    Ok(out)
+}
+
+impl SignalSet {
+    /// Opens every input's footer and checks that `column` is a list of floats of one
+    /// length everywhere (list columns are checked row by row as they are read).
+    pub fn open(inputs: &[PathBuf], column: &str) -> Result<SignalSet> {
+        let paths = expand_inputs(inputs)?;
+        if paths.is_empty() {
+            return Err(Error::Usage("no input file".into()));
+        }
+        let mut files = Vec::with_capacity(paths.len());
+        let mut dim: Option<(usize, PathBuf)> = None;
+        let mut grid: Option<Option<usize>> = None;
+        for path in paths {
+            let (f, fixed, g) = open_file(&path, column)?;
+            if let Some(n) = fixed {
+                match &dim {
+                    Some((d, first)) if *d != n => {
+                        return Err(bad(
+                            &path,
+                            format!(
+                                "column `{column}` has length {n}, but {} has {d}",
+                                first.display()
+                            ),
+                        ))
+                    }
+                    None => dim = Some((n, path.clone())),
+                    _ => {}
+                }
+            }
+            grid = Some(match grid {
+                None => g,
+                Some(prev) if prev == g => g,
+                Some(_) => None,
+            });
+            files.push(f);
+        }
+        let dim = match dim {
+            Some((d, _)) => d,
+            None => first_list_length(&files[0], column)?,
+        };
+        if dim == 0 {
+            return Err(bad(&files[0].path, format!("column `{column}` is empty")));
+        }
+        let total_rows = files.iter().map(|f| f.rows).sum();
+        Ok(SignalSet {
+            files,
+            dim,
+            column: column.to_string(),
+            grid: grid.flatten().filter(|g| g * g == dim),
+            total_rows,
+        })
+    }
+
+    /// True when every file has a `patch_id` u64 column.
+    pub fn has_patch_id(&self) -> bool {
+        self.files.iter().all(|f| f.patch_id.is_some())
+    }
+
+    /// Opens a stream at `cursor`, stopping at `end` (exclusive; `None`: the end of the
+    /// last file).
+    pub fn stream(&self, cursor: Cursor, with_patch_id: bool) -> SignalStream<'_> {
+        SignalStream {
+            set: self,
+            cursor,
+            reader: None,
+            pending: None,
+            with_patch_id,
+        }
+    }
+}
+
+fn open_file(path: &Path, column: &str) -> Result<(SignalFile, Option<usize>, Option<usize>)> {
+    let mut file = File::open(path).map_err(|e| Error::io(path, "cannot open", e))?;
+    let bytes = file
+        .metadata()
+        .map_err(|e| Error::io(path, "cannot stat", e))?
+        .len();
+    let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())
+        .map_err(|e| bad(path, format!("not a readable Parquet file: {e}")))?;
+    let schema = meta.schema().clone();
+    let Some((idx, field)) = schema.column_with_name(column) else {
+        let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+        return Err(bad(
+            path,
+            format!(
+                "no column `{column}` (columns: {}); choose one with --column",
+                names.join(", ")
+            ),
+        ));
+    };
+    let item_ok = |t: &DataType| matches!(t, DataType::Float32 | DataType::Float64);
+    let fixed = match field.data_type() {
+        DataType::FixedSizeList(item, n) if item_ok(item.data_type()) => Some(*n as usize),
+        DataType::List(item) | DataType::LargeList(item) if item_ok(item.data_type()) => None,
+        t => {
+            return Err(bad(
+                path,
+                format!(
+                    "column `{column}` is {t}; expected a fixed-size list, list or large \
+                     list of float32 or float64"
+                ),
+            ))
+        }
+    };
+    let patch_id = schema
+        .column_with_name("patch_id")
+        .filter(|(_, f)| f.data_type() == &DataType::UInt64)
+        .map(|(i, _)| i);
+    let md = meta.metadata();
+    let rows = md.file_metadata().num_rows();
+    let rows = u64::try_from(rows).map_err(|_| bad(path, format!("negative row count {rows}")))?;
+    let row_groups: Vec<u64> = md
+        .row_groups()
+        .iter()
+        .map(|rg| rg.num_rows().max(0) as u64)
+        .collect();
+    if row_groups.iter().sum::<u64>() != rows {
+        return Err(bad(
+            path,
+            "row groups do not add up to the file's row count",
+        ));
+    }
+    let grid = md
+        .file_metadata()
+        .key_value_metadata()
+        .and_then(|kv| kv.iter().find(|k| k.key == "patchdict.grid"))
+        .and_then(|k| k.value.as_deref())
+        .and_then(|v| v.parse::<usize>().ok());
+    // A cheap identity for resume checks: the footer changes whenever the data does.
+    let tail = bytes.min(64 << 10);
+    file.seek(SeekFrom::Start(bytes - tail))
+        .map_err(|e| Error::io(path, "cannot read", e))?;
+    let mut buf = vec![0u8; tail as usize];
+    file.read_exact(&mut buf)
+        .map_err(|e| Error::io(path, "cannot read", e))?;
+    let mut h = twox_hash::XxHash64::with_seed(0);
+    h.write(&buf);
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok((
+        SignalFile {
+            path: path.to_path_buf(),
+            name,
+            rows,
+            bytes,
+            footer_hash: h.finish(),
+            row_groups,
+            meta,
+            column: idx,
+            patch_id,
+        },
+        fixed,
+        grid,
+    ))
+}
+
+/// For list columns: the length of the first row.
+fn first_list_length(f: &SignalFile, column: &str) -> Result<usize> {
+    let set = SignalSet {
+        files: vec![f.clone()],
+        dim: 0,
+        column: column.to_string(),
+        grid: None,
+        total_rows: f.rows,
+    };
+    let mut s = set.stream(Cursor::default(), false);
+    match s.next_batch()? {
+        Some(b) => {
+            let col = b.batch.column(0);
+            list_len(col, 0).ok_or_else(|| bad(&f.path, format!("column `{column}` is empty")))
+        }
+        None => Err(bad(&f.path, "holds no rows")),
+    }
+}
+
+fn list_len(col: &ArrayRef, i: usize) -> Option<usize> {
+    if let Some(a) = col.as_any().downcast_ref::<ListArray>() {
+        return Some(a.value_length(i) as usize);
+    }
+    if let Some(a) = col.as_any().downcast_ref::<LargeListArray>() {
+        return Some(a.value_length(i) as usize);
+    }
+    col.as_any()
+        .downcast_ref::<FixedSizeListArray>()
+        .map(|a| a.value_length() as usize)
+}
+
+/// A decoded Arrow batch and where its first row is.
+pub struct Decoded {
+    /// Projected batch: the signal column, then `patch_id` when asked for.
+    pub batch: RecordBatch,
+    /// File index.
+    pub file: usize,
+    /// Row of the batch's first row within the file.
+    pub first_row: u64,
+}
+
+/// Rows in order from a cursor to the end of the inputs.
+pub struct SignalStream<'a> {
+    set: &'a SignalSet,
+    cursor: Cursor,
+    reader: Option<ParquetRecordBatchReader>,
+    pending: Option<Decoded>,
+    with_patch_id: bool,
+}
+
+impl<'a> SignalStream<'a> {
+    /// The next row to be returned.
+    pub fn cursor(&self) -> Cursor {
+        self.cursor
+    }
+
+    fn open_reader(&mut self) -> Result<()> {
+        let f = &self.set.files[self.cursor.file];
+        // Seek: the row groups from the one holding the cursor, and within it skip rows.
+        let (mut rg, mut start) = (0usize, 0u64);
+        while rg < f.row_groups.len() && start + f.row_groups[rg] <= self.cursor.row {
+            start += f.row_groups[rg];
+            rg += 1;
+        }
+        let file = File::open(&f.path).map_err(|e| Error::io(&f.path, "cannot open", e))?;
+        let mut roots = vec![f.column];
+        if self.with_patch_id {
+            if let Some(p) = f.patch_id {
+                roots.push(p);
+            }
+        }
+        let mask = ProjectionMask::roots(f.meta.parquet_schema(), roots);
+        let skip = (self.cursor.row - start) as usize;
+        let remaining: u64 = f.row_groups[rg..].iter().sum::<u64>() - skip as u64;
+        let mut sel = Vec::new();
+        if skip > 0 {
+            sel.push(RowSelector::skip(skip));
+        }
+        sel.push(RowSelector::select(remaining as usize));
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, f.meta.clone())
+            .with_projection(mask)
+            .with_row_groups((rg..f.row_groups.len()).collect())
+            .with_row_selection(RowSelection::from(sel))
+            .with_batch_size(DECODE_ROWS)
+            .build()
+            .map_err(|e| bad(&f.path, format!("cannot read: {e}")))?;
+        self.reader = Some(reader);
+        Ok(())
+    }
+
+    /// The next decoded batch, or `None` at the end of the inputs. The cursor moves past it.
+    pub fn next_batch(&mut self) -> Result<Option<Decoded>> {
+        if let Some(p) = self.pending.take() {
+            return Ok(Some(p));
+        }
+        loop {
+            if self.cursor.file >= self.set.files.len() {
+                return Ok(None);
+            }
+            let f = &self.set.files[self.cursor.file];
+            if self.cursor.row >= f.rows {
+                self.cursor = Cursor {
+                    file: self.cursor.file + 1,
+                    row: 0,
+                };
+                self.reader = None;
+                continue;
+            }
+            if self.reader.is_none() {
+                self.open_reader()?;
+            }
+            let Some(reader) = self.reader.as_mut() else {
+                continue;
+            };
+            match reader.next() {
+                Some(Ok(batch)) => {
+                    let d = Decoded {
+                        file: self.cursor.file,
+                        first_row: self.cursor.row,
+                        batch,
+                    };
+                    self.cursor.row += d.batch.num_rows() as u64;
+                    return Ok(Some(d));
+                }
+                Some(Err(e)) => {
+                    return Err(row_err(
+                        &f.path,
+                        self.cursor.row,
+                        format!("cannot decode: {e}"),
+                    ))
+                }
+                None => {
+                    return Err(bad(
+                        &f.path,
+                        format!(
+                            "ended at row {} of the {} its footer promises",
+                            self.cursor.row, f.rows
+                        ),
+                    ))
+                }
+            }
+        }
+    }
+}
+
+/// Copies row `i` of a decoded batch's signal column into `out` (length `dim`) as f32,
+/// checking length, nulls and finiteness.
+pub fn row_values(
+    set: &SignalSet,
+    d: &Decoded,
+    i: usize,
+    out: &mut [f32],
+) -> std::result::Result<(), String> {
+    let col = d.batch.column(0);
+    if col.is_null(i) {
+        return Err("the signal is null".into());
+    }
+    let values: (ArrayRef, usize, usize) =
+        if let Some(a) = col.as_any().downcast_ref::<FixedSizeListArray>() {
+            let n = a.value_length() as usize;
+            (a.values().clone(), a.value_offset_at(i), n)
+        } else if let Some(a) = col.as_any().downcast_ref::<ListArray>() {
+            let o = a.value_offsets();
+            (
+                a.values().clone(),
+                o[i] as usize,
+                (o[i + 1] - o[i]) as usize,
+            )
+        } else if let Some(a) = col.as_any().downcast_ref::<LargeListArray>() {
+            let o = a.value_offsets();
+            (
+                a.values().clone(),
+                o[i] as usize,
+                (o[i + 1] - o[i]) as usize,
+            )
+        } else {
+            return Err(format!("unexpected column type {}", col.data_type()));
+        };
+    let (vals, off, len) = values;
+    if len != set.dim {
+        return Err(format!(
+            "the signal has {len} values; expected {} like the first row",
+            set.dim
+        ));
+    }
+    if vals.null_count() > 0 {
+        let nulls = vals.nulls();
+        if (off..off + len).any(|j| nulls.is_some_and(|n| n.is_null(j))) {
+            return Err("the signal holds a null value".into());
+        }
+    }
+    if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float32Array>() {
+        out.copy_from_slice(&a.values()[off..off + len]);
+    } else if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float64Array>() {
+        for (o, &v) in out.iter_mut().zip(&a.values()[off..off + len]) {
+            *o = v as f32;
+        }
+    } else {
+        return Err(format!("unexpected value type {}", vals.data_type()));
+    }
+    if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+        return Err(format!(
+            "value {j} is {} (NaN, infinite or beyond f32 range)",
+            out[j]
+        ));
+    }
+    Ok(())
+}
+
+/// The `patch_id` of row `i`, when the batch carries it.
+pub fn row_patch_id(d: &Decoded, i: usize) -> Option<u64> {
+    d.batch.columns().get(1).and_then(|c| {
+        c.as_any()
+            .downcast_ref::<arrow_array::UInt64Array>()
+            .filter(|a| !a.is_null(i))
+            .map(|a| a.value(i))
+    })
+}
+
+/// An error for row `i` of a decoded batch.
+pub fn decoded_row_error(set: &SignalSet, d: &Decoded, i: usize, what: String) -> Error {
+    row_err(&set.files[d.file].path, d.first_row + i as u64, what)
+}
+
+/// Bytes the stream's decoding holds at most for dimension `n` (a decoded batch in the
+/// widest type, with offsets, plus the page buffers).
+pub fn decode_bytes(n: usize) -> u64 {
+    (DECODE_ROWS * (n * 8 + 16)) as u64 + PAGE_RESERVE
+}
+
+/// Shared handle type for callers that keep the set around.
+pub type Shared = Arc<SignalSet>;
