@@ -32,8 +32,8 @@ pub(crate) struct TrainArgs {
     /// fit --memory-budget.
     #[arg(long, default_value = "online", value_parser = ["online", "batch"])]
     algorithm: String,
-    /// Online: the most passes over the data; training stops earlier once an epoch
-    /// improves the held-out RMSE by less than --tolerance.
+    /// Online: the most passes over the data. Training stops earlier on convergence (see
+    /// --tolerance).
     #[arg(long, default_value_t = DEFAULT_EPOCHS, value_parser = clap::value_parser!(u32).range(1..))]
     epochs: u32,
     /// Batch: K-SVD iterations (default 30). Online: a cap on mini-batch steps.
@@ -63,12 +63,18 @@ pub(crate) struct TrainArgs {
     /// ρ of the forgetting schedule: a signal seen at count s weighs (s/t)^ρ at count t.
     #[arg(long, default_value_t = DEFAULT_FORGETTING)]
     forgetting: f64,
-    /// Online: stop when an epoch lowers the held-out RMSE by less than this fraction.
+    /// Online: converged when the mean batch RMSE (each batch coded before the update
+    /// that uses it) of a window of 64·K signals improves on the window before by less
+    /// than this fraction. 0: run all --epochs.
     #[arg(long, default_value_t = DEFAULT_TOLERANCE)]
     tolerance: f64,
     /// Threads. Default: all cores. The result is the same for every value.
     #[arg(long)]
     threads: Option<usize>,
+    /// Stream every epoch from Parquet even when the rows would fit in memory (same
+    /// result; for tests and for sharing the machine).
+    #[arg(long, hide = true)]
+    no_cache: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
@@ -150,6 +156,7 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
     o.forgetting = a.forgetting;
     o.tolerance = a.tolerance;
     o.threads = a.threads.unwrap_or(0);
+    o.cache = !a.no_cache;
     let pb = bar(quiet, "signals");
     let s = train(
         &o,
@@ -168,14 +175,14 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
             eprintln!("{} is already complete; nothing to do", s.out.display());
         }
         eprintln!(
-            "{} atoms of dimension {} (s = {}) in {}: {} steps, {} epoch(s), {} signals coded, \
+            "{} atoms of dimension {} (s = {}) in {}: {} steps, {:.2} passes, {} signals coded, \
              RMSE {:.5} (held-out {:.5}), {:.1} s, {:.0} signals/s",
             s.atoms,
             s.dim,
             s.sparsity,
             s.out.display(),
             s.steps,
-            s.epochs,
+            s.passes,
             s.signals_seen,
             s.rmse,
             s.heldout_rmse,

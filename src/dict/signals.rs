@@ -285,7 +285,10 @@ fn first_list_length(f: &SignalFile, column: &str) -> Result<usize> {
     let mut s = set.stream(Cursor::default(), false);
     match s.next_batch()? {
         Some(b) => {
-            let col = b.batch.column(0);
+            let col = b
+                .batch
+                .column_by_name(column)
+                .ok_or_else(|| bad(&f.path, format!("column `{column}` missing")))?;
             list_len(col, 0).ok_or_else(|| bad(&f.path, format!("column `{column}` is empty")))
         }
         None => Err(bad(&f.path, "holds no rows")),
@@ -306,7 +309,8 @@ fn list_len(col: &ArrayRef, i: usize) -> Option<usize> {
 
 /// A decoded Arrow batch and where its first row is.
 pub struct Decoded {
-    /// Projected batch: the signal column, then `patch_id` when asked for.
+    /// Projected batch: the signal column and, when asked for, `patch_id` (look them up by
+    /// name: a projection keeps the file's column order).
     pub batch: RecordBatch,
     /// File index.
     pub file: usize,
@@ -426,7 +430,9 @@ pub fn row_values(
     i: usize,
     out: &mut [f32],
 ) -> std::result::Result<(), String> {
-    let col = d.batch.column(0);
+    let Some(col) = d.batch.column_by_name(&set.column) else {
+        return Err(format!("column `{}` missing from the batch", set.column));
+    };
     if col.is_null(i) {
         return Err("the signal is null".into());
     }
@@ -484,7 +490,7 @@ pub fn row_values(
 
 /// The `patch_id` of row `i`, when the batch carries it.
 pub fn row_patch_id(d: &Decoded, i: usize) -> Option<u64> {
-    d.batch.columns().get(1).and_then(|c| {
+    d.batch.column_by_name("patch_id").and_then(|c| {
         c.as_any()
             .downcast_ref::<arrow_array::UInt64Array>()
             .filter(|a| !a.is_null(i))

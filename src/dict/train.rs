@@ -79,10 +79,14 @@ pub struct TrainOptions {
     pub holdout: usize,
     /// ρ of the forgetting schedule (see [`forgetting`]).
     pub forgetting: f64,
-    /// Online: stop when an epoch improves the held-out RMSE by less than this fraction.
+    /// Online: stop when the mean batch RMSE of a window of 64·K signals improves on the
+    /// window before by less than this fraction (0: never).
     pub tolerance: f64,
     /// Worker threads (0: all cores).
     pub threads: usize,
+    /// Hold the training rows in memory when they fit the budget (the result is the same
+    /// either way; off, every epoch streams from Parquet).
+    pub cache: bool,
 }
 
 impl TrainOptions {
@@ -107,6 +111,7 @@ impl TrainOptions {
             forgetting: DEFAULT_FORGETTING,
             tolerance: DEFAULT_TOLERANCE,
             threads: 0,
+            cache: true,
         }
     }
 }
@@ -116,11 +121,13 @@ pub const DEFAULT_EPOCHS: u32 = 50;
 /// Default ρ.
 pub const DEFAULT_FORGETTING: f64 = 20.0;
 /// Default convergence tolerance.
-pub const DEFAULT_TOLERANCE: f64 = 1e-2;
+pub const DEFAULT_TOLERANCE: f64 = 5e-3;
 /// Default batch K-SVD iterations (the paper's Fig. 3 runs 25–30).
 pub const DEFAULT_ITERATIONS: u64 = 30;
 /// Default mini-batch size, lowered when the budget needs it.
 pub const DEFAULT_BATCH: usize = 1024;
+/// Batch K-SVD replaces an atom used by fewer signals than this (KSVD-Box's threshold).
+pub const MIN_USERS: usize = 4;
 /// Two atoms more coherent than this are duplicates (KSVD-Box's threshold).
 pub const MAX_COHERENCE: f64 = 0.99;
 
@@ -153,8 +160,11 @@ pub struct TrainSummary {
     pub sparsity: usize,
     /// Steps (mini-batches or K-SVD iterations) done in total.
     pub steps: u64,
-    /// Epochs completed (online) or iterations (batch).
+    /// Full passes over the training rows completed (online) or iterations (batch).
     pub epochs: u32,
+    /// Signals coded / training rows: passes made, fractional when training converged
+    /// mid-epoch.
+    pub passes: f64,
     /// Training signals coded in total.
     pub signals_seen: u64,
     /// Training rows and held-out rows.
@@ -495,6 +505,7 @@ fn plan_memory(
     algorithm: Algorithm,
     batch: Option<usize>,
     budget: u64,
+    cache: bool,
 ) -> Result<MemoryPlan> {
     let (k64, n64) = (k as u64, n as u64);
     let code = Codes::bytes_per_signal(s);
@@ -585,7 +596,7 @@ fn plan_memory(
     }
     // Whole training set in memory when it fits beside everything else: later epochs then
     // cost no decoding. The result is the same either way.
-    if plan.total() + data <= budget {
+    if cache && plan.total() + data <= budget {
         plan.items.push(("training signals (cached)".into(), data));
         plan.in_memory = true;
     }
@@ -1126,6 +1137,9 @@ pub fn train(
     }
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
     let _lock = crate::tiles::lock(&opts.out)?;
+    // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
+    remove_partials(&opts.out)?;
+    remove_partials(&checkpoint::dir(&opts.out))?;
     let threads = if opts.threads == 0 {
         std::thread::available_parallelism().map_or(1, |t| t.get())
     } else {
@@ -1159,11 +1173,16 @@ pub fn train(
             opts.out.display()
         )));
     }
-    let mut restored: Option<(Vec<u8>, State, u64)> = None;
+    // The newest checkpoint whose checksum holds; its state is decoded only once its
+    // parameters are known to match (a different K would not even fit).
+    let mut restored: Option<(Vec<u8>, Vec<u8>, u64, PathBuf)> = None;
     for (step, path) in &existing {
-        match checkpoint::read(path).and_then(|p| State::decode(path, &p, k, n)) {
-            Ok((pj, st)) => {
-                restored = Some((pj, st, *step));
+        match checkpoint::read(path).and_then(|p| {
+            let pj = checkpoint::reader(path, &p).bytes()?.to_vec();
+            Ok((pj, p))
+        }) {
+            Ok((pj, payload)) => {
+                restored = Some((pj, payload, *step, path.clone()));
                 break;
             }
             Err(e) => warn(format!("{e}; falling back to the previous checkpoint")),
@@ -1177,7 +1196,7 @@ pub fn train(
     }
     let batch_hint = match (&restored, opts.batch_size) {
         (_, Some(b)) => Some(b),
-        (Some((pj, _, _)), None) => serde_json::from_slice::<Params>(pj)
+        (Some((pj, _, _, _)), None) => serde_json::from_slice::<Params>(pj)
             .ok()
             .map(|p| p.batch_size),
         _ => None,
@@ -1193,6 +1212,7 @@ pub fn train(
         opts.algorithm,
         batch_hint,
         opts.memory_budget,
+        opts.cache,
     )?;
     let params = Params {
         algorithm: opts.algorithm.name().into(),
@@ -1228,7 +1248,7 @@ pub fn train(
     let params_json = serde_json::to_vec(&params)
         .map_err(|e| Error::Internal(format!("cannot encode parameters: {e}")))?;
     let resumed_from = restored.as_ref().map(|r| r.2);
-    if let Some((pj, _, _)) = &restored {
+    if let Some((pj, _, _, _)) = &restored {
         let old: Params = serde_json::from_slice(pj).map_err(|e| {
             Error::Usage(format!(
                 "{}: checkpoint parameters unreadable: {e}",
@@ -1257,7 +1277,7 @@ pub fn train(
         read_rows(&set, &held)?
     };
     let mut st = match restored {
-        Some((_, st, _)) => st,
+        Some((_, payload, _, path)) => State::decode(&path, &payload, k, n)?.1,
         None => {
             let cand = smallest_rows(&set, opts.seed ^ 0x696e6974, 2 * k, &held);
             let cx = if in_memory {
@@ -1359,6 +1379,7 @@ pub fn train(
         sparsity: s,
         steps: st.step,
         epochs: st.epoch,
+        passes: st.seen as f64 / train_rows.max(1) as f64,
         signals_seen: st.seen,
         train_rows,
         holdout_rows: held.len() as u64,
@@ -1380,6 +1401,25 @@ pub fn train(
     Ok(summary)
 }
 
+/// Removes `.NAME.partial-PID` temporaries (see [`crate::atomic`]) left in `dir` by a
+/// killed process.
+fn remove_partials(dir: &Path) -> Result<()> {
+    let rd = match std::fs::read_dir(dir) {
+        Ok(r) => r,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(Error::io(dir, "cannot list", e)),
+    };
+    for e in rd {
+        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.contains(".partial-") {
+            let p = e.path();
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
+        }
+    }
+    Ok(())
+}
+
 struct Ctx<'a> {
     opts: &'a TrainOptions,
     params: &'a Params,
@@ -1394,7 +1434,18 @@ struct Ctx<'a> {
 impl Ctx<'_> {
     fn checkpoint(&self, st: &State, timings: &output::Timings) -> Result<()> {
         checkpoint::write(&self.opts.out, st.step, &st.encode(self.params_json))?;
-        output::write_metrics(&self.opts.out, &st.metrics, timings)
+        output::write_metrics(&self.opts.out, &st.metrics, timings)?;
+        // Test hook: die like `kill -9` right after a given step's checkpoint, so tests can
+        // crash at a known point (see tests/train.rs).
+        if let Some(n) = std::env::var("PATCHDICT_TEST_ABORT_AFTER_STEPS")
+            .ok()
+            .and_then(|v| v.parse::<u64>().ok())
+        {
+            if st.step >= n && !st.done {
+                std::process::abort();
+            }
+        }
+        Ok(())
     }
 }
 
@@ -1630,7 +1681,9 @@ fn run_batch(
         let mut worst = worst.into_iter();
         let mut replaced = 0u64;
         for (j, users) in index.iter().enumerate() {
-            if users.is_empty() {
+            // Used by fewer than KSVD-Box's 4 signals: replaced by the worst-represented
+            // signal, as its `cleardict` does.
+            if users.len() < MIN_USERS {
                 for w in worst.by_ref() {
                     if set_atom(&mut st.d, j, n, &data[w * n..(w + 1) * n]) {
                         replaced += 1;
