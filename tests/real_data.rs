@@ -398,5 +398,53 @@ fn every_sound_real_file_gives_patches() {
                 }
             }
         }
+        // Train a small dictionary on the file's patches and code them back.
+        let rows = s["totals"]["rows"].as_u64().unwrap();
+        let model = tmp.path().join(format!("m{n}"));
+        let train = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .arg("train")
+            .arg(&out)
+            .arg("--out")
+            .arg(&model)
+            .args(["--atoms", "8", "--sparsity", "2", "--quiet", "--json"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&train.stderr).into_owned();
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        if rows < 64 {
+            // Too few patches may be refused, but only cleanly.
+            assert!(
+                train.status.success() || train.status.code() == Some(2),
+                "{name}: {err}"
+            );
+            if !train.status.success() {
+                continue;
+            }
+        }
+        assert!(
+            train.status.success(),
+            "{name}: train on {rows} rows: {err}"
+        );
+        let (k, dim, d) = patchdict::dict::output::read_npy(&model.join("dictionary.npy")).unwrap();
+        assert_eq!((k, dim), (8, 256), "{name}");
+        assert!(d.iter().all(|v| v.is_finite()), "{name}: non-finite atom");
+        let codes = tmp.path().join(format!("c{n}"));
+        let json = run(&[
+            "encode".as_ref(),
+            out.as_os_str(),
+            "--model".as_ref(),
+            model.as_os_str(),
+            "--out".as_ref(),
+            codes.as_os_str(),
+            "--quiet".as_ref(),
+            "--json".as_ref(),
+        ]);
+        let e: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(e["rows"].as_u64(), Some(rows), "{name}: every patch coded");
+        assert_eq!(
+            e["patch_id"].as_bool(),
+            Some(true),
+            "{name}: patch_id copied"
+        );
     }
 }

@@ -1298,10 +1298,36 @@ pub fn train(
                 }
             }
             if j < k {
+                // Mostly zero signals (flat patches, duplicated points): take the first
+                // non-zero training rows in order instead.
+                j = 0;
+                if in_memory {
+                    for x in data.chunks_exact(n) {
+                        if j < k && set_atom(&mut d, j, n, x) {
+                            j += 1;
+                        }
+                    }
+                } else {
+                    let mut src = Source::Stream {
+                        set: &set,
+                        held: &held,
+                        stream: None,
+                        pending: None,
+                    };
+                    let (mut c, mut o, mut buf) = (Cursor::default(), 0u64, Vec::new());
+                    while j < k && src.fill(n, &mut c, &mut o, 4096, &mut buf)? > 0 {
+                        for x in buf.chunks_exact(n) {
+                            if j < k && set_atom(&mut d, j, n, x) {
+                                j += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            if j < k {
                 return Err(Error::Usage(format!(
-                    "only {j} of {} sampled signals are non-zero, too few to initialise {k} \
-                     atoms",
-                    cand.len()
+                    "only {j} of the {train_rows} training signals are non-zero, too few to \
+                     initialise {k} atoms; lower --atoms"
                 )));
             }
             State {
