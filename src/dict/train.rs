@@ -1267,19 +1267,30 @@ pub fn train(
     output::write_train_json(&opts.out, &params, false, None)?;
 
     // Rows needed up front: held-out rows and initial-atom candidates.
+    // Streaming, both come from one selective read (each read may decode the whole file).
     let in_memory = plan.in_memory;
+    let fresh = restored.is_none();
+    let cand = if fresh {
+        smallest_rows(&set, opts.seed ^ 0x696e6974, 2 * k, &held)
+    } else {
+        Vec::new()
+    };
     let mut data = Vec::new();
+    let mut cand_x = Vec::new();
     let held_x = if in_memory {
         let (d, h) = load_all(&set, &held, train_rows)?;
         data = d;
         h
     } else {
-        read_rows(&set, &held)?
+        let mut both = held.clone();
+        both.extend_from_slice(&cand);
+        let mut x = read_rows(&set, &both)?;
+        cand_x = x.split_off(held.len() * n);
+        x
     };
     let mut st = match restored {
         Some((_, payload, _, path)) => State::decode(&path, &payload, k, n)?.1,
         None => {
-            let cand = smallest_rows(&set, opts.seed ^ 0x696e6974, 2 * k, &held);
             let cx = if in_memory {
                 let mut v = Vec::with_capacity(cand.len() * n);
                 for &c in &cand {
@@ -1288,7 +1299,7 @@ pub fn train(
                 }
                 v
             } else {
-                read_rows(&set, &cand)?
+                std::mem::take(&mut cand_x)
             };
             let mut d = vec![0f64; k * n];
             let mut j = 0;
