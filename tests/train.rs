@@ -186,6 +186,25 @@ fn ksvd_paper_synthetic_protocol_over_ten_seeds() {
     }
 }
 
+/// `train` on the list column `v` with a tiny dictionary.
+fn list_train(out: &Path, data: &Path) -> Command {
+    let mut c = Command::new(BIN);
+    c.args([
+        "train",
+        "--column",
+        "v",
+        "--atoms",
+        "4",
+        "--sparsity",
+        "2",
+        "-q",
+        "--out",
+    ])
+    .arg(out)
+    .arg(data);
+    c
+}
+
 fn train_cmd(data: &Path, out: &Path, extra: &[&str]) -> Command {
     let mut c = Command::new(BIN);
     c.arg("train")
@@ -420,20 +439,7 @@ fn bad_inputs_are_clear_errors() {
     let mut ragged = good.clone();
     ragged[137] = vec![1.0, 2.0, 3.0];
     let p = write_list("ragged.parquet", ragged);
-    let mut c = Command::new(BIN);
-    c.args([
-        "train",
-        "--column",
-        "v",
-        "--atoms",
-        "4",
-        "--sparsity",
-        "2",
-        "-q",
-        "--out",
-    ])
-    .arg(out("b"))
-    .arg(&p);
+    let c = list_train(&out("b"), &p);
     let (code, e) = run_err(c);
     assert_eq!(code, 2, "{e}");
     assert!(
@@ -443,20 +449,7 @@ fn bad_inputs_are_clear_errors() {
     let mut nan = good.clone();
     nan[42][2] = f64::NAN;
     let p = write_list("nan.parquet", nan);
-    let mut c = Command::new(BIN);
-    c.args([
-        "train",
-        "--column",
-        "v",
-        "--atoms",
-        "4",
-        "--sparsity",
-        "2",
-        "-q",
-        "--out",
-    ])
-    .arg(out("c"))
-    .arg(&p);
+    let c = list_train(&out("c"), &p);
     let (code, e) = run_err(c);
     assert_eq!(code, 2, "{e}");
     assert!(
@@ -465,20 +458,7 @@ fn bad_inputs_are_clear_errors() {
     );
     // The list column itself trains fine when sound.
     let p = write_list("good.parquet", good);
-    let mut c = Command::new(BIN);
-    c.args([
-        "train",
-        "--column",
-        "v",
-        "--atoms",
-        "4",
-        "--sparsity",
-        "2",
-        "-q",
-        "--out",
-    ])
-    .arg(out("d"))
-    .arg(&p);
+    let c = list_train(&out("d"), &p);
     run_ok(c);
 
     // A budget that cannot hold the trainer is refused up front, with the numbers.

@@ -176,15 +176,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let _lock = crate::tiles::lock(&opts.out)?;
     clean(&opts.out)?;
     let with_pid = set.has_patch_id();
-    let threads = if opts.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |t| t.get())
-    } else {
-        opts.threads
-    };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
+    let pool = super::pool(opts.threads)?;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());
     let total = set.total_rows;
     let (tx, rx) = bounded::<Result<Block>>(2);

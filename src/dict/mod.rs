@@ -9,3 +9,16 @@ pub mod rng;
 pub mod signals;
 pub mod simd;
 pub mod train;
+
+/// A rayon pool of `threads` workers (0: one per core) for the coding loops.
+pub(crate) fn pool(threads: usize) -> crate::Result<rayon::ThreadPool> {
+    let threads = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |t| t.get())
+    } else {
+        threads
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| crate::Error::Internal(format!("cannot start threads: {e}")))
+}

@@ -1140,15 +1140,8 @@ pub fn train(
     // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
     remove_partials(&opts.out)?;
     remove_partials(&checkpoint::dir(&opts.out))?;
-    let threads = if opts.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |t| t.get())
-    } else {
-        opts.threads
-    };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
+    let pool = super::pool(opts.threads)?;
+    let threads = pool.current_num_threads();
 
     // Held-out rows: the smallest seeded hashes of (file, row), at most 5% of the data.
     let h = (opts.holdout as u64).min(set.total_rows / 20) as usize;
