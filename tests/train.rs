@@ -266,6 +266,10 @@ fn kill_and_resume_gives_the_same_bytes() {
     for attempt in 0..40 {
         let mut c = train_cmd(&data, &out, &args);
         c.args(["--threads", if attempt % 2 == 0 { "1" } else { "2" }]);
+        // Switch between cached and streamed rows across resumes too.
+        if attempt % 3 == 1 {
+            c.arg("--no-cache");
+        }
         if attempt > 0 {
             c.arg("--resume");
         }
@@ -387,6 +391,26 @@ fn same_bytes_for_any_thread_count_and_memory_mode() {
             "{f}: cached vs streamed"
         );
     }
+    // Crash while cached, resume streaming (and the other way round): the same bytes.
+    for (i, (first, then)) in [("", "--no-cache"), ("--no-cache", "")].iter().enumerate() {
+        let out = dir.path().join(format!("switch{i}"));
+        let mut c = train_cmd(&data, &out, &["--checkpoint-every", "3"]);
+        if !first.is_empty() {
+            c.arg(first);
+        }
+        c.env("PATCHDICT_TEST_ABORT_AFTER_STEPS", "9");
+        run_err(c);
+        let mut c = train_cmd(&data, &out, &["--checkpoint-every", "3", "--resume"]);
+        if !then.is_empty() {
+            c.arg(then);
+        }
+        run_ok(c);
+        assert_eq!(
+            bytes(&out, "dictionary.npy"),
+            bytes(&outs[0], "dictionary.npy"),
+            "resume after switching from {first:?} to {then:?}"
+        );
+    }
     let (_, _, d) = read_npy(&outs[0].join("dictionary.npy"));
     let r = recovered(&d0, &d, 24);
     // A smoke check that training learned the generating atoms (n = 24, K = 32 is close to
@@ -481,6 +505,23 @@ fn bad_inputs_are_clear_errors() {
     let (code, e) = run_err(c);
     assert_eq!(code, 2);
     assert!(e.contains("atoms: 32 in the checkpoint, 33 now"), "{e}");
+
+    // An input changed under a run: refused, naming it.
+    let data2 = dir.path().join("changing.parquet");
+    std::fs::copy(&data, &data2).expect("copy");
+    let mut c = train_cmd(&data2, &out("f2"), &["--checkpoint-every", "5"]);
+    c.env("PATCHDICT_TEST_ABORT_AFTER_STEPS", "5");
+    run_err(c);
+    let (_, x) = synthetic(24, 32, 12_000, 4, 25.0, 1234);
+    write_signals(&data2, 24, &x, 1000);
+    let mut c = train_cmd(&data2, &out("f2"), &["--checkpoint-every", "5"]);
+    c.arg("--resume");
+    let (code, e) = run_err(c);
+    assert_eq!(code, 2, "{e}");
+    assert!(
+        e.contains("inputs: now") && e.contains("changing.parquet"),
+        "{e}"
+    );
 
     // A corrupt newest checkpoint: warn, fall back to the previous one, and still end with
     // the uninterrupted result. The test hook aborts (like kill -9) after step 30's

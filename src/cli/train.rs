@@ -161,8 +161,11 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
     let s = train(
         &o,
         &mut |p| {
-            pb.set_length(p.total.max(p.seen));
-            pb.set_position(p.seen);
+            if pb.length() != Some(p.total) {
+                pb.set_length(p.total);
+                pb.reset_eta();
+            }
+            pb.set_position(p.seen.min(p.total));
             pb.set_message(format!("epoch {} rmse {:.5}", p.epoch + 1, p.rmse));
         },
         &mut |w| pb.suspend(|| eprintln!("warning: {w}")),

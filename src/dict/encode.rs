@@ -146,6 +146,14 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             dict_path.display()
         )));
     }
+    // The Gram matrix is K×K: refuse a header whose shape would make it absurd.
+    if (k as u64) * (k as u64) * 4 > 4 << 30 {
+        return Err(Error::malformed(
+            &dict_path,
+            crate::error::Location::File,
+            format!("{k} atoms: the {k}×{k} Gram matrix would exceed 4 GiB"),
+        ));
+    }
     if atoms.iter().any(|v| !v.is_finite()) {
         return Err(Error::malformed(
             &dict_path,
@@ -303,8 +311,15 @@ fn read_blocks(
                 return;
             }
         };
+        let view = match signals::Rows::new(set, &d) {
+            Ok(v) => v,
+            Err(w) => {
+                let _ = tx.send(Err(signals::decoded_row_error(set, &d, 0, w)));
+                return;
+            }
+        };
         for i in 0..d.batch.num_rows() {
-            if let Err(w) = signals::row_values(set, &d, i, &mut row) {
+            if let Err(w) = view.get(i, &mut row) {
                 let _ = tx.send(Err(signals::decoded_row_error(set, &d, i, w)));
                 return;
             }
@@ -382,9 +397,9 @@ fn write_shards(
             let mut values = ListBuilder::new(Float32Builder::new());
             for i in start..end {
                 let (a, v) = codes.get(i);
-                atoms
-                    .values()
-                    .append_slice(&a.iter().map(|&x| x as u16).collect::<Vec<_>>());
+                for &x in a {
+                    atoms.values().append_value(x as u16);
+                }
                 atoms.append(true);
                 values.values().append_slice(v);
                 values.append(true);

@@ -221,11 +221,11 @@ fn fmt_f(v: f64) -> String {
     }
 }
 
-/// Writes `metrics.csv` from the state's metrics and the timings known for them.
-pub fn write_metrics(dir: &Path, metrics: &[Metric], timings: &Timings) -> Result<()> {
-    let mut s = String::from(
-        "step,epoch,signals_seen,batch_rmse,heldout_rmse,atoms_replaced,max_coherence,signals_per_s\n",
-    );
+const METRICS_HEADER: &str =
+    "step,epoch,signals_seen,batch_rmse,heldout_rmse,atoms_replaced,max_coherence,signals_per_s\n";
+
+fn metric_rows(metrics: &[Metric], timings: &Timings) -> String {
+    let mut s = String::new();
     for m in metrics {
         let t = timings
             .get(&m.step)
@@ -243,7 +243,50 @@ pub fn write_metrics(dir: &Path, metrics: &[Metric], timings: &Timings) -> Resul
             t
         ));
     }
-    write_atomic(&dir.join("metrics.csv"), s.as_bytes())
+    s
+}
+
+/// `metrics.csv`, rewritten whole once per process (from the checkpointed metrics, so rows
+/// past the checkpoint a killed run wrote disappear) and appended to after that, so a long
+/// run's checkpoints cost O(new rows), not O(steps).
+pub struct MetricsLog {
+    path: PathBuf,
+    written: usize,
+}
+
+impl MetricsLog {
+    /// Rewrites `metrics.csv` with every metric but the last (which may still change).
+    pub fn open(dir: &Path, metrics: &[Metric], timings: &Timings) -> Result<MetricsLog> {
+        let path = dir.join("metrics.csv");
+        let upto = metrics.len().saturating_sub(1);
+        let text = format!("{METRICS_HEADER}{}", metric_rows(&metrics[..upto], timings));
+        write_atomic(&path, text.as_bytes())?;
+        Ok(MetricsLog {
+            path,
+            written: upto,
+        })
+    }
+
+    /// Appends the metrics not yet written, all but the last unless `all`.
+    pub fn append(&mut self, metrics: &[Metric], timings: &Timings, all: bool) -> Result<()> {
+        let upto = if all {
+            metrics.len()
+        } else {
+            metrics.len().saturating_sub(1)
+        };
+        if upto <= self.written {
+            return Ok(());
+        }
+        let text = metric_rows(&metrics[self.written..upto], timings);
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&self.path)
+            .map_err(|e| Error::io(&self.path, "cannot open", e))?;
+        f.write_all(text.as_bytes())
+            .map_err(|e| Error::io(&self.path, "cannot write", e))?;
+        self.written = upto;
+        Ok(())
+    }
 }
 
 /// Timings of steps up to `upto` from an existing `metrics.csv` (a resumed run keeps the

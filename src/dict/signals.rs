@@ -46,6 +46,20 @@ pub struct SignalFile {
     patch_id: Option<usize>,
 }
 
+impl SignalFile {
+    /// The row group holding `row` (the number of groups for a row past the end).
+    pub fn row_group_of(&self, row: u64) -> usize {
+        let mut start = 0;
+        for (g, &n) in self.row_groups.iter().enumerate() {
+            if row < start + n {
+                return g;
+            }
+            start += n;
+        }
+        self.row_groups.len()
+    }
+}
+
 /// The inputs, validated against one another.
 #[derive(Debug, Clone)]
 pub struct SignalSet {
@@ -153,7 +167,10 @@ impl SignalSet {
         }
         let dim = match dim {
             Some((d, _)) => d,
-            None => first_list_length(&files[0], column)?,
+            None => match files.iter().find(|f| f.rows > 0) {
+                Some(f) => first_list_length(f, column)?,
+                None => return Err(bad(&files[0].path, "the inputs hold no rows")),
+            },
         };
         if dim == 0 {
             return Err(bad(&files[0].path, format!("column `{column}` is empty")));
@@ -289,6 +306,9 @@ fn first_list_length(f: &SignalFile, column: &str) -> Result<usize> {
                 .batch
                 .column_by_name(column)
                 .ok_or_else(|| bad(&f.path, format!("column `{column}` missing")))?;
+            if col.is_null(0) {
+                return Err(row_err(&f.path, 0, "the signal is null"));
+            }
             list_len(col, 0).ok_or_else(|| bad(&f.path, format!("column `{column}` is empty")))
         }
         None => Err(bad(&f.path, "holds no rows")),
@@ -422,70 +442,108 @@ impl<'a> SignalStream<'a> {
     }
 }
 
-/// Copies row `i` of a decoded batch's signal column into `out` (length `dim`) as f32,
-/// checking length, nulls and finiteness.
+enum Offsets<'a> {
+    Fixed(usize),
+    I32(&'a [i32]),
+    I64(&'a [i64]),
+}
+
+enum Values<'a> {
+    F32(&'a [f32]),
+    F64(&'a [f64]),
+}
+
+/// A decoded batch's signal column, resolved once: rows are then copied out without any
+/// per-row lookup or downcast.
+pub struct Rows<'a> {
+    dim: usize,
+    col: &'a ArrayRef,
+    values: Values<'a>,
+    /// The values array, when it has nulls.
+    value_nulls: Option<&'a ArrayRef>,
+    offsets: Offsets<'a>,
+}
+
+impl<'a> Rows<'a> {
+    /// Resolves the signal column of `d`.
+    pub fn new(set: &SignalSet, d: &'a Decoded) -> std::result::Result<Rows<'a>, String> {
+        let Some(col) = d.batch.column_by_name(&set.column) else {
+            return Err(format!("column `{}` missing from the batch", set.column));
+        };
+        let (vals, offsets): (&ArrayRef, Offsets) =
+            if let Some(a) = col.as_any().downcast_ref::<FixedSizeListArray>() {
+                (a.values(), Offsets::Fixed(a.value_length() as usize))
+            } else if let Some(a) = col.as_any().downcast_ref::<ListArray>() {
+                (a.values(), Offsets::I32(a.value_offsets()))
+            } else if let Some(a) = col.as_any().downcast_ref::<LargeListArray>() {
+                (a.values(), Offsets::I64(a.value_offsets()))
+            } else {
+                return Err(format!("unexpected column type {}", col.data_type()));
+            };
+        let values = if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float32Array>() {
+            Values::F32(a.values())
+        } else if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float64Array>() {
+            Values::F64(a.values())
+        } else {
+            return Err(format!("unexpected value type {}", vals.data_type()));
+        };
+        Ok(Rows {
+            dim: set.dim,
+            col,
+            values,
+            value_nulls: (vals.null_count() > 0).then_some(vals),
+            offsets,
+        })
+    }
+
+    /// Copies row `i` into `out` (length `dim`) as f32, checking length, nulls and
+    /// finiteness.
+    pub fn get(&self, i: usize, out: &mut [f32]) -> std::result::Result<(), String> {
+        if self.col.is_null(i) {
+            return Err("the signal is null".into());
+        }
+        let (off, len) = match self.offsets {
+            Offsets::Fixed(n) => (i * n, n),
+            Offsets::I32(o) => (o[i] as usize, (o[i + 1] - o[i]) as usize),
+            Offsets::I64(o) => (o[i] as usize, (o[i + 1] - o[i]) as usize),
+        };
+        if len != self.dim {
+            return Err(format!(
+                "the signal has {len} values; expected {} like the first row",
+                self.dim
+            ));
+        }
+        if let Some(nulls) = self.value_nulls {
+            if (off..off + len).any(|j| nulls.is_null(j)) {
+                return Err("the signal holds a null value".into());
+            }
+        }
+        match self.values {
+            Values::F32(v) => out.copy_from_slice(&v[off..off + len]),
+            Values::F64(v) => {
+                for (o, &x) in out.iter_mut().zip(&v[off..off + len]) {
+                    *o = x as f32;
+                }
+            }
+        }
+        if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "value {j} is {} (NaN, infinite or beyond f32 range)",
+                out[j]
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Copies row `i` of a decoded batch's signal column into `out`; see [`Rows::get`].
 pub fn row_values(
     set: &SignalSet,
     d: &Decoded,
     i: usize,
     out: &mut [f32],
 ) -> std::result::Result<(), String> {
-    let Some(col) = d.batch.column_by_name(&set.column) else {
-        return Err(format!("column `{}` missing from the batch", set.column));
-    };
-    if col.is_null(i) {
-        return Err("the signal is null".into());
-    }
-    let values: (ArrayRef, usize, usize) =
-        if let Some(a) = col.as_any().downcast_ref::<FixedSizeListArray>() {
-            let n = a.value_length() as usize;
-            (a.values().clone(), a.value_offset_at(i), n)
-        } else if let Some(a) = col.as_any().downcast_ref::<ListArray>() {
-            let o = a.value_offsets();
-            (
-                a.values().clone(),
-                o[i] as usize,
-                (o[i + 1] - o[i]) as usize,
-            )
-        } else if let Some(a) = col.as_any().downcast_ref::<LargeListArray>() {
-            let o = a.value_offsets();
-            (
-                a.values().clone(),
-                o[i] as usize,
-                (o[i + 1] - o[i]) as usize,
-            )
-        } else {
-            return Err(format!("unexpected column type {}", col.data_type()));
-        };
-    let (vals, off, len) = values;
-    if len != set.dim {
-        return Err(format!(
-            "the signal has {len} values; expected {} like the first row",
-            set.dim
-        ));
-    }
-    if vals.null_count() > 0 {
-        let nulls = vals.nulls();
-        if (off..off + len).any(|j| nulls.is_some_and(|n| n.is_null(j))) {
-            return Err("the signal holds a null value".into());
-        }
-    }
-    if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float32Array>() {
-        out.copy_from_slice(&a.values()[off..off + len]);
-    } else if let Some(a) = vals.as_any().downcast_ref::<arrow_array::Float64Array>() {
-        for (o, &v) in out.iter_mut().zip(&a.values()[off..off + len]) {
-            *o = v as f32;
-        }
-    } else {
-        return Err(format!("unexpected value type {}", vals.data_type()));
-    }
-    if let Some(j) = out.iter().position(|v| !v.is_finite()) {
-        return Err(format!(
-            "value {j} is {} (NaN, infinite or beyond f32 range)",
-            out[j]
-        ));
-    }
-    Ok(())
+    Rows::new(set, d)?.get(i, out)
 }
 
 /// The `patch_id` of row `i`, when the batch carries it.

@@ -5,8 +5,9 @@
 //! Rust with explicit lanes, and compiled twice: as is, and inside a
 //! `#[target_feature(enable = "avx2")]` function chosen at run time when the CPU has it.
 //! No fused multiply-add is used and every reduction has a fixed lane structure, so both
-//! builds compute the same bits: results do not depend on the CPU, the thread count or
-//! which build ran.
+//! builds compute the same bits: these loops do not depend on the CPU, the thread count or
+//! which build ran. (The GEMMs come from matrixmultiply, which picks FMA kernels by CPU, so
+//! a machine of another kind may differ in the last bits; on one machine results repeat.)
 
 /// Lanes of every reduction below (a fixed order of additions, whatever the vector width).
 pub const LANES: usize = 16;
@@ -93,38 +94,44 @@ pub fn max_abs(x: &[f32]) -> f32 {
 }
 
 /// The first index of the largest |x_i|, and that value; `None` when every |x_i| ≤ `floor`.
-/// One pass: each lane keeps its first maximum, and lanes are merged by value and then by
-/// index, so this picks what a scalar "first strictly greater" scan picks.
+/// Each chunk of [`LANES`] values gets its maximum by a lane reduction (no index tracking
+/// in the hot loop); the first chunk holding the overall maximum is then searched. That
+/// picks what a scalar "first strictly greater" scan picks.
 #[inline(always)]
 pub fn argmax_abs(x: &[f32], floor: f32) -> Option<(usize, f32)> {
-    let mut m = [floor; LANES];
-    let mut idx = [usize::MAX; LANES];
+    let (mut best, mut at) = (floor, usize::MAX);
     let mut chunks = x.chunks_exact(LANES);
-    let mut base = 0usize;
-    for c in &mut chunks {
+    for (ci, c) in (&mut chunks).enumerate() {
+        let mut m = [0f32; LANES];
         for l in 0..LANES {
-            let v = c[l].abs();
-            let better = v > m[l];
-            m[l] = if better { v } else { m[l] };
-            idx[l] = if better { base + l } else { idx[l] };
+            m[l] = c[l].abs();
         }
-        base += LANES;
-    }
-    let (mut bi, mut bv) = (usize::MAX, floor);
-    for l in 0..LANES {
-        if m[l] > bv || (m[l] == bv && idx[l] < bi && idx[l] != usize::MAX) {
-            bv = m[l];
-            bi = idx[l];
+        let mut w = LANES / 2;
+        while w > 0 {
+            for l in 0..w {
+                m[l] = if m[l + w] > m[l] { m[l + w] } else { m[l] };
+            }
+            w /= 2;
+        }
+        if m[0] > best {
+            best = m[0];
+            at = ci;
         }
     }
+    let mut found = (at != usize::MAX).then(|| {
+        let c = &x[at * LANES..(at + 1) * LANES];
+        let p = c.iter().position(|v| v.abs() == best).unwrap_or(0);
+        (at * LANES + p, best)
+    });
+    let base = x.len() - chunks.remainder().len();
     for (t, &v) in chunks.remainder().iter().enumerate() {
         let v = v.abs();
-        if v > bv {
-            bv = v;
-            bi = base + t;
+        if v > best {
+            best = v;
+            found = Some((base + t, v));
         }
     }
-    (bi != usize::MAX).then_some((bi, bv))
+    found
 }
 
 /// Σ x_i² in f64.

@@ -192,9 +192,10 @@ pub struct TrainSummary {
 /// A progress report.
 #[derive(Debug, Clone, Copy)]
 pub struct Progress {
-    /// Signals coded so far (all epochs, including before a resume).
+    /// Signals coded so far in the current epoch (online) or in all iterations (batch).
     pub seen: u64,
-    /// The expected total at the epoch cap.
+    /// Signals in an epoch (online; training may stop before the epoch cap) or in all
+    /// iterations (batch).
     pub total: u64,
     /// The latest batch RMSE.
     pub rmse: f64,
@@ -265,12 +266,24 @@ impl Params {
             .filter(|(k, v)| b.get(*k) != Some(v))
             .map(|(k, v)| {
                 let was = b.get(k).map(|w| w.to_string()).unwrap_or_default();
-                let (now, was) = if k == "inputs" {
-                    ("(changed)".to_string(), "(as checkpointed)".to_string())
-                } else {
-                    (v.to_string(), was)
-                };
-                format!("{k}: {was} in the checkpoint, {now} now")
+                if k == "inputs" {
+                    let names = |p: &Params| -> Vec<String> {
+                        p.inputs
+                            .iter()
+                            .map(|i| {
+                                format!(
+                                    "{} ({} rows, {} bytes, footer {})",
+                                    i.path, i.rows, i.bytes, i.footer_hash
+                                )
+                            })
+                            .collect()
+                    };
+                    let (a, b) = (names(self), names(other));
+                    let changed: Vec<&String> = a.iter().filter(|x| !b.contains(x)).collect();
+                    let gone: Vec<&String> = b.iter().filter(|x| !a.contains(x)).collect();
+                    return format!("inputs: now {changed:?} where the checkpoint had {gone:?}");
+                }
+                format!("{k}: {was} in the checkpoint, {v} now")
             })
             .collect()
     }
@@ -416,14 +429,14 @@ impl State {
         let usage_last = r.u64s(Some(k))?;
         let cap = r.u64()? as usize;
         let count = r.u64()?;
-        if count > cap as u64 {
+        if count > cap as u64 || cap > 1 << 20 {
             return Err(Error::malformed(
                 path,
                 crate::error::Location::File,
                 "checkpoint reservoir holds more than its capacity",
             ));
         }
-        let mut items = Vec::with_capacity(count as usize);
+        let mut items = Vec::new();
         for _ in 0..count {
             let e = r.f64()?;
             let o = r.u64()?;
@@ -537,6 +550,17 @@ fn plan_memory(
             "initial-atom candidates".to_string(),
             2 * k64 * (n64 * 4 + 16),
         ),
+        ("atom sweep P = A·D (f64)".to_string(), k64 * n64 * 8),
+        (
+            "dictionary being rebuilt".to_string(),
+            k64 * n64 * 4 + k64 * k64 * 4,
+        ),
+        (
+            // The encoded state and its framed copy; the metrics it also holds grow by
+            // 56 bytes a step and are not counted.
+            "checkpoint being written (×2)".to_string(),
+            2 * ((2 * k64 * n64 + k64 * k64 + 3 * k64) * 8 + reservoir as u64 * (n64 * 4 + 32)),
+        ),
     ];
     let fixed_sum: u64 = fixed.iter().map(|i| i.1).sum();
     let per_batch_row = n64 * 4 + code;
@@ -546,7 +570,9 @@ fn plan_memory(
         // residual (an atom used by every signal).
         fixed.push(("training signals".into(), data));
         fixed.push(("codes of all signals".into(), train_rows * code));
-        fixed.push(("atom → signal index".into(), train_rows * s as u64 * 8));
+        // The per-atom lists may hold up to twice their length while they grow.
+        fixed.push(("atom → signal index".into(), 2 * train_rows * s as u64 * 8));
+        fixed.push(("worst-signal order".into(), train_rows * 8));
         fixed.push((
             "restricted residual (worst case)".into(),
             train_rows * n64 * 8,
@@ -565,9 +591,16 @@ fn plan_memory(
         }
         return Ok(plan);
     }
-    let fit = |b: usize| fixed_sum + b as u64 * per_batch_row <= budget;
+    // The default batch is chosen without the per-thread scratch, so that it (and with it
+    // the result) does not depend on the thread count; the full plan is checked below.
+    let scratch = threads as u64 * omp::scratch_bytes(n, k, s);
+    let fit = |b: usize| {
+        (b as u64)
+            .checked_mul(per_batch_row)
+            .is_some_and(|v| fixed_sum - scratch + v <= budget)
+    };
     let b = match batch {
-        Some(b) => b,
+        Some(b) => b.min(train_rows.max(1) as usize),
         None => {
             // At most 1/8 of the data, so that even a small set gets several updates an
             // epoch.
@@ -580,7 +613,7 @@ fn plan_memory(
     };
     fixed.push((
         format!("mini-batch ({b} signals and codes)"),
-        b as u64 * per_batch_row,
+        (b as u64).saturating_mul(per_batch_row),
     ));
     let mut plan = MemoryPlan {
         items: fixed,
@@ -670,9 +703,14 @@ fn read_rows(set: &SignalSet, rows: &[(u32, u64)]) -> Result<Vec<f32>> {
             d.file == f as usize && d.first_row <= r && r < d.first_row + d.batch.num_rows() as u64
         });
         if !covered {
+            // Read on when the row is ahead in the same row group (a reopen would decode
+            // that group from its start again); reopen to jump to a later group.
             let ahead = stream.as_ref().is_some_and(|s| {
                 let c = s.cursor();
-                c.file == f as usize && c.row <= r && r < c.row + 4 * signals::DECODE_ROWS as u64
+                let file = &set.files[f as usize];
+                c.file == f as usize
+                    && c.row <= r
+                    && file.row_group_of(r) == file.row_group_of(c.row)
             });
             if !ahead {
                 stream = Some(set.stream(
@@ -694,9 +732,15 @@ fn read_rows(set: &SignalSet, rows: &[(u32, u64)]) -> Result<Vec<f32>> {
                         }
                     }
                     None => {
-                        return Err(Error::Internal(format!(
-                            "row {r} of file {f} not found while reading"
-                        )))
+                        return Err(Error::malformed(
+                            &set.files[f as usize].path,
+                            crate::error::Location::Record {
+                                what: "row",
+                                index: r,
+                            },
+                            "the file ended before this row (it holds fewer rows than its footer \
+                             says)",
+                        ))
                     }
                 }
             }
@@ -773,11 +817,13 @@ impl<'a> Source<'a> {
                         break;
                     };
                     let rows = d.batch.num_rows();
+                    let view = signals::Rows::new(set, d)
+                        .map_err(|w| signals::decoded_row_error(set, d, *i, w))?;
                     while *i < rows && got < max {
                         let r = d.first_row + *i as u64;
                         let f = d.file as u32;
                         if held.binary_search(&(f, r)).is_err() {
-                            signals::row_values(set, d, *i, &mut row)
+                            view.get(*i, &mut row)
                                 .map_err(|w| signals::decoded_row_error(set, d, *i, w))?;
                             out.extend_from_slice(&row);
                             got += 1;
@@ -818,8 +864,10 @@ fn load_all(set: &SignalSet, held: &[(u32, u64)], rows: u64) -> Result<(Vec<f32>
     let mut stream = set.stream(Cursor::default(), false);
     let mut row = vec![0f32; n];
     while let Some(d) = stream.next_batch()? {
+        let view =
+            signals::Rows::new(set, &d).map_err(|w| signals::decoded_row_error(set, &d, 0, w))?;
         for i in 0..d.batch.num_rows() {
-            signals::row_values(set, &d, i, &mut row)
+            view.get(i, &mut row)
                 .map_err(|w| signals::decoded_row_error(set, &d, i, w))?;
             let pos = (d.file as u32, d.first_row + i as u64);
             if held.binary_search(&pos).is_ok() {
@@ -830,6 +878,35 @@ fn load_all(set: &SignalSet, held: &[(u32, u64)], rows: u64) -> Result<(Vec<f32>
         }
     }
     Ok((data, held_x))
+}
+
+/// The position of the training row with index `ordinal` (held-out rows skipped); one past
+/// the last file when `ordinal` is the number of training rows.
+fn train_position(set: &SignalSet, held: &[(u32, u64)], ordinal: u64) -> Cursor {
+    let mut left = ordinal;
+    for (fi, f) in set.files.iter().enumerate() {
+        let lo = held.partition_point(|h| h.0 < fi as u32);
+        let hi = held.partition_point(|h| h.0 <= fi as u32);
+        let held_f = &held[lo..hi];
+        let train_f = f.rows - held_f.len() as u64;
+        if left < train_f {
+            // The left-th row of this file that is not held out.
+            let mut r = left;
+            for h in held_f {
+                if h.1 <= r {
+                    r += 1;
+                } else {
+                    break;
+                }
+            }
+            return Cursor { file: fi, row: r };
+        }
+        left -= train_f;
+    }
+    Cursor {
+        file: set.files.len(),
+        row: 0,
+    }
 }
 
 /// The index among training rows (held-out rows skipped) of a training row.
@@ -1178,7 +1255,15 @@ pub fn train(
                 restored = Some((pj, payload, *step, path.clone()));
                 break;
             }
-            Err(e) => warn(format!("{e}; falling back to the previous checkpoint")),
+            Err(e) => {
+                // Set aside, so that pruning after the next checkpoint keeps the good one.
+                let aside = path.with_extension("bin.corrupt");
+                let _ = std::fs::rename(path, &aside);
+                warn(format!(
+                    "{e}; falling back to the previous checkpoint (moved to {})",
+                    aside.display()
+                ));
+            }
         }
     }
     if restored.is_none() && !existing.is_empty() {
@@ -1360,8 +1445,12 @@ pub fn train(
     };
     let seen_at_start = st.seen;
     let mut timings = output::read_timings(&opts.out, st.step);
+    let metrics_log =
+        std::sync::Mutex::new(output::MetricsLog::open(&opts.out, &st.metrics, &timings)?);
     let ctx = Ctx {
         opts,
+        set: &set,
+        held: &held,
         params: &params,
         params_json: &params_json,
         k,
@@ -1369,6 +1458,7 @@ pub fn train(
         s,
         window,
         pool: &pool,
+        metrics: &metrics_log,
     };
     let result = match opts.algorithm {
         Algorithm::Online => {
@@ -1399,7 +1489,10 @@ pub fn train(
     result?;
     let last = st.metrics.last().copied();
     output::write_model(&opts.out, &params, &st.d, &st.usage_last, k, n, set.grid)?;
-    output::write_metrics(&opts.out, &st.metrics, &timings)?;
+    metrics_log
+        .lock()
+        .map_err(|_| Error::Internal("metrics log poisoned".into()))?
+        .append(&st.metrics, &timings, true)?;
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
@@ -1452,6 +1545,8 @@ fn remove_partials(dir: &Path) -> Result<()> {
 
 struct Ctx<'a> {
     opts: &'a TrainOptions,
+    set: &'a SignalSet,
+    held: &'a [(u32, u64)],
     params: &'a Params,
     params_json: &'a [u8],
     k: usize,
@@ -1459,12 +1554,19 @@ struct Ctx<'a> {
     s: usize,
     window: u64,
     pool: &'a rayon::ThreadPool,
+    metrics: &'a std::sync::Mutex<output::MetricsLog>,
 }
 
 impl Ctx<'_> {
-    fn checkpoint(&self, st: &State, timings: &output::Timings) -> Result<()> {
+    fn checkpoint(&self, st: &mut State, timings: &output::Timings) -> Result<()> {
+        // The cursor is derived from the ordinal, so a checkpoint is the same whether the
+        // rows were cached or streamed, and a resume may switch between the two.
+        st.cursor = train_position(self.set, self.held, st.ordinal);
         checkpoint::write(&self.opts.out, st.step, &st.encode(self.params_json))?;
-        output::write_metrics(&self.opts.out, &st.metrics, timings)?;
+        self.metrics
+            .lock()
+            .map_err(|_| Error::Internal("metrics log poisoned".into()))?
+            .append(&st.metrics, timings, false)?;
         // Test hook: die like `kill -9` right after a given step's checkpoint, so tests can
         // crash at a known point (see tests/train.rs).
         if let Some(n) = std::env::var("PATCHDICT_TEST_ABORT_AFTER_STEPS")
@@ -1519,7 +1621,6 @@ fn run_online(
         last: Instant::now(),
         steps: 0,
     };
-    let total = train_rows * ctx.params.epochs as u64;
     let step_cap = ctx.params.iterations.unwrap_or(u64::MAX);
     let w = convergence_window(k, batch, train_rows);
     while !st.done {
@@ -1585,8 +1686,8 @@ fn run_online(
         });
         timings.insert(st.step, got as f64 / t0.elapsed().as_secs_f64().max(1e-9));
         progress(Progress {
-            seen: st.seen,
-            total,
+            seen: st.ordinal,
+            total: train_rows,
             rmse: batch_rmse,
             epoch: st.epoch,
         });
@@ -1717,6 +1818,11 @@ fn run_batch(
                 for w in worst.by_ref() {
                     if set_atom(&mut st.d, j, n, &data[w * n..(w + 1) * n]) {
                         replaced += 1;
+                        // Its few users no longer use it: later atoms' residuals must not
+                        // subtract the old coefficient times the new atom.
+                        for &(i, slot) in users {
+                            codes.values[i as usize * codes.s + slot as usize] = 0.0;
+                        }
                         break;
                     }
                 }
