@@ -78,11 +78,14 @@ struct Manifest<'a> {
     summary: &'a EncodeSummary,
 }
 
+/// A block of rows and, once coded, their codes. Blocks go back from the writer to the
+/// reader, so their buffers are reused rather than faulted in afresh.
 struct Block {
     signals: Vec<f32>,
     file: Vec<u32>,
     row: Vec<u64>,
     patch_id: Vec<u64>,
+    codes: Codes,
 }
 
 fn schema(with_patch_id: bool) -> Arc<Schema> {
@@ -188,7 +191,9 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());
     let total = set.total_rows;
     let (tx, rx) = bounded::<Result<Block>>(2);
-    let (wtx, wrx) = bounded::<(Block, Codes)>(2);
+    let (wtx, wrx) = bounded::<Block>(2);
+    // At most the blocks in flight: two each in the two channels, one in each stage.
+    let (back_tx, back_rx) = bounded::<Block>(8);
     let mut coding = 0f64;
     let mut err2 = 0f64;
     let mut rows_done = 0u64;
@@ -197,12 +202,13 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let shard_rows = opts.shard_rows;
     let result: Result<Vec<(String, u64)>> = std::thread::scope(|scope| {
         let set_ref = &set;
-        scope.spawn(move || read_blocks(set_ref, n, with_pid, tx));
+        scope.spawn(move || read_blocks(set_ref, n, with_pid, tx, back_rx));
         let names_w = names.clone();
-        let writer = scope.spawn(move || write_shards(&out, schema, names_w, shard_rows, wrx));
+        let writer =
+            scope.spawn(move || write_shards(&out, schema, names_w, shard_rows, wrx, back_tx));
         let mut fail = None;
         for block in rx.iter() {
-            let block = match block {
+            let mut block = match block {
                 Ok(b) => b,
                 Err(e) => {
                     fail = Some(e);
@@ -210,13 +216,13 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
                 }
             };
             let t = Instant::now();
-            let mut codes = Codes::default();
-            pool.install(|| omp::encode(&dict, &block.signals, s, &mut codes));
+            let Block { signals, codes, .. } = &mut block;
+            pool.install(|| omp::encode(&dict, signals, s, codes));
             coding += t.elapsed().as_secs_f64();
-            err2 += codes.residual2.iter().sum::<f64>();
-            rows_done += codes.len() as u64;
+            err2 += block.codes.residual2.iter().sum::<f64>();
+            rows_done += block.codes.len() as u64;
             progress(rows_done, total);
-            if wtx.send((block, codes)).is_err() {
+            if wtx.send(block).is_err() {
                 break;
             }
         }
@@ -292,16 +298,26 @@ fn read_blocks(
     n: usize,
     with_pid: bool,
     tx: crossbeam::channel::Sender<Result<Block>>,
+    back: crossbeam::channel::Receiver<Block>,
 ) {
     let mut stream = set.stream(Cursor::default(), with_pid);
-    let new_block = || Block {
-        signals: Vec::with_capacity(BLOCK_ROWS * n),
-        file: Vec::with_capacity(BLOCK_ROWS),
-        row: Vec::with_capacity(BLOCK_ROWS),
-        patch_id: Vec::new(),
+    let new_block = || match back.try_recv() {
+        Ok(mut b) => {
+            b.signals.clear();
+            b.file.clear();
+            b.row.clear();
+            b.patch_id.clear();
+            b
+        }
+        Err(_) => Block {
+            signals: Vec::with_capacity(BLOCK_ROWS * n),
+            file: Vec::with_capacity(BLOCK_ROWS),
+            row: Vec::with_capacity(BLOCK_ROWS),
+            patch_id: Vec::new(),
+            codes: Codes::default(),
+        },
     };
     let mut block = new_block();
-    let mut row = vec![0f32; n];
     loop {
         let d = match stream.next_batch() {
             Ok(Some(d)) => d,
@@ -319,11 +335,12 @@ fn read_blocks(
             }
         };
         for i in 0..d.batch.num_rows() {
-            if let Err(w) = view.get(i, &mut row) {
+            let at = block.signals.len();
+            block.signals.resize(at + n, 0.0);
+            if let Err(w) = view.get(i, &mut block.signals[at..]) {
                 let _ = tx.send(Err(signals::decoded_row_error(set, &d, i, w)));
                 return;
             }
-            block.signals.extend_from_slice(&row);
             block.file.push(d.file as u32);
             block.row.push(d.first_row + i as u64);
             if with_pid {
@@ -356,12 +373,14 @@ fn write_shards(
     schema: Arc<Schema>,
     names: Arc<Vec<String>>,
     shard_rows: u64,
-    rx: crossbeam::channel::Receiver<(Block, Codes)>,
+    rx: crossbeam::channel::Receiver<Block>,
+    back: crossbeam::channel::Sender<Block>,
 ) -> Result<Vec<(String, u64)>> {
     let mut done = Vec::new();
     let mut open: Option<Open> = None;
     let with_pid = schema.fields().len() == 6;
-    for (block, codes) in rx.iter() {
+    for block in rx.iter() {
+        let codes = &block.codes;
         let mut start = 0usize;
         while start < block.row.len() {
             if open.is_none() {
@@ -432,6 +451,8 @@ fn write_shards(
                 }
             }
         }
+        // Back to the reader for reuse; dropped if it has enough already.
+        let _ = back.try_send(block);
     }
     if let Some(o) = open.take() {
         done.push(close(o, out)?);

@@ -14,7 +14,7 @@ use super::simd::{self, multiversion};
 use rayon::prelude::*;
 
 /// Signals per GEMM block and per parallel task.
-pub const BLOCK: usize = 128;
+pub const BLOCK: usize = 256;
 
 /// A dictionary: `k` unit-norm atoms of dimension `n`, atom j at `atoms[j*n..(j+1)*n]`
 /// (K × n, C order, the layout of `dictionary.npy`), with its Gram matrix.
