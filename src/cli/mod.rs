@@ -136,6 +136,7 @@ enum Command {
 pub fn main() -> ExitCode {
     quiet_laz_panics();
     ignore_sigxfsz();
+    tune_malloc();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -181,6 +182,20 @@ fn ignore_sigxfsz() {
     // could run in signal context; it is called once at start-up, before any thread exists.
     unsafe {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
+}
+
+/// glibc serves allocations above its mmap threshold with fresh mappings that are zeroed
+/// on first touch and unmapped on free. The decoders allocate megabyte buffers per batch,
+/// so every batch paid page faults and page clearing; keeping them in the heap lets freed
+/// buffers be reused. (Memory stays bounded: the buffers are the same few sizes.)
+fn tune_malloc() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only sets allocator parameters; it is called once at start-up,
+    // before any thread exists or any large allocation is made.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 128 << 20);
     }
 }
 
