@@ -15,6 +15,7 @@
 //!   Parquet shards (`patchdict patches`).
 //! - [`dict`]: Batch-OMP sparse coding, exact and streaming mini-batch K-SVD with
 //!   checkpoints (`patchdict train`), and `patchdict encode`.
+//! - [`report`]: `patchdict report`, PNG charts of a trained dictionary and `report.md`.
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
 //! Reading a file in bounded chunks:
@@ -37,6 +38,7 @@ pub mod dict;
 pub mod error;
 pub mod patches;
 pub mod points;
+pub mod report;
 pub mod tiles;
 
 pub use error::{Error, Result};

@@ -130,6 +130,27 @@ enum Command {
         duckdb -c \"select avg(residual_norm) from 'codes/*.parquet'\""
     )]
     Encode(train::EncodeArgs),
+    /// Draw what a model learned: atoms, singular values, principal atoms, convergence.
+    #[command(
+        after_help = "Writes atoms.png (every atom as a G×G heat map, most used first, viridis scale\n\
+        with a colour bar), singular_values.png (top 4 highlighted), principal_atoms.png (the\n\
+        right singular vectors of the 4 largest), convergence.png (batch and held-out RMSE)\n\
+        and report.md, which embeds them with a table of the figures. G comes from the\n\
+        model's metadata, else from a square dimension; other atoms are drawn as profiles.\n\n\
+        Examples:\n  \
+        patchdict report model\n  \
+        patchdict report model --out model-report"
+    )]
+    Report {
+        /// A model folder written by `patchdict train`.
+        model: PathBuf,
+        /// Where to write the report (default: the model folder).
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+        /// Print a JSON summary on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs the command line and returns the process exit code.
@@ -171,6 +192,17 @@ fn run(cli: Cli) -> Result<()> {
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
         Command::Train(args) => train::run_train(args, cli.quiet),
         Command::Encode(args) => train::run_encode(args, cli.quiet),
+        Command::Report { model, out, json } => {
+            let s = crate::report::report(&model, out.as_deref())?;
+            if json {
+                let text = serde_json::to_string_pretty(&s)
+                    .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
+                println!("{text}");
+            } else if !cli.quiet {
+                eprintln!("wrote {} in {}", s.files.join(", "), s.out.display());
+            }
+            Ok(())
+        }
     }
 }
 
