@@ -16,6 +16,7 @@
 //! - [`dict`]: Batch-OMP sparse coding, exact and streaming mini-batch K-SVD with
 //!   checkpoints (`patchdict train`), and `patchdict encode`.
 //! - [`report`]: `patchdict report`, PNG charts of a trained dictionary and `report.md`.
+//! - [`pipeline`]: `patchdict run`, the whole chain from one TOML config.
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
 //! Reading a file in bounded chunks:
@@ -37,6 +38,7 @@ pub mod cli;
 pub mod dict;
 pub mod error;
 pub mod patches;
+pub mod pipeline;
 pub mod points;
 pub mod report;
 pub mod tiles;

@@ -1,29 +1,17 @@
 //! `datasets-tools`: deterministic test data for patchdict (same arguments, same bytes).
 //!
-//! The CLI only parses arguments and wires the generators to files; the shapes live in
-//! [`surface`], [`cloud`] and [`mesh`], the LiDAR tile in [`terrain`], the PLY encoder in
-//! [`ply`].
-
-mod cloud;
-mod error;
-mod geometry;
-mod mesh;
-mod ply;
-mod rng;
-mod surface;
-mod terrain;
+//! The CLI only parses arguments and calls the library (`datasets_tools`), where the
+//! generators and writers live.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use cloud::Cloud;
-use error::Error;
-use mesh::UvSphere;
-use ply::Encoding;
-use std::fs::File;
-use std::io::{self, BufWriter};
-use std::path::{Path, PathBuf};
+use datasets_tools::cloud::Cloud;
+use datasets_tools::error::Error;
+use datasets_tools::mesh::{self, UvSphere};
+use datasets_tools::ply::Encoding;
+use datasets_tools::surface::{BumpySphere, Surface};
+use datasets_tools::{write_ply, write_terrain};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use surface::{BumpySphere, Surface};
-use terrain::TerrainParams;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -180,57 +168,12 @@ fn run(command: Command) -> Result<String, Error> {
         Command::Sphere(a) => write_cloud(Cloud::sphere(a.points, a.seed), &a),
         Command::BumpySphere(a) => write_cloud(Cloud::bumpy(a.points, a.seed), &a),
         Command::Mesh(a) => write_mesh(&a),
-        Command::Terrain(a) => write_terrain(&a),
+        Command::Terrain(a) => write_terrain(&a.out, a.points, a.density, a.seed),
     }
-}
-
-fn io_error(path: &Path, source: io::Error) -> Error {
-    Error::Io {
-        file: path.to_path_buf(),
-        source,
-    }
-}
-
-/// Creates `path`, streams `body` into it through a buffer and flushes. On failure the
-/// partial file is removed, so nothing half-written passes for test data.
-fn write_output<T>(
-    path: &Path,
-    body: impl FnOnce(BufWriter<File>) -> Result<(BufWriter<File>, T), Error>,
-) -> Result<T, Error> {
-    let file = File::create(path).map_err(|e| io_error(path, e))?;
-    let result = body(BufWriter::with_capacity(1 << 20, file)).and_then(|(out, value)| {
-        // Flush explicitly: dropping a BufWriter would swallow a failed final write.
-        out.into_inner()
-            .map_err(|e| io_error(path, e.into_error()))?;
-        Ok(value)
-    });
-    if result.is_err() {
-        let _ = std::fs::remove_file(path);
-    }
-    result
-}
-
-/// [`write_output`] for the PLY writers, which fail with plain I/O errors.
-fn write_ply(
-    path: &Path,
-    body: impl FnOnce(BufWriter<File>) -> io::Result<BufWriter<File>>,
-) -> Result<(), Error> {
-    write_output(path, |out| {
-        body(out)
-            .map(|out| (out, ()))
-            .map_err(|e| io_error(path, e))
-    })
 }
 
 fn write_cloud(cloud: Cloud, a: &CloudArgs) -> Result<String, Error> {
-    write_ply(&a.out, |out| cloud.write(out, a.encoding))?;
-    Ok(format!(
-        "{}: {} {} points, {}",
-        a.out.display(),
-        cloud.kind,
-        a.points,
-        a.encoding.name()
-    ))
+    datasets_tools::write_cloud(&a.out, &cloud, a.points, a.encoding)
 }
 
 fn write_mesh(a: &MeshArgs) -> Result<String, Error> {
@@ -246,47 +189,5 @@ fn write_mesh(a: &MeshArgs) -> Result<String, Error> {
         mesh.vertex_count(),
         mesh.face_count(),
         a.encoding.name()
-    ))
-}
-
-fn write_terrain(a: &TerrainArgs) -> Result<String, Error> {
-    let usage = |what: &str| Error::Usage {
-        file: a.out.clone(),
-        what: what.to_string(),
-    };
-    let ext = a
-        .out
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    let compressed = match ext.as_deref() {
-        Some("las") => false,
-        Some("laz") => true,
-        _ => return Err(usage("output name must end in .las or .laz")),
-    };
-    let params = TerrainParams {
-        points: a.points,
-        density: a.density,
-        seed: a.seed,
-        compressed,
-    };
-    if !params.fits_las() {
-        return Err(usage(
-            "tile too large for LAS coordinates at 1 mm scale; raise --density",
-        ));
-    }
-    let summary = write_output(&a.out, |out| {
-        terrain::write(out, &params).map_err(|source| Error::Las {
-            file: a.out.clone(),
-            source,
-        })
-    })?;
-    Ok(format!(
-        "{}: {} points, {:.1} m square tile, z {:.2}..{:.2} m",
-        a.out.display(),
-        summary.points,
-        summary.side,
-        summary.min_z,
-        summary.max_z
     ))
 }

@@ -8,6 +8,8 @@ mod patches;
 mod tile;
 mod train;
 
+pub(crate) use tile::parse_bytes as parse_bytes_pub;
+
 use crate::error::{Error, Result};
 use crate::points::ReadOptions;
 use clap::{Parser, Subcommand};
@@ -141,6 +143,32 @@ enum Command {
         patchdict report model\n  \
         patchdict report model --out model-report"
     )]
+    /// The whole pipeline from one TOML config: tile → patches → train → report. With no
+    /// config, the built-in demo (a generated terrain) into ./patchdict-demo/.
+    #[command(
+        after_help = "A config has [[dataset]] tables (inputs = [...] or generate = {kind, points},\n\
+        mode, normalize, tile_size) and [[run]] tables (datasets = [...], radius, grid,\n\
+        rotations, seed_spacing, normals, knn, atoms, sparsity, algorithm, epochs, iterations,\n\
+        batch_size, memory_budget, seed); see configs/*.toml. The halo is 2R + 7S. Stages that\n\
+        are complete with the same parameters are skipped; a killed run continues when rerun.\n\n\
+        Examples:\n  \
+        patchdict run                                # the demo\n  \
+        patchdict run configs/paper-scales.toml --work experiments\n  \
+        patchdict run my.toml --from train           # retrain on existing patches"
+    )]
+    Run {
+        /// The config (default: the built-in demo, configs/demo.toml).
+        config: Option<PathBuf>,
+        /// The work folder (default: the config's `work`, else ./patchdict-work).
+        #[arg(long)]
+        work: Option<PathBuf>,
+        /// Start at this stage; earlier stages' outputs must exist.
+        #[arg(long, value_parser = ["tile", "patches", "train", "report"], default_value = "tile")]
+        from: String,
+        /// Print a JSON summary on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     Report {
         /// A model folder written by `patchdict train`.
         model: PathBuf,
@@ -192,6 +220,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
         Command::Train(args) => train::run_train(args, cli.quiet),
         Command::Encode(args) => train::run_encode(args, cli.quiet),
+        Command::Run {
+            config,
+            work,
+            from,
+            json,
+        } => run_pipeline(config, work, &from, json, cli.quiet),
         Command::Report { model, out, json } => {
             let s = crate::report::report(&model, out.as_deref())?;
             if json {
@@ -204,6 +238,70 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn run_pipeline(
+    config: Option<PathBuf>,
+    work: Option<PathBuf>,
+    from: &str,
+    json: bool,
+    quiet: bool,
+) -> Result<()> {
+    use crate::pipeline::{self, From};
+    let (cfg, base) = match &config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, "cannot read", e))?;
+            let base = p.parent().map(|b| b.to_path_buf()).unwrap_or_default();
+            (pipeline::parse(&text, &p.display().to_string())?, base)
+        }
+        None => (
+            pipeline::parse(pipeline::DEMO, "the built-in demo config")?,
+            PathBuf::new(),
+        ),
+    };
+    let work = work
+        .or_else(|| cfg.work.clone())
+        .unwrap_or_else(|| PathBuf::from("patchdict-work"));
+    let from = match from {
+        "patches" => From::Patches,
+        "train" => From::Train,
+        "report" => From::Report,
+        _ => From::Tile,
+    };
+    let say = |m: String| {
+        if !quiet {
+            eprintln!("{m}");
+        }
+    };
+    let s = pipeline::run(&cfg, &base, &work, from, quiet, &say)?;
+    if json {
+        let text = serde_json::to_string_pretty(&s)
+            .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
+        println!("{text}");
+    } else if !quiet {
+        eprintln!("\nsummary ({}):", s.work.display());
+        for st in &s.stages {
+            eprintln!(
+                "  {:<10} {:<8} {:<14} {:>7.2} s  {}",
+                st.run,
+                st.stage,
+                st.dataset.as_deref().unwrap_or(""),
+                st.seconds,
+                st.detail
+            );
+        }
+        for r in &s.results {
+            eprintln!(
+                "  run {}: {} patch rows, RMSE {:.5}, held-out {:.5}; report: {}",
+                r.run,
+                r.rows,
+                r.rmse,
+                r.heldout_rmse,
+                r.report.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A write past `ulimit -f` raises SIGXFSZ, whose default action kills the process with no

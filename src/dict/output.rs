@@ -46,6 +46,11 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     file.commit()
 }
 
+/// Writes a small text file atomically.
+pub fn write_text(path: &Path, text: &str) -> Result<()> {
+    write_atomic(path, text.as_bytes())
+}
+
 /// Writes `train.json`.
 pub fn write_train_json(
     dir: &Path,

@@ -1712,7 +1712,7 @@ fn run_online(
 }
 
 /// Steps per convergence window: 64·K signals (each atom used ~64·s times in it), at most
-/// an epoch, at least one step.
+/// an epoch, at least one step. Convergence is judged after 8 windows at the earliest.
 pub fn convergence_window(k: usize, batch: usize, train_rows: u64) -> u64 {
     let per_epoch = train_rows.div_ceil(batch as u64).max(1);
     ((64 * k as u64).div_ceil(batch as u64)).clamp(1, per_epoch)
@@ -1723,7 +1723,10 @@ pub fn convergence_window(k: usize, batch: usize, train_rows: u64) -> u64 {
 /// a function of the metrics alone and repeats exactly on resume.
 fn converged(metrics: &[Metric], w: u64, tol: f64) -> bool {
     let (w, step) = (w as usize, metrics.len());
-    if tol <= 0.0 || step < 2 * w || step % w != 0 {
+    // At least 8 windows (and so at least one epoch, a window being at most one): batch
+    // errors of spatially ordered patches vary from batch to batch, and two windows can
+    // look flat long before the dictionary is.
+    if tol <= 0.0 || step < 8 * w || step % w != 0 {
         return false;
     }
     let mean = |r: &[Metric]| r.iter().map(|m| m.batch_rmse).sum::<f64>() / r.len() as f64;

@@ -1,0 +1,142 @@
+//! `patchdict run`: the built-in demo end to end, kill and rerun to the same bytes, and
+//! config errors that name the key.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const BIN: &str = env!("CARGO_BIN_EXE_patchdict");
+
+fn run_in(dir: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(BIN)
+        .current_dir(dir)
+        .arg("run")
+        .args(args)
+        .output()
+        .expect("spawn")
+}
+
+fn png_ok(path: &Path) -> (u32, u32) {
+    let f = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut r = png::Decoder::new(std::io::BufReader::new(f))
+        .read_info()
+        .expect("PNG header");
+    let mut buf = vec![0; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).expect("PNG data");
+    (info.width, info.height)
+}
+
+#[test]
+fn demo_runs_with_no_arguments_and_writes_every_report_file() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let o = run_in(dir.path(), &["--json", "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let rep = dir.path().join("patchdict-demo/demo/report");
+    // 64 atoms: 8 × 8 cells of 72 px plus margins and the colour bar.
+    assert_eq!(
+        png_ok(&rep.join("atoms.png")),
+        (16 + 8 * 76 + 90, 44 + 8 * 76 + 16)
+    );
+    assert_eq!(png_ok(&rep.join("singular_values.png")), (720, 420));
+    assert_eq!(png_ok(&rep.join("convergence.png")), (720, 420));
+    assert_eq!(
+        png_ok(&rep.join("principal_atoms.png")),
+        (16 + 4 * 166 + 90, 230)
+    );
+    assert!(rep.join("report.md").exists());
+    let r = &j["results"][0];
+    assert!(r["rows"].as_u64().expect("rows") > 1000, "{r}");
+    assert!(r["heldout_rmse"].as_f64().expect("rmse").is_finite());
+    // A second run skips the finished stages and changes nothing.
+    let before =
+        std::fs::read(dir.path().join("patchdict-demo/demo/model/dictionary.npy")).expect("npy");
+    let o = run_in(dir.path(), &["--json", "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let train = j["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .find(|s| s["stage"] == "train")
+        .expect("train stage");
+    assert!(
+        train["detail"]
+            .as_str()
+            .expect("detail")
+            .contains("already complete"),
+        "{train}"
+    );
+    assert_eq!(
+        std::fs::read(dir.path().join("patchdict-demo/demo/model/dictionary.npy")).expect("npy"),
+        before
+    );
+}
+
+#[test]
+fn killed_run_reruns_to_the_same_dictionary() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let reference = dir.path().join("ref");
+    std::fs::create_dir_all(&reference).expect("dir");
+    let o = run_in(&reference, &["-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want =
+        std::fs::read(reference.join("patchdict-demo/demo/model/dictionary.npy")).expect("npy");
+    let killed = dir.path().join("killed");
+    std::fs::create_dir_all(&killed).expect("dir");
+    let mut kills = 0;
+    for (i, delay) in [60u64, 150, 250, 400, 600, 900].iter().enumerate() {
+        let mut child = Command::new(BIN)
+            .current_dir(&killed)
+            .args(["run", "-q"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        std::thread::sleep(Duration::from_millis(*delay));
+        if child.try_wait().expect("wait").is_none() {
+            child.kill().expect("kill -9");
+            let _ = child.wait();
+            kills += 1;
+        } else if i > 0 {
+            break;
+        }
+    }
+    assert!(kills >= 1, "no kill landed");
+    let o = run_in(&killed, &["-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read(killed.join("patchdict-demo/demo/model/dictionary.npy")).expect("npy"),
+        want,
+        "after {kills} kills"
+    );
+}
+
+#[test]
+fn invalid_configs_name_the_key() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cases: [(&str, &str); 6] = [
+        ("[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1\natoms = 8\nsparsity = 2\nbogus = 3\n", "bogus"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"y\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "datasets: no dataset named \"y\""),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = -1.0\natoms = 8\nsparsity = 2\n", "radius: must be > 0"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 9\n", "sparsity"),
+        ("[[dataset]]\nname = \"x\"\ngenerate = { kind = \"cube\", points = 10 }\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "generate.kind"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = \"big\"\natoms = 8\nsparsity = 2\n", "radius"),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("c{i}.toml"));
+        std::fs::write(&p, text).expect("write");
+        let o = run_in(dir.path(), &[p.to_str().expect("utf8"), "-q"]);
+        assert_eq!(o.status.code(), Some(2), "case {i}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains(want) && e.contains(&format!("c{i}.toml")),
+            "case {i}: {e}"
+        );
+        // Validated before any work: nothing was created.
+        assert!(
+            !dir.path().join("patchdict-work").exists(),
+            "case {i} started work"
+        );
+    }
+}
