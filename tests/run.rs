@@ -140,3 +140,57 @@ fn invalid_configs_name_the_key() {
         );
     }
 }
+
+#[test]
+fn every_shipped_config_is_valid_and_the_demo_is_embedded() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).expect("configs/") {
+        let p = e.expect("entry").path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let text = std::fs::read_to_string(&p).expect("read");
+            patchdict::pipeline::parse(&text, &p.display().to_string())
+                .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "{n} configs");
+    let demo = std::fs::read_to_string(dir.join("demo.toml")).expect("demo");
+    assert_eq!(
+        demo,
+        patchdict::pipeline::DEMO,
+        "the built-in demo is configs/demo.toml"
+    );
+}
+
+#[test]
+fn paper_scales_reproduce_the_spheres_patch_counts() {
+    // Experiment A through `run`: the sphere's 196 / 74 / 38 patches (EXPERIMENTS.md).
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper-scales.toml");
+    let o = run_in(
+        dir.path(),
+        &[cfg.to_str().expect("utf8"), "--work", "w", "--json", "-q"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let rows: Vec<(String, u64)> = j["results"]
+        .as_array()
+        .expect("results")
+        .iter()
+        .map(|r| {
+            (
+                r["run"].as_str().expect("run").to_string(),
+                r["rows"].as_u64().expect("rows"),
+            )
+        })
+        .collect();
+    for (run, want) in [
+        ("sphere-r0.3", 196),
+        ("sphere-r0.5", 74),
+        ("sphere-r0.7", 38),
+    ] {
+        assert!(rows.contains(&(run.to_string(), want)), "{run}: {rows:?}");
+    }
+    assert!(dir.path().join("w/bumpy-r0.7/report/report.md").exists());
+}

@@ -96,6 +96,9 @@ pub struct Run {
     pub datasets: Vec<String>,
     /// Patch radius R.
     pub radius: f64,
+    /// Optional: one radius per dataset (in `datasets` order) instead of `radius`, for the
+    /// paper's mixing experiment (§III.C: the 0.5 and 0.7 sets of one model in one run).
+    pub radii: Option<Vec<f64>>,
     /// RBF grid G.
     #[serde(default = "sixteen")]
     pub grid: usize,
@@ -226,6 +229,20 @@ fn validate(c: &Config, origin: &str) -> Result<()> {
         if !(r.radius > 0.0 && r.radius.is_finite()) {
             return bad(format!("{at}: radius: must be > 0"));
         }
+        if let Some(radii) = &r.radii {
+            if radii.len() != r.datasets.len() || radii.iter().any(|x| !(*x > 0.0 && x.is_finite()))
+            {
+                return bad(format!(
+                    "{at}: radii: need one radius > 0 per dataset ({} datasets)",
+                    r.datasets.len()
+                ));
+            }
+            if r.seed_spacing.is_some() {
+                return bad(format!(
+                    "{at}: seed_spacing: not with radii (it scales with each)"
+                ));
+            }
+        }
         if r.seed_spacing.is_some_and(|s| !(s > 0.0 && s.is_finite())) {
             return bad(format!("{at}: seed_spacing: must be > 0"));
         }
@@ -344,16 +361,22 @@ pub fn run(
     for r in &config.runs {
         let rdir = work.join(&r.name);
         let budget = crate::cli::parse_bytes_pub(&r.memory_budget).map_err(Error::Usage)?;
-        let spacing = r.seed_spacing.unwrap_or(DEFAULT_SPACING * r.radius);
-        // The patch stage's requirement, with a hair of slack for rounding.
-        let halo = (2.0 * r.radius + 7.0 * spacing) * (1.0 + 1e-9);
         let mut patch_dirs = Vec::new();
-        for dname in &r.datasets {
+        for (di, dname) in r.datasets.iter().enumerate() {
+            let radius = r.radii.as_ref().map_or(r.radius, |v| v[di]);
+            let spacing = r.seed_spacing.unwrap_or(DEFAULT_SPACING * radius);
+            // The patch stage's requirement, with a hair of slack for rounding.
+            let halo = (2.0 * radius + 7.0 * spacing) * (1.0 + 1e-9);
             let Some(d) = config.datasets.iter().find(|x| &x.name == dname) else {
                 return Err(Error::Usage(format!("no dataset named {dname:?}")));
             };
             let inputs = dataset_inputs(d, base, work, &mut stages, say)?;
-            let tiles = rdir.join(format!("tiles-{dname}"));
+            let tag = if r.radii.is_some() {
+                format!("{dname}-r{radius}")
+            } else {
+                dname.clone()
+            };
+            let tiles = rdir.join(format!("tiles-{tag}"));
             if from <= From::Tile {
                 let t = Instant::now();
                 say(format!(
@@ -391,7 +414,7 @@ pub fn run(
             } else {
                 let _ = step("tile (skipped)");
             }
-            let pdir = rdir.join(format!("patches-{dname}"));
+            let pdir = rdir.join(format!("patches-{tag}"));
             if from <= From::Patches {
                 let t = Instant::now();
                 say(format!(
@@ -402,7 +425,7 @@ pub fn run(
                 let opts = PatchOptions {
                     tiles: tiles.clone(),
                     out: pdir.clone(),
-                    radius: r.radius,
+                    radius,
                     grid: r.grid,
                     rotations: r.rotations,
                     seed_spacing: r.seed_spacing,
