@@ -175,6 +175,35 @@ fn report_of_a_trained_model_writes_every_picture() {
 }
 
 #[test]
+fn rank_deficient_dictionaries_draw_finite_pictures() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let model = dir.path().join("m");
+    std::fs::create_dir_all(&model).expect("dir");
+    // Eight copies of one atom: rank 1, so σ₂..σ₄ are zero.
+    let mut d = vec![0f32; 8 * 16];
+    for a in d.chunks_mut(16) {
+        a[3] = 1.0;
+    }
+    std::fs::write(
+        model.join("dictionary.npy"),
+        patchdict::dict::output::npy_bytes(8, 16, &d),
+    )
+    .expect("npy");
+    write_model(&dir.path().join("tmp"), 1, 16, true);
+    std::fs::copy(
+        dir.path().join("tmp/metrics.csv"),
+        model.join("metrics.csv"),
+    )
+    .expect("metrics");
+    let out = dir.path().join("r");
+    let o = report(&model, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("report.md")).expect("md");
+    assert!(!md.contains("inf") && !md.contains("NaN"), "{md}");
+    png_size(&out.join("principal_atoms.png"));
+}
+
+#[test]
 fn non_square_atoms_are_drawn_as_profiles() {
     let dir = tempfile::tempdir().expect("tmp");
     let model = dir.path().join("m");
@@ -232,6 +261,23 @@ fn missing_or_corrupt_model_files_are_clear_errors() {
     std::fs::write(m.join("metrics.csv"), "hello\n1,2,3\n").expect("write");
     let e = err(&m);
     assert!(e.contains("metrics.csv") && e.contains("line 1"), "{e}");
+    // A train.json that is there must be sound.
+    let m = dir.path().join("badjson");
+    write_model(&m, 4, 16, true);
+    std::fs::write(m.join("train.json"), b"{ not json").expect("write");
+    let e = err(&m);
+    assert!(e.contains("train.json"), "{e}");
+    // More atoms than a model can have: refused before any drawing.
+    let m = dir.path().join("huge");
+    std::fs::create_dir_all(&m).expect("dir");
+    std::fs::write(
+        m.join("dictionary.npy"),
+        patchdict::dict::output::npy_bytes(70_000, 1, &vec![1.0; 70_000]),
+    )
+    .expect("npy");
+    let e = err(&m);
+    assert!(e.contains("70000 atoms"), "{e}");
+    assert!(!dir.path().join("out/atoms.png").exists());
     // A dictionary.parquet that is not Parquet.
     let m = dir.path().join("badpq");
     write_model(&m, 4, 16, true);

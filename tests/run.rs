@@ -115,7 +115,9 @@ fn killed_run_reruns_to_the_same_dictionary() {
 #[test]
 fn invalid_configs_name_the_key() {
     let dir = tempfile::tempdir().expect("tmp");
-    let cases: [(&str, &str); 6] = [
+    let cases: [(&str, &str); 8] = [
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"..\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "name: must be"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"missing.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "missing.las does not exist"),
         ("[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1\natoms = 8\nsparsity = 2\nbogus = 3\n", "bogus"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"y\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "datasets: no dataset named \"y\""),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = -1.0\natoms = 8\nsparsity = 2\n", "radius: must be > 0"),
@@ -193,4 +195,44 @@ fn paper_scales_reproduce_the_spheres_patch_counts() {
         assert!(rows.contains(&(run.to_string(), want)), "{run}: {rows:?}");
     }
     assert!(dir.path().join("w/bumpy-r0.7/report/report.md").exists());
+}
+
+#[test]
+fn from_checks_the_earlier_stage_and_force_restarts_after_a_change() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let cfg = dir.path().join("small.toml");
+    let text = |radius: f64| {
+        format!(
+            "[[dataset]]\nname = \"s\"\ngenerate = {{ kind = \"sphere\", points = 3000 }}\n\
+             mode = \"xyz\"\nnormalize = \"unit\"\n[[run]]\nname = \"r\"\n\
+             datasets = [\"s\"]\nradius = {radius}\natoms = 8\nsparsity = 2\n\
+             algorithm = \"batch\"\niterations = 3\n"
+        )
+    };
+    std::fs::write(&cfg, text(0.5)).expect("write");
+    let c = cfg.to_str().expect("utf8");
+    let o = run_in(dir.path(), &[c, "--work", "w", "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // An unfinished patch stage is not trained on.
+    let m = dir.path().join("w/r/patches-s/_manifest.json");
+    let t = std::fs::read_to_string(&m).expect("manifest");
+    assert!(t.contains("\"complete\": true"), "{t}");
+    std::fs::write(&m, t.replace("\"complete\": true", "\"complete\": false")).expect("edit");
+    let o = run_in(dir.path(), &[c, "--work", "w", "--from", "train", "-q"]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("not a complete patch stage"), "{e}");
+    // Changing the radius changes the halo: refused, naming --force; --force restarts.
+    std::fs::write(&cfg, text(0.7)).expect("write");
+    let o = run_in(dir.path(), &[c, "--work", "w", "-q"]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("in run \"r\", stage tile") && e.contains("--force"),
+        "{e}"
+    );
+    let o = run_in(dir.path(), &[c, "--work", "w", "--force", "-q", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert!(j["results"][0]["rows"].as_u64().expect("rows") > 0);
 }

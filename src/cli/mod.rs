@@ -150,7 +150,8 @@ enum Command {
         mode, normalize, tile_size) and [[run]] tables (datasets = [...], radius, grid,\n\
         rotations, seed_spacing, normals, knn, atoms, sparsity, algorithm, epochs, iterations,\n\
         batch_size, memory_budget, seed); see configs/*.toml. The halo is 2R + 7S. Stages that\n\
-        are complete with the same parameters are skipped; a killed run continues when rerun.\n\n\
+        are complete with the same parameters are skipped; a killed run continues when rerun.\n\
+        After changing a run's parameters, rerun with --force (or delete its folder).\n\n\
         Examples:\n  \
         patchdict run                                # the demo\n  \
         patchdict run configs/paper-scales.toml --work experiments\n  \
@@ -165,6 +166,10 @@ enum Command {
         /// Start at this stage; earlier stages' outputs must exist.
         #[arg(long, value_parser = ["tile", "patches", "train", "report"], default_value = "tile")]
         from: String,
+        /// Discard each run's previous outputs (after a parameter change) and start over;
+        /// generated data is kept when its parameters are unchanged.
+        #[arg(long)]
+        force: bool,
         /// Print a JSON summary on stdout.
         #[arg(long)]
         json: bool,
@@ -224,8 +229,9 @@ fn run(cli: Cli) -> Result<()> {
             config,
             work,
             from,
+            force,
             json,
-        } => run_pipeline(config, work, &from, json, cli.quiet),
+        } => run_pipeline(config, work, &from, force, json, cli.quiet),
         Command::Report { model, out, json } => {
             let s = crate::report::report(&model, out.as_deref())?;
             if json {
@@ -244,21 +250,28 @@ fn run_pipeline(
     config: Option<PathBuf>,
     work: Option<PathBuf>,
     from: &str,
+    force: bool,
     json: bool,
     quiet: bool,
 ) -> Result<()> {
     use crate::pipeline::{self, From};
-    let (cfg, base) = match &config {
+    let (cfg, base, origin) = match &config {
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, "cannot read", e))?;
             let base = p.parent().map(|b| b.to_path_buf()).unwrap_or_default();
-            (pipeline::parse(&text, &p.display().to_string())?, base)
+            let origin = p.display().to_string();
+            (pipeline::parse(&text, &origin)?, base, origin)
         }
-        None => (
-            pipeline::parse(pipeline::DEMO, "the built-in demo config")?,
-            PathBuf::new(),
-        ),
+        None => {
+            let origin = "the built-in demo config".to_string();
+            (
+                pipeline::parse(pipeline::DEMO, &origin)?,
+                PathBuf::new(),
+                origin,
+            )
+        }
     };
+    pipeline::check_inputs(&cfg, &base, &origin)?;
     let work = work
         .or_else(|| cfg.work.clone())
         .unwrap_or_else(|| PathBuf::from("patchdict-work"));
@@ -273,7 +286,7 @@ fn run_pipeline(
             eprintln!("{m}");
         }
     };
-    let s = pipeline::run(&cfg, &base, &work, from, quiet, &say)?;
+    let s = pipeline::run(&cfg, &base, &work, from, force, quiet, &say)?;
     if json {
         let text = serde_json::to_string_pretty(&s)
             .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;

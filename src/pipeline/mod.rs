@@ -170,9 +170,13 @@ fn validate(c: &Config, origin: &str) -> Result<()> {
     let mut names = std::collections::HashSet::new();
     for d in &c.datasets {
         let at = format!("dataset \"{}\"", d.name);
-        if d.name.is_empty() || d.name.contains(['/', '\\']) || !names.insert(&d.name) {
+        if d.name.is_empty()
+            || d.name.starts_with('.')
+            || d.name.contains(['/', '\\'])
+            || !names.insert(&d.name)
+        {
             return bad(format!(
-                "{at}: name: must be non-empty, unique and without slashes"
+                "{at}: name: must be non-empty, unique, not start with '.' and have no slashes"
             ));
         }
         match (&d.generate, d.inputs.is_empty()) {
@@ -210,12 +214,14 @@ fn validate(c: &Config, origin: &str) -> Result<()> {
     for r in &c.runs {
         let at = format!("run \"{}\"", r.name);
         if r.name.is_empty()
+            || r.name.starts_with('.')
             || r.name.contains(['/', '\\'])
             || r.name == "data"
             || !runs.insert(&r.name)
         {
             return bad(format!(
-                "{at}: name: must be non-empty, unique, not \"data\" and without slashes"
+                "{at}: name: must be non-empty, unique, not \"data\", not start with '.' and \
+                 have no slashes"
             ));
         }
         if r.datasets.is_empty() {
@@ -336,12 +342,59 @@ pub enum From {
     Report,
 }
 
-/// Runs every run of `config`. `base` resolves relative input paths; `quiet` hides bars.
+/// Checks that every listed input exists (relative paths against `base`), before any work.
+pub fn check_inputs(config: &Config, base: &Path, origin: &str) -> Result<()> {
+    for d in &config.datasets {
+        for p in &d.inputs {
+            let q = if p.is_absolute() {
+                p.clone()
+            } else {
+                base.join(p)
+            };
+            if !q.exists() {
+                return Err(Error::Usage(format!(
+                    "{origin}: dataset \"{}\": inputs: {} does not exist",
+                    d.name,
+                    q.display()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Names the run and stage of an error on stderr before it propagates (the error itself
+/// names the file).
+fn context<T>(r: Result<T>, run: &str, stage: &str) -> Result<T> {
+    if r.is_err() {
+        eprintln!("in run \"{run}\", stage {stage}:");
+    }
+    r
+}
+
+fn require(path: &Path, what: &str, complete: bool) -> Result<()> {
+    let ok = std::fs::read(path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| !complete || v["complete"] == serde_json::Value::Bool(true));
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::Usage(format!(
+            "{}: not a complete {what} stage; start from an earlier stage (--from)",
+            path.display()
+        )))
+    }
+}
+
+/// Runs every run of `config`. `base` resolves relative input paths; `quiet` hides bars;
+/// `force` discards each run's previous outputs (not the generated data) first.
 pub fn run(
     config: &Config,
     base: &Path,
     work: &Path,
     from: From,
+    force: bool,
     quiet: bool,
     say: &dyn Fn(String),
 ) -> Result<RunSummary> {
@@ -360,6 +413,10 @@ pub fn run(
     };
     for r in &config.runs {
         let rdir = work.join(&r.name);
+        if force && from == From::Tile && rdir.exists() {
+            say(format!("      --force: removing {}", rdir.display()));
+            std::fs::remove_dir_all(&rdir).map_err(|e| Error::io(&rdir, "cannot remove", e))?;
+        }
         let budget = crate::cli::parse_bytes_pub(&r.memory_budget).map_err(Error::Usage)?;
         let mut patch_dirs = Vec::new();
         for (di, dname) in r.datasets.iter().enumerate() {
@@ -370,7 +427,11 @@ pub fn run(
             let Some(d) = config.datasets.iter().find(|x| &x.name == dname) else {
                 return Err(Error::Usage(format!("no dataset named {dname:?}")));
             };
-            let inputs = dataset_inputs(d, base, work, &mut stages, say)?;
+            let inputs = context(
+                dataset_inputs(d, base, work, &mut stages, say),
+                &r.name,
+                "data",
+            )?;
             let tag = if r.radii.is_some() {
                 format!("{dname}-r{radius}")
             } else {
@@ -399,10 +460,14 @@ pub fn run(
                     force: false,
                     checkpoint_points: DEFAULT_CHECKPOINT_POINTS,
                 };
-                let s = crate::tiles::tile(
-                    &opts,
-                    &TileProgress::new(|_, _| ProgressBar::hidden()),
-                    &|w| say(format!("warning: {w}")),
+                let s = context(
+                    crate::tiles::tile(
+                        &opts,
+                        &TileProgress::new(|_, _| ProgressBar::hidden()),
+                        &|w| say(format!("warning: {w}")),
+                    ),
+                    &r.name,
+                    "tile",
                 )?;
                 stages.push(StageReport {
                     run: r.name.clone(),
@@ -413,6 +478,7 @@ pub fn run(
                 });
             } else {
                 let _ = step("tile (skipped)");
+                require(&tiles.join("manifest.json"), "tile", false)?;
             }
             let pdir = rdir.join(format!("patches-{tag}"));
             if from <= From::Patches {
@@ -443,7 +509,11 @@ pub fn run(
                     threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
                 };
                 let bar = crate::cli::progress_bar(0, quiet, "patches");
-                let s = crate::patches::run(&opts, &bar, &|w| say(format!("warning: {w}")))?;
+                let s = context(
+                    crate::patches::run(&opts, &bar, &|w| say(format!("warning: {w}"))),
+                    &r.name,
+                    "patches",
+                )?;
                 bar.finish_and_clear();
                 stages.push(StageReport {
                     run: r.name.clone(),
@@ -454,6 +524,7 @@ pub fn run(
                 });
             } else {
                 let _ = step("patches (skipped)");
+                require(&pdir.join("_manifest.json"), "patch", true)?;
             }
             patch_dirs.push(pdir);
         }
@@ -476,13 +547,17 @@ pub fn run(
             o.seed = r.seed;
             o.resume = true;
             let bar = crate::cli::progress_bar(0, quiet, "train");
-            let s = train(
-                &o,
-                &mut |p| {
-                    bar.set_length(p.total);
-                    bar.set_position(p.seen.min(p.total));
-                },
-                &mut |w| say(format!("warning: {w}")),
+            let s = context(
+                train(
+                    &o,
+                    &mut |p| {
+                        bar.set_length(p.total);
+                        bar.set_position(p.seen.min(p.total));
+                    },
+                    &mut |w| say(format!("warning: {w}")),
+                ),
+                &r.name,
+                "train",
             )?;
             bar.finish_and_clear();
             stages.push(StageReport {
@@ -516,7 +591,7 @@ pub fn run(
         let t = Instant::now();
         let rep = rdir.join("report");
         say(format!("{} report → {}", step("report"), rep.display()));
-        let s = crate::report::report(&model, Some(&rep))?;
+        let s = context(crate::report::report(&model, Some(&rep)), &r.name, "report")?;
         stages.push(StageReport {
             run: r.name.clone(),
             stage: "report".into(),
@@ -570,6 +645,14 @@ fn dataset_inputs(
         g.kind,
         g.points
     ));
+    // The stamp goes first, so a kill between the rename and the new stamp never leaves new
+    // data beside an old stamp.
+    match std::fs::remove_file(&stamp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(Error::io(&stamp, "cannot remove", e))
+        }
+        _ => {}
+    }
     let tmp = data.join(format!(".{}.partial.{ext}", d.name));
     let gen = |e: datasets_tools::error::Error| Error::Usage(format!("generating {}: {e}", d.name));
     match g.kind.as_str() {

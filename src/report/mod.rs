@@ -41,6 +41,10 @@ pub struct ReportSummary {
 const FONT: &str = "patchdict-sans";
 /// Most atoms drawn in `atoms.png`.
 const MAX_DRAWN: usize = 1024;
+/// The coherence needs the K×K Gram matrix; above this K it is left out.
+const MAX_COHERENCE_ATOMS: usize = 16384;
+/// The most atoms a report accepts (codes store atoms as u16).
+const MAX_ATOMS: usize = 65536;
 
 fn font_once() -> Result<()> {
     static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
@@ -211,6 +215,13 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
             "the dictionary is empty",
         ));
     }
+    if k > MAX_ATOMS {
+        return Err(Error::malformed(
+            &npy,
+            Location::File,
+            format!("{k} atoms: more than the {MAX_ATOMS} a patchdict model can have"),
+        ));
+    }
     if let Some(i) = d.iter().position(|v| !v.is_finite()) {
         return Err(Error::malformed(
             &npy,
@@ -222,10 +233,15 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
         ));
     }
     let (usage, grid_meta) = read_parquet_side(model, k)?;
-    let train = read_train_json(model).ok();
+    // Optional, but a train.json that is there must be sound.
+    let train = if model.join("train.json").exists() {
+        Some(read_train_json(model)?)
+    } else {
+        None
+    };
     let grid = grid_meta
         .or_else(|| train.as_ref().and_then(|t| t.params.grid))
-        .filter(|g| g * g == n)
+        .filter(|g| g.checked_mul(*g) == Some(n))
         .or_else(|| {
             let g = (n as f64).sqrt().round() as usize;
             (g * g == n).then_some(g)
@@ -439,7 +455,12 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
     // report.md
     let last = metrics.last();
     let held_last = metrics.iter().rev().find(|m| m.heldout_rmse.is_finite());
-    let (coh, _, _) = crate::dict::omp::Dictionary::new(n, k, d.clone()).max_coherence();
+    // The K×K Gram only for dictionaries where it is cheap; the table says so otherwise.
+    let coh = (k <= MAX_COHERENCE_ATOMS).then(|| {
+        crate::dict::omp::Dictionary::new(n, k, d.clone())
+            .max_coherence()
+            .0
+    });
     let used = usage.iter().filter(|&&u| u > 0).count();
     let mut md = String::new();
     md.push_str(&format!("# Dictionary report: {}\n\n", model.display()));
@@ -485,7 +506,12 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
             .collect::<Vec<_>>()
             .join(", "),
     );
-    row("max coherence |⟨dᵢ, dⱼ⟩|", format!("{coh:.4}"));
+    row(
+        "max coherence \\|⟨dᵢ, dⱼ⟩\\|",
+        coh.map_or(format!("not computed (K > {MAX_COHERENCE_ATOMS})"), |c| {
+            format!("{c:.4}")
+        }),
+    );
     row("atoms used in the last pass", format!("{used} of {k}"));
     md.push_str("\n## Atoms, most used first (Fig. 4)\n\n![atoms](atoms.png)\n");
     md.push_str("\n## Singular values (Fig. 6, 7)\n\n![singular values](singular_values.png)\n");
@@ -545,13 +571,21 @@ fn singular(
         .zip(0..)
         .collect();
     sv.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    let top = sv.first().map_or(0.0, |p| p.0);
     let mut right = Vec::new();
     for &(s, idx) in sv.iter().take(4) {
         let col = eig.eigenvectors.column(idx);
         let v: Vec<f32> = if k <= n {
             // v = Dᵀ u / σ.
             (0..n)
-                .map(|j| (0..k).map(|i| at(i, j) * col[i]).sum::<f64>() / s.max(1e-300))
+                // A zero singular value (a rank-deficient dictionary) has no direction.
+                .map(|j| {
+                    if s <= 1e-9 * top {
+                        0.0
+                    } else {
+                        (0..k).map(|i| at(i, j) * col[i]).sum::<f64>() / s
+                    }
+                })
                 .map(|x| x as f32)
                 .collect()
         } else {
