@@ -17,3 +17,12 @@ def timed(cmd, stdout=subprocess.PIPE, env=None):
     if os.waitstatus_to_exitcode(status) != 0:
         sys.exit(f"{' '.join(cmd)} failed: {err.decode(errors='replace')}")
     return wall, ru.ru_maxrss / 1024.0, out.decode()
+
+
+def parse_budget(s):
+    """`512MiB`, `1GiB`, `64KiB` or plain bytes, as patchdict's --memory-budget reads them."""
+    units = {"kib": 1 << 10, "mib": 1 << 20, "gib": 1 << 30}
+    for u, m in units.items():
+        if s.lower().endswith(u):
+            return int(float(s[: -len(u)]) * m)
+    return int(s)

@@ -28,7 +28,7 @@ import argparse, json, os, shutil, statistics, sys, tempfile, time, warnings
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchlib import timed  # noqa: E402
+from benchlib import parse_budget, timed  # noqa: E402
 
 warnings.filterwarnings("ignore")
 import numpy as np  # noqa: E402
@@ -36,14 +36,6 @@ import pyarrow.parquet as pq  # noqa: E402
 
 K, L, EPOCHS, BATCH = 256, 8, 5, 512
 med = statistics.median
-
-
-def parse_budget(s):
-    units = {"kib": 1 << 10, "mib": 1 << 20, "gib": 1 << 30}
-    for u, m in units.items():
-        if s.lower().endswith(u):
-            return int(float(s[: -len(u)]) * m)
-    return int(s)
 
 
 def load(path):

@@ -22,15 +22,7 @@ import argparse, json, os, shutil, statistics, subprocess, sys, time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchlib import timed  # noqa: E402
-
-
-def parse_budget(s):
-    units = {"kib": 1 << 10, "mib": 1 << 20, "gib": 1 << 30}
-    for u, m in units.items():
-        if s.lower().endswith(u):
-            return int(float(s[: -len(u)]) * m)
-    return int(s)
+from benchlib import parse_budget, timed  # noqa: E402
 
 
 def main():

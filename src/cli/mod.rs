@@ -8,7 +8,7 @@ mod patches;
 mod tile;
 mod train;
 
-pub(crate) use tile::parse_bytes as parse_bytes_pub;
+pub(crate) use tile::{parse_bytes as parse_bytes_pub, tile_progress};
 
 use crate::error::{Error, Result};
 use crate::points::ReadOptions;

@@ -68,6 +68,31 @@ pub(crate) struct TileArgs {
     checkpoint_points: u64,
 }
 
+/// The tiler's bars (one per pass) in one multi-progress view, hidden off a terminal or
+/// under `--quiet`.
+pub(crate) fn tile_progress(quiet: bool) -> (MultiProgress, Progress) {
+    let visible = !quiet && std::io::stderr().is_terminal();
+    let multi = MultiProgress::with_draw_target(if visible {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    });
+    let bars = multi.clone();
+    let progress = Progress::new(move |total, pass| {
+        if !visible {
+            return indicatif::ProgressBar::hidden();
+        }
+        let what = match pass {
+            Pass::Bounds => "pass 1 bounds ",
+            Pass::Read => "pass 2 read   ",
+            Pass::Written => "pass 2 written",
+            Pass::Tiles => "pass 3 tiles  ",
+        };
+        bars.add(super::progress_bar(total, false, what))
+    });
+    (multi, progress)
+}
+
 /// Parses `1GiB`, `512MiB`, `2G`, `100M`, `4096` (bytes).
 pub(crate) fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
     let t = s.trim();
@@ -120,24 +145,7 @@ pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
         checkpoint_points: args.checkpoint_points,
     };
     let visible = !quiet && std::io::stderr().is_terminal();
-    let multi = MultiProgress::with_draw_target(if visible {
-        ProgressDrawTarget::stderr()
-    } else {
-        ProgressDrawTarget::hidden()
-    });
-    let bars = multi.clone();
-    let progress = Progress::new(move |total, pass| {
-        if !visible {
-            return indicatif::ProgressBar::hidden();
-        }
-        let what = match pass {
-            Pass::Bounds => "pass 1 bounds ",
-            Pass::Read => "pass 2 read   ",
-            Pass::Written => "pass 2 written",
-            Pass::Tiles => "pass 3 tiles  ",
-        };
-        bars.add(super::progress_bar(total, false, what))
-    });
+    let (multi, progress) = tile_progress(quiet);
     let warn = |w: String| {
         let _ = multi.println(format!("warning: {w}"));
         if !visible {

@@ -16,8 +16,7 @@ use crate::error::{Error, Result};
 use crate::patches::extract::NormalSource;
 use crate::patches::{OrientChoice, PatchOptions, DEFAULT_SPACING};
 use crate::tiles::grid::Mode;
-use crate::tiles::{Progress as TileProgress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
-use indicatif::ProgressBar;
+use crate::tiles::{TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -460,15 +459,13 @@ pub fn run(
                     force: false,
                     checkpoint_points: DEFAULT_CHECKPOINT_POINTS,
                 };
+                let (multi, bars) = crate::cli::tile_progress(quiet);
                 let s = context(
-                    crate::tiles::tile(
-                        &opts,
-                        &TileProgress::new(|_, _| ProgressBar::hidden()),
-                        &|w| say(format!("warning: {w}")),
-                    ),
+                    crate::tiles::tile(&opts, &bars, &|w| say(format!("warning: {w}"))),
                     &r.name,
                     "tile",
                 )?;
+                let _ = multi.clear();
                 stages.push(StageReport {
                     run: r.name.clone(),
                     stage: "tile".into(),
