@@ -166,8 +166,8 @@ enum Command {
         /// Start at this stage; earlier stages' outputs must exist.
         #[arg(long, value_parser = ["tile", "patches", "train", "report"], default_value = "tile")]
         from: String,
-        /// Discard each run's previous outputs (after a parameter change) and start over;
-        /// generated data is kept when its parameters are unchanged.
+        /// Discard each run's outputs from the --from stage onwards (after a parameter
+        /// change) and redo them; generated data is kept when its parameters are unchanged.
         #[arg(long)]
         force: bool,
         /// Print a JSON summary on stdout.

@@ -125,6 +125,8 @@ pub struct Run {
     pub iterations: Option<u64>,
     /// Mini-batch size.
     pub batch_size: Option<usize>,
+    /// Online convergence tolerance (0: run all epochs).
+    pub tolerance: Option<f64>,
     /// Memory budget of every stage, e.g. "512MiB".
     #[serde(default = "budget")]
     pub memory_budget: String,
@@ -278,6 +280,9 @@ fn validate(c: &Config, origin: &str) -> Result<()> {
         if let Err(e) = crate::cli::parse_bytes_pub(&r.memory_budget) {
             return bad(format!("{at}: memory_budget: {e}"));
         }
+        if r.tolerance.is_some_and(|t| !(t >= 0.0 && t.is_finite())) {
+            return bad(format!("{at}: tolerance: must be ≥ 0"));
+        }
         if r.epochs == Some(0) || r.batch_size == Some(0) || r.iterations == Some(0) {
             return bad(format!(
                 "{at}: epochs, iterations and batch_size must be ≥ 1"
@@ -406,15 +411,34 @@ pub fn run(
         .map(|r| 2 * r.datasets.len() + 2)
         .sum::<usize>();
     let mut k = 0;
-    let mut step = |what: &str| {
+    // "[k/n]": the stage's place in the whole config (the caller names the stage).
+    let mut step = |_what: &str| {
         k += 1;
-        format!("[{k}/{n_stages}] {what}")
+        format!("[{k}/{n_stages}]")
     };
     for r in &config.runs {
         let rdir = work.join(&r.name);
-        if force && from == From::Tile && rdir.exists() {
-            say(format!("      --force: removing {}", rdir.display()));
-            std::fs::remove_dir_all(&rdir).map_err(|e| Error::io(&rdir, "cannot remove", e))?;
+        if force && rdir.exists() {
+            // Discard this run's outputs from the first stage that will run onwards.
+            let doomed = |name: &str| match from {
+                From::Tile => true,
+                From::Patches => {
+                    name.starts_with("patches-") || name == "model" || name == "report"
+                }
+                From::Train => name == "model" || name == "report",
+                From::Report => name == "report",
+            };
+            let entries =
+                std::fs::read_dir(&rdir).map_err(|e| Error::io(&rdir, "cannot list", e))?;
+            for e in entries {
+                let e = e.map_err(|e| Error::io(&rdir, "cannot list", e))?;
+                let name = e.file_name().to_string_lossy().into_owned();
+                if doomed(&name) {
+                    let p = e.path();
+                    say(format!("      --force: removing {}", p.display()));
+                    std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
+                }
+            }
         }
         let budget = crate::cli::parse_bytes_pub(&r.memory_budget).map_err(Error::Usage)?;
         let mut patch_dirs = Vec::new();
@@ -540,6 +564,9 @@ pub fn run(
             }
             o.iterations = r.iterations;
             o.batch_size = r.batch_size;
+            if let Some(t) = r.tolerance {
+                o.tolerance = t;
+            }
             o.memory_budget = budget;
             o.seed = r.seed;
             o.resume = true;
