@@ -98,6 +98,26 @@ impl Drop for AtomicFile {
     }
 }
 
+/// Removes the `.NAME.partial-PID` temporaries that a killed process left in `dirs`
+/// (missing folders are skipped). Call it only while holding the folder's lock, so that no
+/// live writer's temporary can be among them.
+pub fn remove_stale_temporaries(dirs: &[&Path]) -> Result<()> {
+    for dir in dirs {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with('.') && name.contains(".partial-") {
+                let p = entry.path();
+                std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

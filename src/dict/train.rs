@@ -1215,8 +1215,7 @@ pub fn train(
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
     let _lock = crate::tiles::lock(&opts.out)?;
     // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
-    remove_partials(&opts.out)?;
-    remove_partials(&checkpoint::dir(&opts.out))?;
+    crate::atomic::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
     let pool = super::pool(opts.threads)?;
     let threads = pool.current_num_threads();
 
@@ -1522,25 +1521,6 @@ pub fn train(
     };
     output::write_train_json(&opts.out, &params, true, Some(&summary))?;
     Ok(summary)
-}
-
-/// Removes `.NAME.partial-PID` temporaries (see [`crate::atomic`]) left in `dir` by a
-/// killed process.
-fn remove_partials(dir: &Path) -> Result<()> {
-    let rd = match std::fs::read_dir(dir) {
-        Ok(r) => r,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(Error::io(dir, "cannot list", e)),
-    };
-    for e in rd {
-        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') && name.contains(".partial-") {
-            let p = e.path();
-            std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
-        }
-    }
-    Ok(())
 }
 
 struct Ctx<'a> {

@@ -314,7 +314,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             }
         ));
     }
-    remove_temporaries(&[out, &tiles_dir, &work])?;
+    crate::atomic::remove_stale_temporaries(&[out, &tiles_dir, &work])?;
 
     let t = Instant::now();
     if journal.phase == Phase::Binning {
@@ -896,24 +896,6 @@ fn restore_spills(journal: &Journal, dir: &Path, dims: usize) -> Result<()> {
         let p = entry.map_err(|e| Error::io(dir, "cannot list", e))?.path();
         if !keep.contains(&p) {
             std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove stale spill", e))?;
-        }
-    }
-    Ok(())
-}
-
-/// Removes the `.NAME.partial-PID` temporaries a killed run left behind.
-fn remove_temporaries(dirs: &[&Path]) -> Result<()> {
-    for dir in dirs {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            let name = entry.file_name();
-            let name = name.to_string_lossy();
-            if name.starts_with('.') && name.contains(".partial-") {
-                let p = entry.path();
-                std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
-            }
         }
     }
     Ok(())
