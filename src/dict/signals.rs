@@ -17,7 +17,6 @@ use std::fs::File;
 use std::hash::Hasher;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// Rows decoded per Arrow batch: bounds the decode buffers at `DECODE_ROWS · n · 8` bytes.
 pub const DECODE_ROWS: usize = 2048;
@@ -566,6 +565,3 @@ pub fn decoded_row_error(set: &SignalSet, d: &Decoded, i: usize, what: String) -
 pub fn decode_bytes(n: usize) -> u64 {
     (DECODE_ROWS * (n * 8 + 16)) as u64 + PAGE_RESERVE
 }
-
-/// Shared handle type for callers that keep the set around.
-pub type Shared = Arc<SignalSet>;

@@ -365,7 +365,6 @@ struct State {
     reservoir: Reservoir,
     rng: SplitMix,
     metrics: Vec<Metric>,
-    epoch_rmse: Vec<f64>,
     done: bool,
 }
 
@@ -404,7 +403,6 @@ impl State {
             w.u64(m.replaced);
             w.f64(m.max_coherence);
         }
-        w.f64s(&self.epoch_rmse);
         w.u64(self.done as u64);
         w.0
     }
@@ -456,7 +454,6 @@ impl State {
                 max_coherence: r.f64()?,
             });
         }
-        let epoch_rmse = r.f64s(None)?;
         let done = r.u64()? != 0;
         r.finish()?;
         Ok((
@@ -477,7 +474,6 @@ impl State {
                 reservoir: Reservoir { cap, items },
                 rng,
                 metrics,
-                epoch_rmse,
                 done,
             },
         ))
@@ -1437,7 +1433,6 @@ pub fn train(
                 },
                 rng: SplitMix(opts.seed),
                 metrics: Vec::new(),
-                epoch_rmse: Vec::new(),
                 done: false,
             }
         }
@@ -1614,7 +1609,6 @@ fn run_online(
                     m.heldout_rmse = e;
                 }
             }
-            st.epoch_rmse.push(e);
             st.usage_last = std::mem::replace(&mut st.usage_epoch, vec![0; k]);
             st.epoch += 1;
             st.cursor = Cursor::default();
@@ -1953,7 +1947,6 @@ mod tests {
                 replaced: 0,
                 max_coherence: 0.3,
             }],
-            epoch_rmse: vec![0.2],
             done: false,
         };
         let bytes = st.encode(b"{}");

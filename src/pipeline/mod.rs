@@ -412,7 +412,7 @@ pub fn run(
         .sum::<usize>();
     let mut k = 0;
     // "[k/n]": the stage's place in the whole config (the caller names the stage).
-    let mut step = |_what: &str| {
+    let mut step = || {
         k += 1;
         format!("[{k}/{n_stages}]")
     };
@@ -463,11 +463,7 @@ pub fn run(
             let tiles = rdir.join(format!("tiles-{tag}"));
             if from <= From::Tile {
                 let t = Instant::now();
-                say(format!(
-                    "{} tile {dname} → {}",
-                    step("tile"),
-                    tiles.display()
-                ));
+                say(format!("{} tile {dname} → {}", step(), tiles.display()));
                 let opts = TileOptions {
                     inputs,
                     out: tiles.clone(),
@@ -498,17 +494,13 @@ pub fn run(
                     detail: format!("{} points in {} tiles", s.points, s.tiles),
                 });
             } else {
-                let _ = step("tile (skipped)");
+                let _ = step();
                 require(&tiles.join("manifest.json"), "tile", false)?;
             }
             let pdir = rdir.join(format!("patches-{tag}"));
             if from <= From::Patches {
                 let t = Instant::now();
-                say(format!(
-                    "{} patches {dname} → {}",
-                    step("patches"),
-                    pdir.display()
-                ));
+                say(format!("{} patches {dname} → {}", step(), pdir.display()));
                 let opts = PatchOptions {
                     tiles: tiles.clone(),
                     out: pdir.clone(),
@@ -544,7 +536,7 @@ pub fn run(
                     detail: format!("{} patches, {} rows", s.totals.patches, s.totals.rows),
                 });
             } else {
-                let _ = step("patches (skipped)");
+                let _ = step();
                 require(&pdir.join("_manifest.json"), "patch", true)?;
             }
             patch_dirs.push(pdir);
@@ -552,7 +544,7 @@ pub fn run(
         let model = rdir.join("model");
         if from <= From::Train {
             let t = Instant::now();
-            say(format!("{} train → {}", step("train"), model.display()));
+            say(format!("{} train → {}", step(), model.display()));
             let mut o = TrainOptions::new(patch_dirs.clone(), model.clone(), r.atoms, r.sparsity);
             o.algorithm = if r.algorithm == "batch" {
                 Algorithm::Batch
@@ -610,11 +602,11 @@ pub fn run(
                 report: rdir.join("report").join("report.md"),
             });
         } else {
-            let _ = step("train (skipped)");
+            let _ = step();
         }
         let t = Instant::now();
         let rep = rdir.join("report");
-        say(format!("{} report → {}", step("report"), rep.display()));
+        say(format!("{} report → {}", step(), rep.display()));
         let s = context(crate::report::report(&model, Some(&rep)), &r.name, "report")?;
         stages.push(StageReport {
             run: r.name.clone(),
