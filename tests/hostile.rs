@@ -161,6 +161,26 @@ fn bad_usage_exits_2_and_help_exits_0() {
     };
     assert_eq!(run(&["info"]).status.code(), Some(2));
     assert_eq!(run(&["frobnicate"]).status.code(), Some(2));
+    // Every command's help teaches, and the command list describes each one.
+    let top = String::from_utf8_lossy(&run(&["--help"]).stdout).into_owned();
+    for name in [
+        "info", "convert", "tile", "patches", "train", "encode", "run", "report",
+    ] {
+        let line = top
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{name} ")))
+            .unwrap_or_else(|| panic!("{name} missing from --help"));
+        assert!(
+            line.trim().len() > name.len() + 10,
+            "{name} has no description: {line}"
+        );
+        let out = run(&[name, "--help"]);
+        assert_eq!(out.status.code(), Some(0));
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("Example"),
+            "{name} --help has no example"
+        );
+    }
     for cmd in [&["--help"][..], &["info", "--help"], &["convert", "--help"]] {
         let out = run(cmd);
         assert_eq!(out.status.code(), Some(0));
@@ -190,4 +210,195 @@ fn non_finite_ply_points_are_dropped_and_counted() {
         "NaN must not poison the bounds"
     );
     assert!(err.contains("warning") && err.contains("2 points"), "{err}");
+}
+
+#[test]
+fn an_evlr_claiming_exabytes_is_refused_before_any_allocation() {
+    // Found by the `las` fuzz target: las-rs sized the EVLR's buffer by its u64 length,
+    // and the allocation aborted the process.
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("evlr.las");
+    let mut b = Builder::from(las::Version::new(1, 4));
+    b.point_format = las::point::Format::new(6).unwrap();
+    b.evlrs.push(las::Vlr {
+        user_id: "patchdict".into(),
+        record_id: 1,
+        description: "test".into(),
+        data: vec![7; 100],
+    });
+    let mut w = Writer::from_path(&src, b.into_header().unwrap()).unwrap();
+    w.write_point(Point {
+        gps_time: Some(0.0),
+        ..Default::default()
+    })
+    .unwrap();
+    w.close().unwrap();
+    let (code, _, err) = patchdict(&["info", "--verify"], &src);
+    assert_eq!(code, 0, "{err}");
+    let huge = patched(dir.path(), &src, "huge.las", |b| {
+        // LAS 1.4 header: start of the first EVLR (u64) at byte 235; the EVLR's length
+        // (u64) 20 bytes into it.
+        let start = u64::from_le_bytes(b[235..243].try_into().unwrap()) as usize;
+        b[start + 20..start + 28].copy_from_slice(&0x7365_7473_3120_5352u64.to_le_bytes());
+    });
+    for cmd in [&["info"][..], &["info", "--verify"]] {
+        expect_input_error(&huge, cmd, "EVLR claims 8315180325103752018 bytes");
+    }
+}
+
+/// Runs patchdict with `args`, returning (exit code, stderr).
+fn run_args(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn ascii_ply(path: &Path, points: &[[&str; 3]]) {
+    let mut text = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        points.len()
+    );
+    for p in points {
+        text.push_str(&format!("{} {} {}\n", p[0], p[1], p[2]));
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+/// Every float in every row of the shards in `dir`, which must all be finite.
+fn all_finite(dir: &Path) -> usize {
+    use arrow_array::{Array, Float32Array, Float64Array};
+    let mut rows = 0;
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "parquet") {
+            continue;
+        }
+        let f = std::fs::File::open(&p).unwrap();
+        let r = parquet::arrow::arrow_reader::ParquetRecordBatchReader::try_new(f, 1024).unwrap();
+        for b in r {
+            let b = b.unwrap();
+            rows += b.num_rows();
+            for c in b.columns() {
+                let c = match c.as_any().downcast_ref::<arrow_array::FixedSizeListArray>() {
+                    Some(l) => l.values().clone(),
+                    None => c.clone(),
+                };
+                if let Some(v) = c.as_any().downcast_ref::<Float32Array>() {
+                    assert!(v.values().iter().all(|x| x.is_finite()), "{}", p.display());
+                }
+                if let Some(v) = c.as_any().downcast_ref::<Float64Array>() {
+                    assert!(v.values().iter().all(|x| x.is_finite()), "{}", p.display());
+                }
+            }
+        }
+    }
+    rows
+}
+
+#[test]
+fn degenerate_clouds_behave_as_documented() {
+    // RELIABILITY.md, "Numbers": what each degenerate input gives, stage by stage.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let grid: Vec<[String; 3]> = (0..20)
+        .flat_map(|i| (0..20).map(move |j| [i.to_string(), j.to_string(), "0".to_string()]))
+        .collect();
+    let dup: Vec<[&str; 3]> = grid
+        .iter()
+        .flat_map(|p| {
+            let q = [p[0].as_str(), p[1].as_str(), p[2].as_str()];
+            [q, q]
+        })
+        .collect();
+    let cases: Vec<(&str, Vec<[&str; 3]>, u64, u64)> = vec![
+        // (name, points, points tiled, dropped)
+        (
+            "nonfinite",
+            vec![
+                ["0", "0", "0"],
+                ["nan", "1", "1"],
+                ["2", "inf", "2"],
+                ["1", "-inf", "1"],
+                ["1", "1", "1"],
+            ],
+            2,
+            3,
+        ),
+        ("identical", vec![["1", "2", "3"]; 200], 200, 0),
+        ("single", vec![["5", "5", "5"]], 1, 0),
+        ("duplicates", dup, 800, 0),
+        ("empty", vec![], 0, 0),
+    ];
+    for (name, points, tiled, dropped) in cases {
+        let ply = d.join(format!("{name}.ply"));
+        ascii_ply(&ply, &points);
+        let (code, err) = run_args(&["info", "--verify", ply.to_str().unwrap()]);
+        assert_eq!(code, 0, "{name}: {err}");
+        for normalize in ["none", "unit"] {
+            let tiles = d.join(format!("t-{name}-{normalize}"));
+            let (code, err) = run_args(&[
+                "tile",
+                ply.to_str().unwrap(),
+                "--out",
+                tiles.to_str().unwrap(),
+                "--halo",
+                "0.5",
+                "--normalize",
+                normalize,
+                "--quiet",
+            ]);
+            assert_eq!(code, 0, "{name} {normalize}: {err}");
+            let m: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(tiles.join("manifest.json")).unwrap())
+                    .unwrap();
+            assert_eq!(m["points"], tiled, "{name}");
+            assert_eq!(m["dropped"], dropped, "{name}");
+            assert_eq!(m["tiles"].as_array().unwrap().len(), usize::from(tiled > 0));
+            if normalize == "unit" {
+                // A zero extent (one point, identical points, none) keeps scale 1.
+                let scale = m["normalize"]["scale"].as_f64().unwrap();
+                assert!(scale.is_finite() && scale > 0.0, "{name}: {scale}");
+            }
+            // Patches: finite rows, or none; an empty tiling is a complete, empty folder.
+            let patches = d.join(format!("p-{name}-{normalize}"));
+            let (code, err) = run_args(&[
+                "patches",
+                tiles.to_str().unwrap(),
+                "--out",
+                patches.to_str().unwrap(),
+                "--radius",
+                "0.5",
+                "--quiet",
+            ]);
+            assert_eq!(code, 0, "{name} {normalize}: {err}");
+            let pm: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(patches.join("_manifest.json")).unwrap())
+                    .unwrap();
+            assert_eq!(pm["complete"], true);
+            let rows = all_finite(&patches);
+            assert_eq!(pm["totals"]["rows"], rows as u64, "{name}");
+            // Training on too few (or zero) signals is refused with the reason.
+            let (code, err) = run_args(&[
+                "train",
+                patches.to_str().unwrap(),
+                "--out",
+                d.join(format!("m-{name}-{normalize}")).to_str().unwrap(),
+                "--atoms",
+                "4",
+                "--sparsity",
+                "1",
+                "--quiet",
+            ]);
+            assert_eq!(code, 2, "{name}: {err}");
+            assert!(
+                err.starts_with("error: ") && !err.contains("panicked"),
+                "{err}"
+            );
+        }
+    }
 }

@@ -132,17 +132,6 @@ enum Command {
         duckdb -c \"select avg(residual_norm) from 'codes/*.parquet'\""
     )]
     Encode(train::EncodeArgs),
-    /// Draw what a model learned: atoms, singular values, principal atoms, convergence.
-    #[command(
-        after_help = "Writes atoms.png (every atom as a G×G heat map, most used first, viridis scale\n\
-        with a colour bar), singular_values.png (top 4 highlighted), principal_atoms.png (the\n\
-        right singular vectors of the 4 largest), convergence.png (batch and held-out RMSE)\n\
-        and report.md, which embeds them with a table of the figures. G comes from the\n\
-        model's metadata, else from a square dimension; other atoms are drawn as profiles.\n\n\
-        Examples:\n  \
-        patchdict report model\n  \
-        patchdict report model --out model-report"
-    )]
     /// The whole pipeline from one TOML config: tile → patches → train → report. With no
     /// config, the built-in demo (a generated terrain) into ./patchdict-demo/.
     #[command(
@@ -174,6 +163,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Draw what a model learned: atoms, singular values, principal atoms, convergence.
+    #[command(
+        after_help = "Writes atoms.png (every atom as a G×G heat map, most used first, viridis scale\n\
+        with a colour bar), singular_values.png (top 4 highlighted), principal_atoms.png (the\n\
+        right singular vectors of the 4 largest), convergence.png (batch and held-out RMSE)\n\
+        and report.md, which embeds them with a table of the figures. G comes from the\n\
+        model's metadata, else from a square dimension; other atoms are drawn as profiles.\n\n\
+        Examples:\n  \
+        patchdict report model\n  \
+        patchdict report model --out model-report"
+    )]
     Report {
         /// A model folder written by `patchdict train`.
         model: PathBuf,

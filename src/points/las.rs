@@ -456,6 +456,45 @@ fn page_size() -> u64 {
     64 * 1024
 }
 
+/// `las::Header::new` allocates an EVLR's data at the length its header claims, a u64, before
+/// reading it: a flipped bit there is a request for exabytes, which aborts the process (found
+/// by the `las` fuzz target). Checked against the file size first.
+fn check_evlr_length<R: std::io::Read + Seek>(
+    path: &Path,
+    read: &mut R,
+    raw: &las::raw::Header,
+    file_len: u64,
+) -> Result<()> {
+    let Some(evlr) = raw.evlr else {
+        return Ok(());
+    };
+    let start = evlr.start_of_first_evlr;
+    // reserved (2), user id (16), record id (2), then the u64 length; then a 32-byte
+    // description (LAS 1.4 R15 §2.6).
+    const LENGTH_AT: u64 = 20;
+    const HEADER: u64 = 60;
+    if start.saturating_add(HEADER) > file_len {
+        return Ok(()); // Nothing to allocate from: las reports the short read.
+    }
+    read.seek(SeekFrom::Start(start + LENGTH_AT))
+        .map_err(|e| Error::io(path, "cannot seek", e))?;
+    let mut b = [0u8; 8];
+    read.read_exact(&mut b)
+        .map_err(|e| Error::io(path, "cannot read", e))?;
+    let len = u64::from_le_bytes(b);
+    let left = file_len - start - HEADER;
+    if len > left {
+        return Err(Error::malformed(
+            path,
+            Location::Byte(start + LENGTH_AT),
+            format!(
+                "the first EVLR claims {len} bytes of data, but only {left} bytes follow its header"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Opens a LAS or LAZ file: parses the header, VLRs, EVLRs and CRS, and sets up the stream.
 pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
     let las_err = |source: las::Error| Error::Las {
@@ -484,6 +523,7 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
         ),
         other => las_err(other),
     })?;
+    check_evlr_length(path, &mut read, &raw, file_len)?;
     read.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io(path, "cannot seek", e))?;
     let header = las::Header::new(&mut read).map_err(las_err)?;
