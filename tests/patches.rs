@@ -644,16 +644,14 @@ fn bad_inputs_give_clear_errors() {
     let text = std::fs::read_to_string(&m).unwrap();
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v["tiles"][0]["key"] = serde_json::json!([0, 0, 0, 0]);
+    let p4 = dir.path().join("p4");
+    let args = ["patches", s(&good), "--out", s(&p4), "--radius", "0.3"];
+    // Edited as is, the checksum catches it; resealed (as a tool that knew the format
+    // would), the entry check does.
     std::fs::write(&m, serde_json::to_string(&v).unwrap()).unwrap();
-    fails(
-        &[
-            "patches",
-            s(&good),
-            "--out",
-            s(&dir.path().join("p4")),
-            "--radius",
-            "0.3",
-        ],
-        "entries",
-    );
+    fails(&args, "checksum");
+    v.as_object_mut().unwrap().remove("xxh64");
+    let text = serde_json::to_vec_pretty(&v).unwrap();
+    std::fs::write(&m, patchdict::tiles::manifest::seal(&text)).unwrap();
+    fails(&args, "entries");
 }

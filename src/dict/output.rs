@@ -64,16 +64,19 @@ pub fn write_train_json(
         params: params.clone(),
         summary: summary.and_then(|s| serde_json::to_value(s).ok()),
     };
-    let mut text = serde_json::to_vec_pretty(&j)
+    let text = serde_json::to_vec_pretty(&j)
         .map_err(|e| Error::Internal(format!("cannot encode train.json: {e}")))?;
-    text.push(b'\n');
-    write_atomic(&dir.join("train.json"), &text)
+    write_atomic(
+        &dir.join("train.json"),
+        &crate::tiles::manifest::seal(&text),
+    )
 }
 
 /// Reads `train.json`.
 pub fn read_train_json(dir: &Path) -> Result<TrainJson> {
     let path = dir.join("train.json");
-    let text = std::fs::read(&path).map_err(|e| Error::io(&path, "cannot read", e))?;
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, "cannot read", e))?;
+    let text = crate::tiles::manifest::unseal(&path, &bytes)?;
     serde_json::from_slice(&text).map_err(|e| {
         Error::malformed(
             &path,

@@ -128,6 +128,39 @@ pub struct ShardEntry {
     pub rows: u64,
     /// Tiles it covers: `[first, end)` in the tiles manifest's order.
     pub tiles: [usize; 2],
+    /// File size.
+    pub bytes: u64,
+    /// XXH64 of the file, hex ([`shards::verify`]).
+    pub xxh64: String,
+}
+
+impl ShardEntry {
+    /// Checks the shard in `dir` against its recorded size and checksum.
+    pub fn verify(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(&self.file);
+        let sum = u64::from_str_radix(&self.xxh64, 16).map_err(|_| {
+            Error::malformed(
+                &dir.join("_manifest.json"),
+                Location::File,
+                format!("shard {}: xxh64 is not 16 hex digits", self.file),
+            )
+        })?;
+        shards::verify(&path, self.bytes, sum)
+    }
+}
+
+/// Verifies every shard that the `_manifest.json` in `dir` lists, if there is one: for the
+/// stages that read a patch folder (`train`, `encode`). Returns whether a manifest was found.
+pub fn verify_folder(dir: &Path) -> Result<bool> {
+    let path = dir.join("_manifest.json");
+    if !path.is_file() {
+        return Ok(false);
+    }
+    let m: PatchManifest = read_json(&path)?;
+    for s in &m.shards {
+        s.verify(dir)?;
+    }
+    Ok(true)
 }
 
 /// Totals.
@@ -279,6 +312,10 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         return Ok(summary(opts, &m, started, false));
     }
     if resumed {
+        // The shards kept are appended to, and `train` trusts them: check each first.
+        for s in &m.shards {
+            s.verify(&opts.out)?;
+        }
         warn(format!(
             "resuming in {} at tile {} of {}",
             opts.out.display(),
@@ -344,6 +381,9 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     let mut timing = Timing::default();
     let result = std::thread::scope(|s| -> Result<()> {
         let writer = s.spawn(|| -> Result<()> {
+            // Owned by this thread, so that a writer that fails (a full disk) drops the
+            // receiver and the tile loop's next send fails instead of blocking for ever.
+            let rx = rx;
             let source_of =
                 |src: u64| -> i32 { (firsts.partition_point(|&f| f <= src).max(1) - 1) as i32 };
             let mut shard: Option<(shards::Shard, usize)> = None;
@@ -388,11 +428,13 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
                 if full || last {
                     if let Some((sh, first)) = shard.take() {
                         let name = format!("part-{:05}.parquet", m.shards.len());
-                        let rows = sh.close()?;
+                        let closed = sh.close()?;
                         m.shards.push(ShardEntry {
                             file: name,
-                            rows,
+                            rows: closed.rows,
                             tiles: [first, index + 1],
+                            bytes: closed.bytes,
+                            xxh64: format!("{:016x}", closed.xxh64),
                         });
                         m.totals = totals.clone();
                         m.complete = last;
@@ -475,8 +517,10 @@ fn is_shard_name(name: &str) -> bool {
 }
 
 /// Tiles-manifest entries whose shape would break the stage (a hostile or hand-edited
-/// manifest): key, min and max must have one entry per tiled axis.
-fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
+/// manifest): key, min and max must have one entry per tiled axis. Public for the fuzz
+/// target.
+#[doc(hidden)]
+pub fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
     let dims = tm.mode.dims();
     for (i, t) in tm.tiles.iter().enumerate() {
         if t.key.len() != dims || t.min.len() != dims || t.max.len() != dims {

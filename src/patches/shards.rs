@@ -66,7 +66,7 @@ pub fn schema(g2: usize) -> Arc<Schema> {
 pub struct Shard {
     path: PathBuf,
     file: AtomicFile,
-    writer: ArrowWriter<File>,
+    writer: ArrowWriter<Hashing>,
     schema: Arc<Schema>,
     sources: Arc<StringArray>,
     radius: f32,
@@ -97,8 +97,9 @@ impl Shard {
             .set_created_by(format!("patchdict {}", env!("CARGO_PKG_VERSION")))
             .build();
         let file = AtomicFile::create(path)?;
-        let writer = ArrowWriter::try_new(file.handle()?, schema.clone(), Some(props))
-            .map_err(|e| pq(path, e))?;
+        let writer =
+            ArrowWriter::try_new(Hashing::new(file.handle()?), schema.clone(), Some(props))
+                .map_err(|e| pq(path, e))?;
         Ok(Shard {
             path: path.to_path_buf(),
             file,
@@ -175,12 +176,97 @@ impl Shard {
         Ok(())
     }
 
-    /// Finishes the file and renames it into place.
-    pub fn close(self) -> Result<u64> {
-        self.writer.close().map_err(|e| pq(&self.path, e))?;
+    /// Finishes the file and renames it into place. Returns its rows, bytes and XXH64.
+    pub fn close(self) -> Result<Closed> {
+        let h = self.writer.into_inner().map_err(|e| pq(&self.path, e))?;
+        let (bytes, xxh64) = (h.bytes, std::hash::Hasher::finish(&h.sum));
+        drop(h);
         self.file.commit()?;
-        Ok(self.rows)
+        Ok(Closed {
+            rows: self.rows,
+            bytes,
+            xxh64,
+        })
     }
+}
+
+/// A closed shard's totals.
+#[derive(Debug, Clone, Copy)]
+pub struct Closed {
+    /// Rows.
+    pub rows: u64,
+    /// File size.
+    pub bytes: u64,
+    /// XXH64 of the whole file.
+    pub xxh64: u64,
+}
+
+/// Hashes what the Parquet writer writes, on the way to the file. Parquet has page CRCs in
+/// the format, but arrow-rs writes none, and a flipped bit in a float page would decode as a
+/// different number: a whole-file XXH64 in `_manifest.json` catches it (`verify`).
+struct Hashing {
+    file: File,
+    sum: twox_hash::XxHash64,
+    bytes: u64,
+}
+
+impl Hashing {
+    fn new(file: File) -> Self {
+        Hashing {
+            file,
+            sum: twox_hash::XxHash64::with_seed(0),
+            bytes: 0,
+        }
+    }
+}
+
+impl std::io::Write for Hashing {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        std::hash::Hasher::write(&mut self.sum, &buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+/// Checks a shard against the size and XXH64 recorded when it was written, reading it in
+/// 1 MiB pieces. `train`, `encode` and a resumed `patches` call it before trusting a shard.
+pub fn verify(path: &Path, bytes: u64, xxh64: u64) -> Result<()> {
+    use std::io::Read;
+    let mut f = File::open(path).map_err(|e| Error::io(path, "cannot open", e))?;
+    let len = f
+        .metadata()
+        .map_err(|e| Error::io(path, "cannot stat", e))?
+        .len();
+    let bad = |what: String| Error::malformed(path, crate::error::Location::File, what);
+    if len != bytes {
+        return Err(bad(format!(
+            "the shard is {len} bytes but _manifest.json records {bytes}; it was changed or \
+             truncated after `patchdict patches` wrote it"
+        )));
+    }
+    let mut sum = twox_hash::XxHash64::with_seed(0);
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f
+            .read(&mut buf)
+            .map_err(|e| Error::io(path, "cannot read", e))?;
+        if n == 0 {
+            break;
+        }
+        std::hash::Hasher::write(&mut sum, &buf[..n]);
+    }
+    let computed = std::hash::Hasher::finish(&sum);
+    if computed != xxh64 {
+        return Err(bad(format!(
+            "shard checksum mismatch: _manifest.json records {xxh64:016x}, the file hashes \
+             to {computed:016x}; it was changed or corrupted after `patchdict patches` wrote it"
+        )));
+    }
+    Ok(())
 }
 
 fn pq(path: &Path, e: impl std::fmt::Display) -> Error {

@@ -379,6 +379,7 @@ fn context<T>(r: Result<T>, run: &str, stage: &str) -> Result<T> {
 fn require(path: &Path, what: &str, complete: bool) -> Result<()> {
     let ok = std::fs::read(path)
         .ok()
+        .and_then(|b| crate::tiles::manifest::unseal(path, &b).ok())
         .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
         .is_some_and(|v| !complete || v["complete"] == serde_json::Value::Bool(true));
     if ok {
@@ -403,6 +404,9 @@ pub fn run(
     say: &dyn Fn(String),
 ) -> Result<RunSummary> {
     std::fs::create_dir_all(work).map_err(|e| Error::io(work, "cannot create", e))?;
+    // Each stage locks its own folder; this lock covers the rest (generated data, --force's
+    // removals), so that a second `run` on the same folder is refused at once.
+    let _lock = crate::tiles::lock(work)?;
     let mut stages = Vec::new();
     let mut results = Vec::new();
     let n_stages = config
@@ -670,7 +674,17 @@ fn dataset_inputs(
         _ => {}
     }
     let tmp = data.join(format!(".{}.partial.{ext}", d.name));
-    let gen = |e: datasets_tools::error::Error| Error::Usage(format!("generating {}: {e}", d.name));
+    // A write that fails (a full disk) is an I/O error, exit 1; only bad parameters are
+    // the config's fault.
+    let gen = |e: datasets_tools::error::Error| match e {
+        datasets_tools::error::Error::Io { file, source } => {
+            Error::io(&file, "cannot write generated data", source)
+        }
+        datasets_tools::error::Error::Usage { .. } => {
+            Error::Usage(format!("generating {}: {e}", d.name))
+        }
+        other => Error::Internal(format!("generating {}: {other}", d.name)),
+    };
     match g.kind.as_str() {
         "terrain" => {
             datasets_tools::write_terrain(&tmp, g.points, g.density, g.seed).map_err(gen)?

@@ -12,6 +12,7 @@ use crate::error::{Error, Location, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::Path;
+use twox_hash::XxHash64;
 
 /// The manifest's format version.
 pub const MANIFEST_VERSION: u32 = 1;
@@ -292,27 +293,81 @@ pub struct Journal {
     pub spills: Vec<SpillEntry>,
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically.
+/// The key of the checksum that [`seal`] appends to every JSON file patchdict writes.
+pub const SEAL_KEY: &str = "xxh64";
+
+/// Appends `"xxh64": "…"`, the XXH64 of the pretty JSON `text` (an object ending in `\n}`),
+/// as the object's last member. A flipped byte anywhere in the file then fails [`unseal`]:
+/// JSON itself has no redundancy, and a changed digit in a count or a box would otherwise
+/// parse as a different, valid manifest. Readers that ignore the key (Python's `json`,
+/// DuckDB) still read the file as before.
+pub fn seal(text: &[u8]) -> Vec<u8> {
+    let sum = XxHash64::oneshot(0, text);
+    let body = text.strip_suffix(b"\n}").unwrap_or(text);
+    let mut out = Vec::with_capacity(text.len() + 40);
+    out.extend_from_slice(body);
+    out.extend_from_slice(format!(",\n  \"{SEAL_KEY}\": \"{sum:016x}\"\n}}\n").as_bytes());
+    out
+}
+
+/// Checks and strips the checksum that [`seal`] added, returning the JSON as written.
+pub fn unseal(path: &Path, bytes: &[u8]) -> Result<Vec<u8>> {
+    let marker = format!(",\n  \"{SEAL_KEY}\": \"");
+    let bad = |what: String| Error::malformed(path, Location::File, what);
+    let tail = 16 + "\"\n}\n".len();
+    let at = bytes
+        .len()
+        .checked_sub(tail + marker.len())
+        .filter(|&at| &bytes[at..at + marker.len()] == marker.as_bytes())
+        .filter(|&at| bytes.ends_with(b"\"\n}\n") && at + marker.len() + tail == bytes.len())
+        .ok_or_else(|| {
+            bad(format!(
+                "no patchdict checksum at the end (the file is truncated, edited, or not \
+                 written by patchdict); expected a last member \"{SEAL_KEY}\""
+            ))
+        })?;
+    let hex = &bytes[at + marker.len()..at + marker.len() + 16];
+    let stored = std::str::from_utf8(hex)
+        .ok()
+        .and_then(|h| u64::from_str_radix(h, 16).ok())
+        .ok_or_else(|| bad("the checksum is not 16 hex digits".into()))?;
+    let mut text = bytes[..at].to_vec();
+    text.extend_from_slice(b"\n}");
+    let computed = XxHash64::oneshot(0, &text);
+    if computed != stored {
+        return Err(bad(format!(
+            "checksum mismatch: stored {stored:016x}, computed {computed:016x}; the file was \
+             changed or corrupted after patchdict wrote it"
+        )));
+    }
+    Ok(text)
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically, sealed with its checksum.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_vec_pretty(value)
+        .map_err(|e| Error::Internal(format!("cannot encode {}: {e}", path.display())))?;
     let file = AtomicFile::create(path)?;
     let mut h = file.handle()?;
-    let mut text = serde_json::to_vec_pretty(value)
-        .map_err(|e| Error::Usage(format!("cannot encode {}: {e}", path.display())))?;
-    text.push(b'\n');
-    h.write_all(&text)
+    h.write_all(&seal(&text))
         .map_err(|e| Error::io(file.temp_path(), "cannot write", e))?;
     drop(h);
     file.commit()
 }
 
-/// Reads JSON from `path`.
-pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text = std::fs::read(path).map_err(|e| Error::io(path, "cannot read", e))?;
-    serde_json::from_slice(&text).map_err(|e| {
+/// Parses JSON that [`unseal`] has checked.
+pub fn parse_json<T: for<'de> Deserialize<'de>>(path: &Path, text: &[u8]) -> Result<T> {
+    serde_json::from_slice(text).map_err(|e| {
         Error::malformed(
             path,
             Location::Line(e.line() as u64),
-            format!("not a patchdict tiling file: {e}"),
+            format!("not the patchdict file expected here: {e}"),
         )
     })
+}
+
+/// Reads JSON that [`write_json`] wrote, checking its checksum first.
+pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, "cannot read", e))?;
+    parse_json(path, &unseal(path, &bytes)?)
 }
