@@ -37,6 +37,8 @@ pub mod atomic;
 pub mod cli;
 pub mod dict;
 pub mod error;
+#[doc(hidden)]
+pub mod fuzz_api;
 pub mod patches;
 pub mod pipeline;
 pub mod points;

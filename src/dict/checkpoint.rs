@@ -174,11 +174,9 @@ pub fn list(model: &Path) -> Result<Vec<(u64, PathBuf)>> {
     Ok(out)
 }
 
-/// Writes the checkpoint for `step` and prunes all but the newest [`KEEP`].
-pub fn write(model: &Path, step: u64, payload: &[u8]) -> Result<()> {
-    let d = dir(model);
-    std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, "cannot create", e))?;
-    let path = d.join(name(step));
+/// A checkpoint file's bytes: magic, version, a reserved u32, the payload length, the
+/// payload, and the XXH64 of everything before it.
+pub fn frame(payload: &[u8]) -> Vec<u8> {
     let mut buf = Vec::with_capacity(payload.len() + 32);
     buf.extend_from_slice(MAGIC);
     buf.extend_from_slice(&VERSION.to_le_bytes());
@@ -187,6 +185,15 @@ pub fn write(model: &Path, step: u64, payload: &[u8]) -> Result<()> {
     buf.extend_from_slice(payload);
     let sum = twox_hash::XxHash64::oneshot(0, &buf);
     buf.extend_from_slice(&sum.to_le_bytes());
+    buf
+}
+
+/// Writes the checkpoint for `step` and prunes all but the newest [`KEEP`].
+pub fn write(model: &Path, step: u64, payload: &[u8]) -> Result<()> {
+    let d = dir(model);
+    std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, "cannot create", e))?;
+    let path = d.join(name(step));
+    let buf = frame(payload);
     let file = AtomicFile::create(&path)?;
     let mut h = file.handle()?;
     h.write_all(&buf)

@@ -368,6 +368,16 @@ struct State {
     done: bool,
 }
 
+/// Reads a checkpoint file as `--resume` does: the frame and checksum, the parameters JSON,
+/// then the state for a K × n dictionary. For the fuzz target (`fuzz/`); never panics.
+#[doc(hidden)]
+pub fn read_checkpoint_for_fuzzing(path: &Path, k: usize, n: usize) -> Result<()> {
+    let payload = checkpoint::read(path)?;
+    let (params, _state) = State::decode(path, &payload, k, n)?;
+    let _ = serde_json::from_slice::<Params>(&params);
+    Ok(())
+}
+
 impl State {
     fn encode(&self, params_json: &[u8]) -> Vec<u8> {
         let mut w = Writer::default();

@@ -1,0 +1,103 @@
+//! Entry points for the cargo-fuzz targets in `fuzz/` (see `RELIABILITY.md`).
+//!
+//! Each takes the fuzzer's bytes, writes them to a scratch file and runs the real reader on
+//! it. The readers are path-based (they map or stream files), and the path a user's file
+//! takes is the one worth fuzzing. An `Err` is the expected outcome for most inputs; a panic,
+//! a hang or an allocation sized by an unchecked field is the bug the fuzzer looks for.
+
+use crate::points::{open_with, PointChunk, ReadOptions};
+use crate::tiles::format::TileFile;
+use crate::tiles::manifest::{parse_json, read_json, Journal, Manifest};
+use std::path::{Path, PathBuf};
+
+/// One scratch file per process and extension, in RAM where `/dev/shm` exists.
+fn scratch(ext: &str, bytes: &[u8]) -> PathBuf {
+    let dir = Path::new("/dev/shm");
+    let dir = if dir.is_dir() {
+        dir.to_path_buf()
+    } else {
+        std::env::temp_dir()
+    };
+    let path = dir.join(format!("patchdict-fuzz-{}.{ext}", std::process::id()));
+    // A failed write is the harness's problem, not the reader's: fail loudly.
+    std::fs::write(&path, bytes).expect("cannot write the fuzz scratch file");
+    path
+}
+
+/// Opens `bytes` as a point file (format from the magic, as always) and reads every point in
+/// small chunks, as `info --verify` does.
+fn read_points(bytes: &[u8], ext: &str) {
+    let path = scratch(ext, bytes);
+    let options = ReadOptions {
+        chunk_points: 4096,
+        ..Default::default()
+    };
+    if let Ok(mut reader) = open_with(&path, &options) {
+        let mut chunk = PointChunk::default();
+        while let Ok(n) = reader.read_chunk(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+        }
+    }
+}
+
+/// LAS/LAZ: the header, VLRs, EVLRs and point records.
+pub fn las(bytes: &[u8]) {
+    if bytes.starts_with(b"LASF") {
+        read_points(bytes, "las");
+    }
+}
+
+/// PLY: the header, then the ASCII or binary body (vertices and faces).
+pub fn ply(bytes: &[u8]) {
+    if bytes.starts_with(b"ply") {
+        read_points(bytes, "ply");
+    }
+}
+
+/// A tile file: the header, every record's accessors, then the checksum. The accessors run
+/// before the checksum on purpose: the header alone must make them safe.
+pub fn tile_file(bytes: &[u8]) {
+    let path = scratch("tile", bytes);
+    if let Ok(t) = TileFile::open(&path) {
+        let mut acc = 0.0f64;
+        for i in 0..t.len() {
+            acc += t.point(i)[0];
+            acc += t.source(i) as f64;
+            acc += t.normal(i).map_or(0.0, |n| f64::from(n[0]));
+        }
+        std::hint::black_box(acc);
+        let _ = t.verify();
+    }
+}
+
+/// A training checkpoint. With the first byte even, the bytes are the file as is (the frame
+/// checks); odd, the rest is wrapped in a valid frame so that the payload decoder is reached,
+/// for a K × n dictionary with K and n from the next two bytes.
+pub fn checkpoint(bytes: &[u8]) {
+    let Some((&mode, rest)) = bytes.split_first() else {
+        return;
+    };
+    if mode & 1 == 0 {
+        let path = scratch("ckpt", rest);
+        let _ = crate::dict::train::read_checkpoint_for_fuzzing(&path, 4, 4);
+    } else if let [k, n, payload @ ..] = rest {
+        let path = scratch("ckpt", &crate::dict::checkpoint::frame(payload));
+        let (k, n) = (1 + usize::from(*k % 8), 1 + usize::from(*n % 8));
+        let _ = crate::dict::train::read_checkpoint_for_fuzzing(&path, k, n);
+    }
+}
+
+/// The JSON manifests: the checksum seal, then (checksum or not, so that the fuzzer gets past
+/// it) a tiling's `manifest.json` with the checks `patches` makes before using one, a
+/// tiling's journal, and a patch folder's `_manifest.json`.
+pub fn manifest(bytes: &[u8]) {
+    let path = scratch("json", bytes);
+    let _ = read_json::<Manifest>(&path);
+    if let Ok(m) = parse_json::<Manifest>(&path, bytes) {
+        let _ = crate::patches::check_entries(&path, &m);
+    }
+    let _ = parse_json::<Journal>(&path, bytes);
+    let _ = parse_json::<crate::patches::PatchManifest>(&path, bytes);
+}
