@@ -402,3 +402,42 @@ fn degenerate_clouds_behave_as_documented() {
         }
     }
 }
+
+#[test]
+fn counts_and_chunk_sizes_that_would_overflow_or_exhaust_memory_are_refused() {
+    // Found by the mutation corpus: a LAS 1.4 count near 2⁶⁴ overflowed las-rs's
+    // end-of-points arithmetic (a panic), and a flipped high byte of the laszip VLR's
+    // chunk size had the LAZ decoder zero-fill 3.9 GB.
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("ok.las");
+    write_las(&src, 100, (1, 4), 6);
+    for count in [1u64 << 63, u64::MAX] {
+        let f = patched(dir.path(), &src, &format!("c{count}.las"), |b| {
+            b[107..111].copy_from_slice(&0u32.to_le_bytes());
+            b[247..255].copy_from_slice(&count.to_le_bytes());
+        });
+        expect_input_error(&f, &["info"], "more than any file can hold");
+    }
+    let laz = dir.path().join("ok.laz");
+    write_las(&laz, 1000, (1, 2), 3);
+    let (code, _, err) = patchdict(&["info", "--verify"], &laz);
+    assert_eq!(code, 0, "{err}");
+    let huge = patched(dir.path(), &laz, "chunk.laz", |b| {
+        let at = b
+            .windows(14)
+            .position(|w| w == b"laszip encoded")
+            .expect("laszip VLR");
+        // VLR header: reserved (2), user id (16), record id, length, description (32);
+        // the chunk size is 12 bytes into the data.
+        let data = at - 2 + 54;
+        b[data + 12..data + 16].copy_from_slice(&0x1000_0000u32.to_le_bytes());
+    });
+    let out = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(["info", "--verify"])
+        .arg(&huge)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("chunk size of 268435456 points"), "{err}");
+}

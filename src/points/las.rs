@@ -355,6 +355,7 @@ fn laz_stream(
         ));
     }
     check_chunk_table(path, &mut read, data_offset, file_len)?;
+    check_chunk_sizes(path, &mut read, data_offset, &vlr, total)?;
     read.seek(SeekFrom::Start(data_offset))
         .map_err(|e| Error::io(path, "cannot seek", e))?;
     let selection = laz_selection(header.point_format().has_color);
@@ -409,6 +410,74 @@ fn check_chunk_table(
                 "the LAZ chunk table offset {table} lies past the end of the file ({file_len} bytes): the file is truncated"
             ),
         ));
+    }
+    // The decoder reserves a table entry per claimed chunk before decoding any; every chunk
+    // takes at least one byte of the file, so more chunks than bytes is damage.
+    if table > 0 {
+        let mut h = [0u8; 8];
+        if read
+            .seek(SeekFrom::Start(table as u64))
+            .and_then(|_| read.read_exact(&mut h))
+            .is_ok()
+        {
+            let chunks = u64::from(u32::from_le_bytes([h[4], h[5], h[6], h[7]]));
+            if chunks > file_len {
+                return Err(Error::malformed(
+                    path,
+                    Location::Byte(table as u64 + 4),
+                    format!(
+                        "the LAZ chunk table claims {chunks} chunks, more than the file's {file_len} bytes could hold"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The LAZ decoder fills a buffer of a whole chunk's points (the VLR's `chunk_size`, or the
+/// chunk table's count for variable chunks) before handing any over. A damaged size would
+/// have it zero-fill gigabytes (found by the mutation corpus: a flipped high byte of
+/// `chunk_size` took `info --verify` to 3.9 GB). A chunk may claim more points than the
+/// file holds (a small file in one default 50,000-point chunk), but only a modest buffer's
+/// worth; and no chunk needs more than 1 GiB.
+fn check_chunk_sizes(
+    path: &Path,
+    read: &mut BufReader<File>,
+    data_offset: u64,
+    vlr: &laz::LazVlr,
+    total: u64,
+) -> Result<()> {
+    const SMALL: u64 = 64 << 20;
+    const MOST: u64 = 1 << 30;
+    let point = vlr.items_size().max(1);
+    let check = |points: u64, what: &str| -> Result<()> {
+        let bytes = points.saturating_mul(point);
+        if bytes > MOST || (points > total && bytes > SMALL) {
+            return Err(Error::malformed(
+                path,
+                Location::File,
+                format!(
+                    "{what} of {points} points ({} MiB decoded) is implausible for a file of {total} points: the LAZ set-up data is damaged",
+                    bytes >> 20
+                ),
+            ));
+        }
+        Ok(())
+    };
+    if !vlr.uses_variable_size_chunks() {
+        return check(u64::from(vlr.chunk_size()), "the laszip VLR's chunk size");
+    }
+    read.seek(SeekFrom::Start(data_offset))
+        .map_err(|e| Error::io(path, "cannot seek", e))?;
+    let table = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        laz::laszip::ChunkTable::read_from(&mut *read, vlr)
+    }));
+    // A table that does not decode is reported by the decoder's own set-up just after.
+    if let Ok(Ok(table)) = table {
+        for (i, e) in table.as_ref().iter().enumerate() {
+            check(e.point_count, &format!("chunk {i}"))?;
+        }
     }
     Ok(())
 }
@@ -523,6 +592,29 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
         ),
         other => las_err(other),
     })?;
+    // las-rs computes where the points end as offset + count × record length, unchecked; a
+    // LAS 1.4 count near 2⁶⁴ overflows it (a panic, found by the mutation corpus).
+    // Either count may be the one las-rs uses (LAS 1.4 R15 §2.4); checking the larger is
+    // safe, and a file whose two counts disagree by that much is damaged anyway.
+    let count = u64::from(raw.number_of_point_records).max(
+        raw.large_file
+            .as_ref()
+            .map_or(0, |l| l.number_of_point_records),
+    );
+    if count
+        .checked_mul(u64::from(raw.point_data_record_length))
+        .and_then(|b| b.checked_add(u64::from(raw.offset_to_point_data)))
+        .is_none()
+    {
+        return Err(Error::malformed(
+            path,
+            Location::Byte(if raw.large_file.is_some() { 247 } else { 107 }),
+            format!(
+                "the header claims {count} points of {} bytes: more than any file can hold",
+                raw.point_data_record_length
+            ),
+        ));
+    }
     check_evlr_length(path, &mut read, &raw, file_len)?;
     read.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io(path, "cannot seek", e))?;
