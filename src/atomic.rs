@@ -118,10 +118,59 @@ pub fn remove_stale_temporaries(dirs: &[&Path]) -> Result<()> {
     Ok(())
 }
 
+/// Removes the `.NAME.partial-PID` temporaries of the given output `names` in `dir` whose
+/// writer process is gone: for a folder written without a lock (`report`, which may share a
+/// model folder with a running `train`), where another live writer's temporary must stay.
+pub fn remove_dead_temporaries(dir: &Path, names: &[&str]) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries.flatten() {
+        let file = entry.file_name();
+        let file = file.to_string_lossy();
+        let Some((name, pid)) = file
+            .strip_prefix('.')
+            .and_then(|f| f.rsplit_once(".partial-"))
+        else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<libc::pid_t>() else {
+            continue;
+        };
+        if !names.contains(&name) || pid <= 0 {
+            continue;
+        }
+        // SAFETY: signal 0 only asks whether the process exists; nothing is sent.
+        let gone = unsafe { libc::kill(pid, 0) } != 0
+            && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        if gone {
+            let p = entry.path();
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, "cannot remove", e))?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::io::Write;
+
+    #[test]
+    fn only_temporaries_of_dead_writers_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let live = format!(".atoms.png.partial-{}", std::process::id());
+        // No process has this id: Linux's pid_max is at most 2^22.
+        let dead = ".atoms.png.partial-2147483000";
+        let other = ".notes.txt.partial-2147483000";
+        for n in [live.as_str(), dead, other] {
+            std::fs::write(dir.path().join(n), b"x").unwrap();
+        }
+        remove_dead_temporaries(dir.path(), &["atoms.png"]).unwrap();
+        assert!(dir.path().join(&live).exists());
+        assert!(!dir.path().join(dead).exists());
+        assert!(dir.path().join(other).exists(), "not one of ours");
+    }
 
     #[test]
     fn commit_renames_and_drop_removes() {

@@ -217,7 +217,12 @@ fn from_checks_the_earlier_stage_and_force_restarts_after_a_change() {
     let m = dir.path().join("w/r/patches-s/_manifest.json");
     let t = std::fs::read_to_string(&m).expect("manifest");
     assert!(t.contains("\"complete\": true"), "{t}");
-    std::fs::write(&m, t.replace("\"complete\": true", "\"complete\": false")).expect("edit");
+    // Edited and resealed (an unsealed edit fails its checksum, tested in crash.rs).
+    let mut v: serde_json::Value = serde_json::from_str(&t).expect("json");
+    v["complete"] = serde_json::Value::Bool(false);
+    v.as_object_mut().expect("object").remove("xxh64");
+    let edited = serde_json::to_vec_pretty(&v).expect("json");
+    std::fs::write(&m, patchdict::tiles::manifest::seal(&edited).expect("seal")).expect("edit");
     let o = run_in(dir.path(), &[c, "--work", "w", "--from", "train", "-q"]);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);

@@ -120,7 +120,12 @@ fn pq(path: &Path, e: impl std::fmt::Display) -> Error {
 /// Encodes every row of the inputs.
 pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Result<EncodeSummary> {
     let started = Instant::now();
-    let tj = output::read_train_json(&opts.model).ok();
+    // A missing train.json is allowed (a dictionary from elsewhere); a corrupt one is not.
+    let tj = if opts.model.join("train.json").exists() {
+        Some(output::read_train_json(&opts.model)?)
+    } else {
+        None
+    };
     let (k, n, atoms, dict_path) = output::read_dictionary(&opts.model)?;
     let column = opts
         .column
@@ -186,6 +191,8 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
     let _lock = crate::tiles::lock(&opts.out)?;
     clean(&opts.out)?;
+    crate::atomic::remove_stale_temporaries(&[&opts.out])?;
+    super::signals::verify_patch_folders(&opts.inputs)?;
     let with_pid = set.has_patch_id();
     let pool = super::pool(opts.threads)?;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());

@@ -68,7 +68,7 @@ pub fn write_train_json(
         .map_err(|e| Error::Internal(format!("cannot encode train.json: {e}")))?;
     write_atomic(
         &dir.join("train.json"),
-        &crate::tiles::manifest::seal(&text),
+        &crate::tiles::manifest::seal(&text)?,
     )
 }
 

@@ -98,6 +98,19 @@ fn row_err(path: &Path, row: u64, what: impl Into<String>) -> Error {
     )
 }
 
+/// Checks the shards of every input folder that is a `patchdict patches` output against the
+/// sizes and checksums its `_manifest.json` recorded, so that a flipped bit is an error
+/// naming the shard, not a silently different dictionary: one sequential read, before days
+/// of training. `train` and `encode` call it once they hold their output's lock.
+pub fn verify_patch_folders(inputs: &[PathBuf]) -> Result<()> {
+    for p in inputs {
+        if p.is_dir() {
+            crate::patches::verify_folder(p)?;
+        }
+    }
+    Ok(())
+}
+
 /// Expands folders to their `*.parquet` files; every file sorted by name.
 pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
@@ -133,14 +146,6 @@ impl SignalSet {
     /// Opens every input's footer and checks that `column` is a list of floats of one
     /// length everywhere (list columns are checked row by row as they are read).
     pub fn open(inputs: &[PathBuf], column: &str) -> Result<SignalSet> {
-        // A patch folder's shards are checked against the sizes and checksums its
-        // `_manifest.json` recorded, so that a flipped bit is an error naming the shard, not
-        // a silently different dictionary. One sequential read, before days of training.
-        for p in inputs {
-            if p.is_dir() {
-                crate::patches::verify_folder(p)?;
-            }
-        }
         let paths = expand_inputs(inputs)?;
         if paths.is_empty() {
             return Err(Error::Usage("no input file".into()));

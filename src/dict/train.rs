@@ -1222,6 +1222,10 @@ pub fn train(
     let _lock = crate::tiles::lock(&opts.out)?;
     // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
     crate::atomic::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
+    // A finished model reads no training data again; anything else checks its shards.
+    if !output::read_train_json(&opts.out).is_ok_and(|t| t.complete) {
+        super::signals::verify_patch_folders(&opts.inputs)?;
+    }
     let pool = super::pool(opts.threads)?;
     let threads = pool.current_num_threads();
 
@@ -1572,9 +1576,15 @@ struct Cadence {
 }
 
 impl Cadence {
-    fn due(&mut self, ctx: &Ctx) -> bool {
+    /// Whether to checkpoint after `step`. `--checkpoint-every N` counts absolute steps
+    /// (multiples of N), not steps since the last checkpoint, so that a resumed run writes
+    /// its checkpoints at the same steps as an uninterrupted one (and keeps the same two).
+    fn due(&mut self, ctx: &Ctx, step: u64) -> bool {
         self.steps += 1;
-        let by_steps = ctx.opts.checkpoint_every.is_some_and(|e| self.steps >= e);
+        let by_steps = ctx
+            .opts
+            .checkpoint_every
+            .is_some_and(|e| e > 0 && step.is_multiple_of(e));
         let by_time = self.last.elapsed().as_secs_f64() >= ctx.opts.checkpoint_secs;
         if by_steps || by_time {
             self.steps = 0;
@@ -1688,7 +1698,7 @@ fn run_online(
             st.usage_last = st.usage_epoch.clone();
             st.done = true;
             ctx.checkpoint(st, timings)?;
-        } else if cadence.due(ctx) {
+        } else if cadence.due(ctx, st.step) {
             ctx.checkpoint(st, timings)?;
         }
     }
@@ -1894,7 +1904,7 @@ fn run_batch(
         if st.step >= iters {
             st.done = true;
             ctx.checkpoint(st, timings)?;
-        } else if cadence.due(ctx) {
+        } else if cadence.due(ctx, st.step) {
             ctx.checkpoint(st, timings)?;
         }
     }

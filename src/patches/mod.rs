@@ -149,16 +149,39 @@ impl ShardEntry {
     }
 }
 
-/// Verifies every shard that the `_manifest.json` in `dir` lists, if there is one: for the
-/// stages that read a patch folder (`train`, `encode`). Returns whether a manifest was found.
+/// Verifies a patch folder for the stages that read one (`train`, `encode`), if `dir` has a
+/// `_manifest.json`: the run must be complete, every shard it lists must match its size and
+/// XXH64, and no other `*.parquet` may be there (one a killed run closed but never listed,
+/// which `patches` would delete on resume, or a stranger's). Returns whether a manifest was
+/// found; a folder without one is plain Parquet, read as it is.
 pub fn verify_folder(dir: &Path) -> Result<bool> {
     let path = dir.join("_manifest.json");
     if !path.is_file() {
         return Ok(false);
     }
     let m: PatchManifest = read_json(&path)?;
+    if !m.complete {
+        return Err(Error::Usage(format!(
+            "{} is an unfinished `patchdict patches` output ({} tiles done); rerun patches to finish it first",
+            dir.display(),
+            m.totals.tiles
+        )));
+    }
     for s in &m.shards {
         s.verify(dir)?;
+    }
+    let listed: std::collections::HashSet<&str> =
+        m.shards.iter().map(|s| s.file.as_str()).collect();
+    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, "cannot list", e))? {
+        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".parquet") && !name.starts_with('.') && !listed.contains(name.as_str()) {
+            return Err(Error::malformed(
+                &e.path(),
+                Location::File,
+                "not listed in the folder's _manifest.json: not a shard of this patch run; move it elsewhere",
+            ));
+        }
     }
     Ok(true)
 }
@@ -275,6 +298,8 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| Error::io(&opts.out, "cannot create output folder", e))?;
     let _lock = crate::tiles::lock(&opts.out)?;
+    // A killed run's temporaries (a shard, or the manifest it was rewriting).
+    crate::atomic::remove_stale_temporaries(&[&opts.out])?;
     let manifest_path = opts.out.join("_manifest.json");
     let mut m = if manifest_path.exists() {
         let m: PatchManifest = read_json(&manifest_path)?;
@@ -312,7 +337,8 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         return Ok(summary(opts, &m, started, false));
     }
     if resumed {
-        // The shards kept are appended to, and `train` trusts them: check each first.
+        // The shards kept become part of the finished folder, which `train` trusts: check
+        // each before building on them.
         for s in &m.shards {
             s.verify(&opts.out)?;
         }

@@ -377,9 +377,12 @@ fn context<T>(r: Result<T>, run: &str, stage: &str) -> Result<T> {
 }
 
 fn require(path: &Path, what: &str, complete: bool) -> Result<()> {
-    let ok = std::fs::read(path)
-        .ok()
-        .and_then(|b| crate::tiles::manifest::unseal(path, &b).ok())
+    // A manifest that exists but fails its checksum is that error, not "incomplete".
+    let sealed = match std::fs::read(path) {
+        Ok(b) => Some(crate::tiles::manifest::unseal(path, &b)?),
+        Err(_) => None,
+    };
+    let ok = sealed
         .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
         .is_some_and(|v| !complete || v["complete"] == serde_json::Value::Bool(true));
     if ok {
@@ -674,8 +677,8 @@ fn dataset_inputs(
         _ => {}
     }
     let tmp = data.join(format!(".{}.partial.{ext}", d.name));
-    // A write that fails (a full disk) is an I/O error, exit 1; only bad parameters are
-    // the config's fault.
+    // A write that fails is an I/O error (exit 1 for a full disk; a missing or forbidden
+    // folder is the user's, exit 2); only bad parameters are the config's fault.
     let gen = |e: datasets_tools::error::Error| match e {
         datasets_tools::error::Error::Io { file, source } => {
             Error::io(&file, "cannot write generated data", source)

@@ -440,7 +440,7 @@ fn check_chunk_table(
 /// have it zero-fill gigabytes (found by the mutation corpus: a flipped high byte of
 /// `chunk_size` took `info --verify` to 3.9 GB). A chunk may claim more points than the
 /// file holds (a small file in one default 50,000-point chunk), but only a modest buffer's
-/// worth; and no chunk needs more than 1 GiB.
+/// worth (256 MiB); and no chunk needs more than 1 GiB.
 fn check_chunk_sizes(
     path: &Path,
     read: &mut BufReader<File>,
@@ -448,7 +448,7 @@ fn check_chunk_sizes(
     vlr: &laz::LazVlr,
     total: u64,
 ) -> Result<()> {
-    const SMALL: u64 = 64 << 20;
+    const SMALL: u64 = 256 << 20;
     const MOST: u64 = 1 << 30;
     let point = vlr.items_size().max(1);
     let check = |points: u64, what: &str| -> Result<()> {

@@ -203,6 +203,15 @@ fn colour_bar<DB: DrawingBackend>(
     Ok(())
 }
 
+/// What `report` writes.
+const REPORT_FILES: &[&str] = &[
+    "atoms.png",
+    "singular_values.png",
+    "principal_atoms.png",
+    "convergence.png",
+    "report.md",
+];
+
 /// Writes the report of `model` into `out` (default: the model folder).
 pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
     font_once()?;
@@ -248,6 +257,9 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
         });
     let out = out.unwrap_or(model).to_path_buf();
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, "cannot create", e))?;
+    // No lock: a report may be drawn in a model folder while `train` still holds it. So only
+    // the temporaries of report processes that no longer exist are removed.
+    crate::atomic::remove_dead_temporaries(&out, REPORT_FILES)?;
     let metrics = read_metrics(model)?;
 
     // Atoms by usage (descending), ties by index.

@@ -301,13 +301,17 @@ pub const SEAL_KEY: &str = "xxh64";
 /// JSON itself has no redundancy, and a changed digit in a count or a box would otherwise
 /// parse as a different, valid manifest. Readers that ignore the key (Python's `json`,
 /// DuckDB) still read the file as before.
-pub fn seal(text: &[u8]) -> Vec<u8> {
+pub fn seal(text: &[u8]) -> Result<Vec<u8>> {
     let sum = XxHash64::oneshot(0, text);
-    let body = text.strip_suffix(b"\n}").unwrap_or(text);
+    // Only a non-empty object can take another member this way (all patchdict writes).
+    let body = text
+        .strip_suffix(b"\n}")
+        .filter(|b| b.len() > 1)
+        .ok_or_else(|| Error::Internal("seal: not a non-empty pretty JSON object".into()))?;
     let mut out = Vec::with_capacity(text.len() + 40);
     out.extend_from_slice(body);
     out.extend_from_slice(format!(",\n  \"{SEAL_KEY}\": \"{sum:016x}\"\n}}\n").as_bytes());
-    out
+    Ok(out)
 }
 
 /// Checks and strips the checksum that [`seal`] added, returning the JSON as written.
@@ -322,22 +326,22 @@ pub fn unseal(path: &Path, bytes: &[u8]) -> Result<Vec<u8>> {
         .filter(|&at| bytes.ends_with(b"\"\n}\n") && at + marker.len() + tail == bytes.len())
         .ok_or_else(|| {
             bad(format!(
-                "no patchdict checksum at the end (the file is truncated, edited, or not \
-                 written by patchdict); expected a last member \"{SEAL_KEY}\""
+                "no patchdict checksum at the end (the file is truncated, edited, or written \
+                 by another program or an older patchdict: redo that stage); expected a last \
+                 member \"{SEAL_KEY}\""
             ))
         })?;
-    let hex = &bytes[at + marker.len()..at + marker.len() + 16];
-    let stored = std::str::from_utf8(hex)
-        .ok()
-        .and_then(|h| u64::from_str_radix(h, 16).ok())
-        .ok_or_else(|| bad("the checksum is not 16 hex digits".into()))?;
+    let stored = &bytes[at + marker.len()..at + marker.len() + 16];
     let mut text = bytes[..at].to_vec();
     text.extend_from_slice(b"\n}");
-    let computed = XxHash64::oneshot(0, &text);
-    if computed != stored {
+    // Compared as the exact 16 lowercase digits written, so that a flipped bit in the seal
+    // itself (an `a` turned `A`) is caught too.
+    let computed = format!("{:016x}", XxHash64::oneshot(0, &text));
+    if stored != computed.as_bytes() {
         return Err(bad(format!(
-            "checksum mismatch: stored {stored:016x}, computed {computed:016x}; the file was \
-             changed or corrupted after patchdict wrote it"
+            "checksum mismatch: stored {}, computed {computed}; the file was changed or \
+             corrupted after patchdict wrote it",
+            String::from_utf8_lossy(stored)
         )));
     }
     Ok(text)
@@ -349,7 +353,7 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
         .map_err(|e| Error::Internal(format!("cannot encode {}: {e}", path.display())))?;
     let file = AtomicFile::create(path)?;
     let mut h = file.handle()?;
-    h.write_all(&seal(&text))
+    h.write_all(&seal(&text)?)
         .map_err(|e| Error::io(file.temp_path(), "cannot write", e))?;
     drop(h);
     file.commit()
