@@ -441,3 +441,30 @@ fn counts_and_chunk_sizes_that_would_overflow_or_exhaust_memory_are_refused() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("chunk size of 268435456 points"), "{err}");
 }
+
+#[test]
+fn damaged_laz_chunk_tables_are_refused_without_a_panic() {
+    // Found by the `las` fuzz target: a chunk table entry decoding to ~2⁶⁴ bytes made the
+    // LAZ decoder's buffer resize panic (caught, but only after the panic message).
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("ok.laz");
+    write_las(&src, 120_000, (1, 2), 3);
+    let bytes = std::fs::read(&src).unwrap();
+    let data = u32::from_le_bytes(bytes[96..100].try_into().unwrap()) as usize;
+    let table = i64::from_le_bytes(bytes[data..data + 8].try_into().unwrap()) as usize;
+    let mut refused = 0;
+    // The table: version (4), chunk count (4), then arithmetic-coded byte counts.
+    for at in table + 8..(table + 16).min(bytes.len()) {
+        for v in [0x00u8, 0x7F, 0x80, 0xFF] {
+            let f = patched(dir.path(), &src, &format!("t{at}-{v}.laz"), |b| b[at] = v);
+            let (code, _, err) = patchdict(&["info", "--verify"], &f);
+            assert!(
+                code == 0 || code == 2,
+                "byte {at} = {v}: exit {code}: {err}"
+            );
+            assert!(!err.contains("panicked"), "byte {at} = {v}: {err}");
+            refused += usize::from(err.contains("the table is damaged"));
+        }
+    }
+    assert!(refused > 0, "no variant reached the chunk-table check");
+}

@@ -466,7 +466,7 @@ fn check_chunk_sizes(
         Ok(())
     };
     if !vlr.uses_variable_size_chunks() {
-        return check(u64::from(vlr.chunk_size()), "the laszip VLR's chunk size");
+        check(u64::from(vlr.chunk_size()), "the laszip VLR's chunk size")?;
     }
     read.seek(SeekFrom::Start(data_offset))
         .map_err(|e| Error::io(path, "cannot seek", e))?;
@@ -474,9 +474,30 @@ fn check_chunk_sizes(
         laz::laszip::ChunkTable::read_from(&mut *read, vlr)
     }));
     // A table that does not decode is reported by the decoder's own set-up just after.
+    // The decoder also reads a chunk's compressed bytes into a buffer of the size the table
+    // gives (found by the `las` fuzz target: a capacity overflow), so those must fit in the
+    // file.
+    let file_len = read
+        .get_ref()
+        .metadata()
+        .map_err(|e| Error::io(path, "cannot stat", e))?
+        .len();
     if let Ok(Ok(table)) = table {
+        let mut bytes = 0u64;
         for (i, e) in table.as_ref().iter().enumerate() {
-            check(e.point_count, &format!("chunk {i}"))?;
+            if vlr.uses_variable_size_chunks() {
+                check(e.point_count, &format!("chunk {i}"))?;
+            }
+            bytes = bytes.saturating_add(e.byte_count);
+            if bytes > file_len {
+                return Err(Error::malformed(
+                    path,
+                    Location::File,
+                    format!(
+                        "the LAZ chunk table gives chunks 0 to {i} {bytes} bytes, more than the file's {file_len}: the table is damaged"
+                    ),
+                ));
+            }
         }
     }
     Ok(())
