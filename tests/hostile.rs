@@ -468,3 +468,22 @@ fn damaged_laz_chunk_tables_are_refused_without_a_panic() {
     }
     assert!(refused > 0, "no variant reached the chunk-table check");
 }
+
+#[test]
+fn a_layer_size_past_its_chunk_is_refused_before_the_decoder_fills_it() {
+    // Found by the `las` fuzz target: the LAZ decoder zero-fills each layer's claimed size
+    // (LAS 1.4 point formats 6-10) before reading it; 2.2 GB for a damaged small file.
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("ok.laz");
+    write_las(&src, 5000, (1, 4), 6);
+    let (code, _, err) = patchdict(&["info", "--verify"], &src);
+    assert_eq!(code, 0, "{err}");
+    let f = patched(dir.path(), &src, "layer.laz", |b| {
+        let data = u32::from_le_bytes(b[96..100].try_into().unwrap()) as usize;
+        // Chunk 0: after the chunk-table offset, the first point raw (30 bytes) and the
+        // u32 point count come the nine u32 layer sizes of Point14; the z layer's is second.
+        let z = data + 8 + 30 + 4 + 4;
+        b[z..z + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    });
+    expect_input_error(&f, &["info", "--verify"], "the chunk is damaged");
+}

@@ -499,6 +499,61 @@ fn check_chunk_sizes(
                 ));
             }
         }
+        check_layer_sizes(path, read, data_offset + 8, vlr, table.as_ref())?;
+    }
+    Ok(())
+}
+
+/// Point formats 6–10 are compressed in layers: each chunk starts with its first point raw,
+/// a u32 point count, and a u32 byte size per layer, and the decoder zero-fills a buffer of
+/// each claimed size before reading it (found by the `las` fuzz target: 2.2 GB for a damaged
+/// 1000-point file). Each chunk's layers must fit in the chunk's bytes.
+fn check_layer_sizes(
+    path: &Path,
+    read: &mut BufReader<File>,
+    first_chunk: u64,
+    vlr: &laz::LazVlr,
+    table: &[laz::laszip::ChunkTableEntry],
+) -> Result<()> {
+    use laz::LazItemType as T;
+    use std::io::Read;
+    let mut layers = 0u64;
+    for item in vlr.items() {
+        layers += match item.item_type() {
+            T::Point14 => 9,
+            T::RGB14 | T::WavePacket14 => 1,
+            T::RGBNIR14 => 2,
+            T::Byte14(n) => u64::from(n),
+            // Point-wise compressed items (formats 0–5) have no layers.
+            _ => return Ok(()),
+        };
+    }
+    let header = vlr.items_size() + 4;
+    let mut at = first_chunk;
+    let mut sizes = vec![0u8; 4 * layers as usize];
+    for (i, e) in table.iter().enumerate() {
+        let start = at;
+        at = at.saturating_add(e.byte_count);
+        if e.byte_count < header + sizes.len() as u64 {
+            continue; // Too short to hold its own header: the decoder reports that.
+        }
+        read.seek(SeekFrom::Start(start + header))
+            .and_then(|_| read.read_exact(&mut sizes))
+            .map_err(|e| Error::io(path, "cannot read", e))?;
+        let total: u64 = sizes
+            .chunks_exact(4)
+            .map(|b| u64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+            .sum();
+        let room = e.byte_count - header - sizes.len() as u64;
+        if total > room {
+            return Err(Error::malformed(
+                path,
+                Location::Byte(start + header),
+                format!(
+                    "LAZ chunk {i} claims {total} bytes of layers in {room} bytes: the chunk is damaged"
+                ),
+            ));
+        }
     }
     Ok(())
 }
