@@ -467,6 +467,20 @@ fn damaged_laz_chunk_tables_are_refused_without_a_panic() {
         }
     }
     assert!(refused > 0, "no variant reached the chunk-table check");
+    // Found by the fuzz target too: a chunk count of ~2³¹ made the decoder reserve 32 GB for
+    // the table, also when the table is found through the file's last 8 bytes.
+    let huge = patched(dir.path(), &src, "count.laz", |b| {
+        b[table + 4..table + 8].copy_from_slice(&0x7FFF_FFF0u32.to_le_bytes())
+    });
+    expect_input_error(&huge, &["info"], "chunks, more than a file of");
+    let moved = patched(dir.path(), &src, "moved.laz", |b| {
+        // The data-start offset cleared: the decoder looks at the last 8 bytes instead.
+        b[data..data + 8].copy_from_slice(&(-1i64).to_le_bytes());
+        let n = b.len();
+        b[n - 8..].copy_from_slice(&(table as i64).to_le_bytes());
+        b[table + 4..table + 8].copy_from_slice(&0x7FFF_FFF0u32.to_le_bytes());
+    });
+    expect_input_error(&moved, &["info"], "chunks, more than a file of");
 }
 
 #[test]

@@ -400,9 +400,29 @@ fn check_chunk_table(
                 format!("the file ({file_len} bytes) ends before its LAZ point data: truncated"),
             )
         })?;
-    // -1 marks a streamed file without a table; the decoder handles that case itself.
-    let table = i64::from_le_bytes(b);
-    if table > 0 && (table as u64).saturating_add(8) > file_len {
+    // Where the decoder will look for the table (laz's `ChunkTable::read_offset`): the
+    // offset at the start of the data if it points past it, else the file's last 8 bytes
+    // (a writer that could not seek back), else nowhere (a streamed file: the decoder
+    // copes).
+    let mut table = i64::from_le_bytes(b);
+    if table <= data_offset as i64 {
+        let mut e = [0u8; 8];
+        table = if file_len >= 8
+            && read
+                .seek(SeekFrom::Start(file_len - 8))
+                .and_then(|_| read.read_exact(&mut e))
+                .is_ok()
+        {
+            i64::from_le_bytes(e)
+        } else {
+            -1
+        };
+        if table <= data_offset as i64 {
+            return Ok(());
+        }
+    }
+    let table = table as u64;
+    if table.saturating_add(8) > file_len {
         return Err(Error::malformed(
             path,
             Location::Byte(data_offset),
@@ -411,26 +431,22 @@ fn check_chunk_table(
             ),
         ));
     }
-    // The decoder reserves a table entry per claimed chunk before decoding any; every chunk
-    // takes at least one byte of the file, so more chunks than bytes is damage.
-    if table > 0 {
-        let mut h = [0u8; 8];
-        if read
-            .seek(SeekFrom::Start(table as u64))
-            .and_then(|_| read.read_exact(&mut h))
-            .is_ok()
-        {
-            let chunks = u64::from(u32::from_le_bytes([h[4], h[5], h[6], h[7]]));
-            if chunks > file_len {
-                return Err(Error::malformed(
-                    path,
-                    Location::Byte(table as u64 + 4),
-                    format!(
-                        "the LAZ chunk table claims {chunks} chunks, more than the file's {file_len} bytes could hold"
-                    ),
-                ));
-            }
-        }
+    // The decoder reserves a table entry per claimed chunk before decoding any (found by
+    // the `las` fuzz target: 32 GB). Every chunk takes at least one byte of the file, and
+    // 16 M chunks of the default 50,000 points would be 800 billion points.
+    let mut h = [0u8; 8];
+    read.seek(SeekFrom::Start(table))
+        .and_then(|_| read.read_exact(&mut h))
+        .map_err(|e| Error::io(path, "cannot read", e))?;
+    let chunks = u64::from(u32::from_le_bytes([h[4], h[5], h[6], h[7]]));
+    if chunks > file_len || chunks > 1 << 24 {
+        return Err(Error::malformed(
+            path,
+            Location::Byte(table + 4),
+            format!(
+                "the LAZ chunk table claims {chunks} chunks, more than a file of {file_len} bytes can hold"
+            ),
+        ));
     }
     Ok(())
 }
