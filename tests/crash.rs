@@ -9,7 +9,7 @@
 //!   on a locked folder. Each must fail with a clear error, leave what exists intact, and let
 //!   the rerun succeed once the cause is gone.
 //! - Corruption: flipped bits in a tile file, a shard and the manifests are reported with
-//!   the file's name (checkpoints: `tests/train.rs`, which also falls back).
+//!   the file's name; in a checkpoint, training warns naming it and falls back.
 
 use patchdict::tiles::format::TileFile;
 use std::collections::BTreeMap;
@@ -890,7 +890,7 @@ fn flips(path: &Path, count: usize, seed: u64, run: &dyn Fn() -> Output, needles
 }
 
 #[test]
-fn flipped_bits_in_tiles_shards_and_manifests_are_reported_with_the_file_name() {
+fn flipped_bits_in_tiles_shards_manifests_and_checkpoints_are_named() {
     let m = made();
     let p2 = m.root.join("p2");
     let patches = || {
@@ -938,6 +938,49 @@ fn flipped_bits_in_tiles_shards_and_manifests_are_reported_with_the_file_name() 
             .expect("spawn")
     };
     flips(&m.model.join("train.json"), 12, 15, &report, &["checksum"]);
+    // Checkpoints: seeded flips in the newest; each resume warns naming it, falls back to
+    // the previous one and goes on (stopped by the test hook after its next checkpoint).
+    let m7 = m.root.join("m7");
+    let mut c = command(&train_args(&m.patches, &m7));
+    c.env("PATCHDICT_TEST_ABORT_AFTER_STEPS", "8");
+    let _ = c.output().expect("spawn");
+    let dir7 = m7.join("checkpoints");
+    let (older, newest) = (
+        dir7.join("ckpt-0000000004.bin"),
+        dir7.join("ckpt-0000000008.bin"),
+    );
+    let saved = [
+        std::fs::read(&older).expect("ckpt 4"),
+        std::fs::read(&newest).expect("ckpt 8"),
+    ];
+    let mut rng = Rng(16);
+    for i in 0..12 {
+        let mut b = saved[1].clone();
+        let at = (rng.unit() * b.len() as f64) as usize;
+        b[at] ^= 1 << ((rng.unit() * 8.0) as u32);
+        std::fs::write(&newest, &b).expect("flip");
+        let mut c = command(&train_args(&m.patches, &m7));
+        c.arg("--resume")
+            .env("PATCHDICT_TEST_ABORT_AFTER_STEPS", "8");
+        let o = c.output().expect("spawn");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(s(&newest)) && err.contains("falling back") && !err.contains("panicked"),
+            "checkpoint flip {i} at byte {at}: {err}"
+        );
+        // It went on from step 4 and wrote step 8 again, with the same bytes.
+        assert_eq!(
+            std::fs::read(&newest).expect("ckpt 8"),
+            saved[1],
+            "flip {i}"
+        );
+        for e in std::fs::read_dir(&dir7).expect("list") {
+            std::fs::remove_file(e.expect("entry").path()).expect("rm");
+        }
+        std::fs::write(&older, &saved[0]).expect("restore");
+        std::fs::write(&newest, &saved[1]).expect("restore");
+    }
+
     // Restored, everything reads again.
     ok(command(&patch_args(&m.tiles, &m.root.join("p3"))));
     ok(cmd(&["report", s(&m.model), "--out", s(&m.root.join("r"))]));
