@@ -578,6 +578,10 @@ fn bad_inputs_are_clear_errors() {
     let (code, e) = run_err(c);
     assert_eq!(code, 2, "{e}");
     assert!(e.contains("no checkpoint is readable"), "{e}");
+    // A checkpoint interval of 0 would never checkpoint: refused.
+    let (code, e) = run_err(train_cmd(&data, &out("j"), &["--checkpoint-every", "0"]));
+    assert_eq!(code, 2, "{e}");
+    assert!(e.contains("--checkpoint-every must be at least 1"), "{e}");
 }
 
 #[test]

@@ -147,6 +147,9 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         }
         o.checkpoint_secs = s;
     }
+    if a.checkpoint_every == Some(0) {
+        return Err(Error::Usage("--checkpoint-every must be at least 1".into()));
+    }
     if a.checkpoint_every.is_some() {
         o.checkpoint_secs = f64::INFINITY;
     }

@@ -190,9 +190,10 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let dict = Dictionary::new(n, k, atoms);
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
     let _lock = crate::tiles::lock(&opts.out)?;
+    // Checked before the previous codes are cleared, so a bad input leaves them intact.
+    super::signals::verify_patch_folders(&opts.inputs)?;
     clean(&opts.out)?;
     crate::atomic::remove_stale_temporaries(&[&opts.out])?;
-    super::signals::verify_patch_folders(&opts.inputs)?;
     let with_pid = set.has_patch_id();
     let pool = super::pool(opts.threads)?;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());

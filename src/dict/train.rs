@@ -1222,8 +1222,11 @@ pub fn train(
     let _lock = crate::tiles::lock(&opts.out)?;
     // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
     crate::atomic::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
-    // A finished model reads no training data again; anything else checks its shards.
-    if !output::read_train_json(&opts.out).is_ok_and(|t| t.complete) {
+    // A finished model reads no training data again (unless its newest checkpoint turns out
+    // corrupt and training resumes from an older one, checked below); anything else checks
+    // its shards first.
+    let complete = output::read_train_json(&opts.out).is_ok_and(|t| t.complete);
+    if !complete {
         super::signals::verify_patch_folders(&opts.inputs)?;
     }
     let pool = super::pool(opts.threads)?;
@@ -1274,6 +1277,12 @@ pub fn train(
                 ));
             }
         }
+    }
+    let fell_back = restored
+        .as_ref()
+        .is_some_and(|r| existing.first().is_some_and(|(newest, _)| *newest != r.2));
+    if complete && fell_back {
+        super::signals::verify_patch_folders(&opts.inputs)?;
     }
     if restored.is_none() && !existing.is_empty() {
         return Err(Error::Usage(format!(
@@ -1572,7 +1581,6 @@ impl Ctx<'_> {
 
 struct Cadence {
     last: Instant,
-    steps: u64,
 }
 
 impl Cadence {
@@ -1580,14 +1588,12 @@ impl Cadence {
     /// (multiples of N), not steps since the last checkpoint, so that a resumed run writes
     /// its checkpoints at the same steps as an uninterrupted one (and keeps the same two).
     fn due(&mut self, ctx: &Ctx, step: u64) -> bool {
-        self.steps += 1;
         let by_steps = ctx
             .opts
             .checkpoint_every
             .is_some_and(|e| e > 0 && step.is_multiple_of(e));
         let by_time = self.last.elapsed().as_secs_f64() >= ctx.opts.checkpoint_secs;
         if by_steps || by_time {
-            self.steps = 0;
             self.last = Instant::now();
             true
         } else {
@@ -1614,7 +1620,6 @@ fn run_online(
     let mut p_buf: Vec<f64> = Vec::new();
     let mut cadence = Cadence {
         last: Instant::now(),
-        steps: 0,
     };
     let step_cap = ctx.params.iterations.unwrap_or(u64::MAX);
     let w = convergence_window(k, batch, train_rows);
@@ -1780,7 +1785,6 @@ fn run_batch(
     let mut held_codes = Codes::default();
     let mut cadence = Cadence {
         last: Instant::now(),
-        steps: 0,
     };
     let mut e: Vec<f64> = Vec::new();
     let mut v: Vec<f64> = Vec::new();

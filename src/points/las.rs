@@ -402,8 +402,8 @@ fn check_chunk_table(
         })?;
     // Where the decoder will look for the table (laz's `ChunkTable::read_offset`): the
     // offset at the start of the data if it points past it, else the file's last 8 bytes
-    // (a writer that could not seek back), else nowhere (a streamed file: the decoder
-    // copes).
+    // (a writer that could not seek back), else nowhere (a streamed file without a
+    // table, which the decoder then refuses as such).
     let mut table = i64::from_le_bytes(b);
     if table <= data_offset as i64 {
         let mut e = [0u8; 8];
@@ -493,11 +493,13 @@ fn check_chunk_sizes(
     // The decoder also reads a chunk's compressed bytes into a buffer of the size the table
     // gives (found by the `las` fuzz target: a capacity overflow), so those must fit in the
     // file.
+    // The chunks lie between the 8-byte table offset at the start of the data and the end.
     let file_len = read
         .get_ref()
         .metadata()
         .map_err(|e| Error::io(path, "cannot stat", e))?
-        .len();
+        .len()
+        .saturating_sub(data_offset + 8);
     if let Ok(Ok(table)) = table {
         let mut bytes = 0u64;
         for (i, e) in table.as_ref().iter().enumerate() {
@@ -510,7 +512,7 @@ fn check_chunk_sizes(
                     path,
                     Location::File,
                     format!(
-                        "the LAZ chunk table gives chunks 0 to {i} {bytes} bytes, more than the file's {file_len}: the table is damaged"
+                        "the LAZ chunk table gives chunks 0 to {i} {bytes} bytes, more than the {file_len} bytes of point data: the table is damaged"
                     ),
                 ));
             }
