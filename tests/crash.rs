@@ -39,7 +39,8 @@ impl Rng {
     }
 }
 
-fn cmd(args: &[&str]) -> Command {
+/// patchdict with `args`, stdin closed.
+fn command<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Command {
     let mut c = Command::new(BIN);
     c.args(args).stdin(Stdio::null());
     c
@@ -367,12 +368,6 @@ fn train_args(patches: &Path, out: &Path) -> Vec<String> {
     .collect()
 }
 
-fn command(args: &[String]) -> Command {
-    let mut c = Command::new(BIN);
-    c.args(args).stdin(Stdio::null());
-    c
-}
-
 #[test]
 fn kill_9_at_random_moments_in_every_stage_then_rerun_gives_the_same_bytes() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -444,7 +439,7 @@ fn kill_9_at_random_moments_in_every_stage_then_rerun_gives_the_same_bytes() {
             4,
             dir.path(),
             &|out, _| {
-                let mut c = cmd(&["run", "-q"]);
+                let mut c = command(&["run", "-q"]);
                 c.current_dir(out);
                 c
             },
@@ -562,7 +557,7 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
     }
     // encode and run under the same limit.
     let codes = m.root.join("codes");
-    let mut c = cmd(&[
+    let mut c = command(&[
         "encode",
         s(&m.patches),
         "--model",
@@ -573,7 +568,7 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
     with_fsize_limit(&mut c, 20_000);
     fails(c, 1, &["File too large", s(&codes)]);
     assert!(visible(&codes, ".parquet").is_empty() && !codes.join("_manifest.json").exists());
-    ok(cmd(&[
+    ok(command(&[
         "encode",
         s(&m.patches),
         "--model",
@@ -583,11 +578,11 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
     ]));
     let demo = m.root.join("demo");
     std::fs::create_dir_all(&demo).expect("mkdir");
-    let mut c = cmd(&["run", "-q"]);
+    let mut c = command(&["run", "-q"]);
     c.current_dir(&demo);
     with_fsize_limit(&mut c, 200_000);
     fails(c, 1, &["File too large"]);
-    let mut c = cmd(&["run", "-q"]);
+    let mut c = command(&["run", "-q"]);
     c.current_dir(&demo);
     ok(c);
     assert!(demo
@@ -613,7 +608,7 @@ fn an_output_path_that_cannot_be_created_is_a_clear_error_in_each_stage() {
         fails(command(&args), 1, &[s(&bad), "Not a directory"]);
     }
     fails(
-        cmd(&[
+        command(&[
             "encode",
             s(&m.patches),
             "--model",
@@ -625,7 +620,7 @@ fn an_output_path_that_cannot_be_created_is_a_clear_error_in_each_stage() {
         &[s(&bad), "Not a directory"],
     );
     fails(
-        cmd(&["run", "-q", "--work", s(&bad)]),
+        command(&["run", "-q", "--work", s(&bad)]),
         1,
         &[s(&bad), "Not a directory"],
     );
@@ -730,8 +725,9 @@ fn long_train_args(patches: &Path, out: &Path) -> Vec<String> {
     args
 }
 
-/// Starts `train` and kills it once its first checkpoint exists (it holds the lock then).
-fn kill_after_first_checkpoint(args: &[String], out: &Path) {
+/// Starts `train` and returns it, still running, once its first checkpoint exists (it
+/// holds the lock then).
+fn train_until_first_checkpoint(args: &[String], out: &Path) -> std::process::Child {
     let mut first = command(args).stderr(Stdio::null()).spawn().expect("spawn");
     while visible(&out.join("checkpoints"), ".bin").is_empty() {
         assert!(
@@ -740,6 +736,12 @@ fn kill_after_first_checkpoint(args: &[String], out: &Path) {
         );
         std::thread::sleep(Duration::from_millis(1));
     }
+    first
+}
+
+/// Starts `train` and kills it once its first checkpoint exists.
+fn kill_after_first_checkpoint(args: &[String], out: &Path) {
+    let mut first = train_until_first_checkpoint(args, out);
     first.kill().expect("kill");
     first.wait().expect("reap");
 }
@@ -780,7 +782,7 @@ fn a_second_process_on_a_locked_folder_is_refused_and_a_killed_holder_releases_i
     let codes = m.root.join("codes");
     let lock = hold_lock(&codes);
     fails(
-        cmd(&[
+        command(&[
             "encode",
             s(&m.patches),
             "--model",
@@ -794,24 +796,14 @@ fn a_second_process_on_a_locked_folder_is_refused_and_a_killed_holder_releases_i
     drop(lock);
     let work = m.root.join("work");
     let lock = hold_lock(&work);
-    fails(cmd(&["run", "-q", "--work", s(&work)]), 2, &["in use"]);
+    fails(command(&["run", "-q", "--work", s(&work)]), 2, &["in use"]);
     drop(lock);
 
     // A real second process: the first holds the lock while it works (a long training
     // run), the second is refused; kill -9 the first and the rerun finishes.
     let out = m.root.join("m5");
-    let mut args = train_args(&m.patches, &out);
-    let at = args.iter().position(|a| a == "--epochs").expect("--epochs") + 1;
-    args[at] = "200".into();
-    let mut first = command(&args).stderr(Stdio::null()).spawn().expect("spawn");
-    // It holds the lock once its first checkpoint exists.
-    while visible(&out.join("checkpoints"), ".bin").is_empty() {
-        assert!(
-            first.try_wait().expect("wait").is_none(),
-            "the first train ended early"
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    let args = long_train_args(&m.patches, &out);
+    let mut first = train_until_first_checkpoint(&args, &out);
     let mut second = command(&args);
     second.arg("--resume");
     let second = second.output().expect("spawn");
@@ -933,7 +925,7 @@ fn flipped_bits_in_tiles_shards_manifests_and_checkpoints_are_named() {
 
     // The model's train.json, read by `report` and `run`.
     let report = || {
-        cmd(&["report", s(&m.model), "--out", s(&m.root.join("r"))])
+        command(&["report", s(&m.model), "--out", s(&m.root.join("r"))])
             .output()
             .expect("spawn")
     };
@@ -983,5 +975,10 @@ fn flipped_bits_in_tiles_shards_manifests_and_checkpoints_are_named() {
 
     // Restored, everything reads again.
     ok(command(&patch_args(&m.tiles, &m.root.join("p3"))));
-    ok(cmd(&["report", s(&m.model), "--out", s(&m.root.join("r"))]));
+    ok(command(&[
+        "report",
+        s(&m.model),
+        "--out",
+        s(&m.root.join("r")),
+    ]));
 }
