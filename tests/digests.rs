@@ -1,0 +1,70 @@
+//! Byte identity of every output across refactors: `benches/digests.py` runs the demo,
+//! `configs/paper-scales.toml` and the README's tour on `autzen_trim.laz` with this build's
+//! binary, and its digests (timings and input mtimes normalised, see the script) must equal
+//! `benches/digests.expected`. A change that is meant to change outputs regenerates that
+//! file in the same commit and says why:
+//!
+//! ```sh
+//! python3 benches/digests.py --patchdict target/debug/patchdict --work target/digests > benches/digests.expected
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("PATCHDICT_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"));
+    if dir.join("autzen_trim.laz").is_file() {
+        return Some(dir);
+    }
+    assert_ne!(
+        std::env::var("PATCHDICT_REQUIRE_REAL_DATA").as_deref(),
+        Ok("1"),
+        "PATCHDICT_REQUIRE_REAL_DATA=1 but {} has no autzen_trim.laz",
+        dir.display()
+    );
+    eprintln!(
+        "skipping: no real data at {} (set PATCHDICT_REAL_DATA)",
+        dir.display()
+    );
+    None
+}
+
+#[test]
+fn outputs_match_the_recorded_digests() {
+    let Some(data) = data_dir() else { return };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let work = Path::new(env!("CARGO_TARGET_TMPDIR")).join("digests");
+    let out = Command::new("python3")
+        .arg(root.join("benches/digests.py"))
+        .arg("--patchdict")
+        .arg(env!("CARGO_BIN_EXE_patchdict"))
+        .arg("--work")
+        .arg(&work)
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "digests.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let now = String::from_utf8(out.stdout).expect("utf-8");
+    let want = std::fs::read_to_string(root.join("benches/digests.expected")).expect("expected");
+    let differ: Vec<String> = want
+        .lines()
+        .zip(now.lines())
+        .filter(|(a, b)| a != b)
+        .map(|(a, b)| format!("  expected {a}\n  got      {b}"))
+        .collect();
+    assert!(
+        differ.is_empty() && want.lines().count() == now.lines().count(),
+        "{} of {} outputs differ from benches/digests.expected ({} now):\n{}",
+        differ.len(),
+        want.lines().count(),
+        now.lines().count(),
+        differ.join("\n")
+    );
+}
