@@ -5,6 +5,7 @@
 //! [`Error::is_input_error`] splits them into bad input (exit code 2) and internal or I/O
 //! failures (exit code 1) for the binary.
 
+use crate::params::{Difference, ParamError};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -106,6 +107,38 @@ pub enum Error {
         what: String,
     },
 
+    /// A stage parameter has a value it cannot take (named as a config names it; the
+    /// command line renders it as a flag, see [`ParamError::for_cli`]).
+    #[error(transparent)]
+    Param(#[from] ParamError),
+
+    /// An output folder holds a stage's work made with other parameters or inputs.
+    #[error(
+        "{} holds {what} made with other parameters or inputs ({}); use another output folder or delete it",
+        path.display(),
+        differences.iter().map(|d| d.to_string()).collect::<Vec<_>>().join("; ")
+    )]
+    Mismatch {
+        /// The output folder.
+        path: PathBuf,
+        /// What it holds: "patches", "a tiling", "a model".
+        what: &'static str,
+        /// Each parameter that differs.
+        differences: Vec<Difference>,
+    },
+
+    /// A stage of `patchdict run` failed: which run and stage, and why.
+    #[error("in run \"{run}\", stage {stage}: {source}")]
+    Stage {
+        /// The run's name.
+        run: String,
+        /// `data`, `tile`, `patches`, `train` or `report`.
+        stage: &'static str,
+        /// The stage's own error.
+        #[source]
+        source: Box<Error>,
+    },
+
     /// A command-line argument or parameter is invalid.
     #[error("{0}")]
     Usage(String),
@@ -137,7 +170,8 @@ impl Error {
                     | std::io::ErrorKind::InvalidData
             ),
             Error::Malformed { .. } | Error::Truncated { .. } | Error::Las { .. } => true,
-            Error::Usage(_) => true,
+            Error::Usage(_) | Error::Param(_) | Error::Mismatch { .. } => true,
+            Error::Stage { source, .. } => source.is_input_error(),
             Error::Parquet { .. } | Error::Internal(_) => false,
         }
     }

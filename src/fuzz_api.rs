@@ -96,7 +96,7 @@ pub fn manifest(bytes: &[u8]) {
     let path = scratch("json", bytes);
     let _ = read_json::<Manifest>(&path);
     if let Ok(m) = parse_json::<Manifest>(&path, bytes) {
-        let _ = crate::patches::check_entries(&path, &m);
+        let _ = crate::patches::manifest::check_entries(&path, &m);
     }
     let _ = parse_json::<Journal>(&path, bytes);
     let _ = parse_json::<crate::patches::PatchManifest>(&path, bytes);

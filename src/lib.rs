@@ -17,7 +17,13 @@
 //!   checkpoints (`patchdict train`), and `patchdict encode`.
 //! - [`report`]: `patchdict report`, PNG charts of a trained dictionary and `report.md`.
 //! - [`pipeline`]: `patchdict run`, the whole chain from one TOML config.
-//! - [`cli`]: the `patchdict` command line, a thin layer over the library.
+//! - [`params`]: what every stage's parameters share ([`params::ParamError`], sizes, the
+//!   one parameter comparison); [`progress`]: the [`progress::Observer`] trait through which
+//!   every stage reports; [`hash`]: hashing helpers.
+//!
+//! The `patchdict` command line lives in the binary (`src/main.rs`, `src/cli/`): it parses
+//! arguments, calls this library and prints; the library itself never prints (it reports
+//! through [`progress::Observer`]).
 //!
 //! Reading a file in bounded chunks:
 //!
@@ -34,14 +40,16 @@
 //! ```
 
 pub mod atomic;
-pub mod cli;
 pub mod dict;
 pub mod error;
 #[doc(hidden)]
 pub mod fuzz_api;
+pub mod hash;
+pub mod params;
 pub mod patches;
 pub mod pipeline;
 pub mod points;
+pub mod progress;
 pub mod report;
 pub mod tiles;
 

@@ -1,5 +1,8 @@
-//! The `patchdict` binary: everything lives in the library's `cli` module.
+//! The `patchdict` binary: the command line (`cli/`), a thin layer that parses arguments,
+//! calls the library and prints.
+
+mod cli;
 
 fn main() -> std::process::ExitCode {
-    patchdict::cli::main()
+    cli::main()
 }

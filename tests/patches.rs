@@ -591,7 +591,7 @@ fn bad_inputs_give_clear_errors() {
             "--memory-budget",
             "64MiB",
         ],
-        "--memory-budget",
+        "more than the memory budget of 64 MiB",
     );
     // Parameters that differ from a previous run in the same folder.
     let good = dir.path().join("t2");
@@ -608,7 +608,7 @@ fn bad_inputs_give_clear_errors() {
     ]);
     fails(
         &["patches", s(&good), "--out", s(&out2), "--radius", "0.4"],
-        "other parameters",
+        "radius: 0.3 recorded, 0.4 now",
     );
     // A retiling with the same tile count is noticed too.
     ok(&[
@@ -623,7 +623,7 @@ fn bad_inputs_give_clear_errors() {
     ]);
     fails(
         &["patches", s(&good), "--out", s(&out2), "--radius", "0.3"],
-        "other parameters",
+        "tiles_manifest: ",
     );
     // Files in --out that are not ours survive a run.
     let out3 = dir.path().join("p3");

@@ -120,7 +120,7 @@ fn invalid_configs_name_the_key() {
         ("[[dataset]]\nname = \"x\"\ninputs = [\"missing.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "missing.las does not exist"),
         ("[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1\natoms = 8\nsparsity = 2\nbogus = 3\n", "bogus"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"y\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "datasets: no dataset named \"y\""),
-        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = -1.0\natoms = 8\nsparsity = 2\n", "radius: must be > 0"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = -1.0\natoms = 8\nsparsity = 2\n", "radius = -1: expected a finite number > 0"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 9\n", "sparsity"),
         ("[[dataset]]\nname = \"x\"\ngenerate = { kind = \"cube\", points = 10 }\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "generate.kind"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = \"big\"\natoms = 8\nsparsity = 2\n", "radius"),

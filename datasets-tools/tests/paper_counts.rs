@@ -3,30 +3,22 @@
 //! radius 0.3/0.5/0.7. The sphere's counts must be within ±12% of the paper's 196/74/38;
 //! the bumpy sphere's are printed beside the paper's 227/79/45.
 
-use patchdict::patches::extract::NormalSource;
-use patchdict::patches::{run, OrientChoice, PatchOptions};
+use patchdict::params::ByteSize;
+use patchdict::patches::{run, PatchParams};
+use patchdict::progress::Silent;
 use patchdict::tiles::{tile, Progress, TileOptions};
 use std::path::Path;
 use std::process::Command;
 
 fn patches(tiles: &Path, out: &Path, radius: f64, rotations: usize) -> u64 {
-    let opts = PatchOptions {
-        tiles: tiles.to_path_buf(),
-        out: out.to_path_buf(),
+    let params = PatchParams {
         radius,
-        grid: 16,
         rotations,
-        seed_spacing: None,
-        normals: NormalSource::Auto,
-        knn: 16,
-        orient: OrientChoice::Auto,
-        rbf_width: None,
-        lambda: 1e-3,
-        shard_rows: 1_000_000,
-        memory_budget: 1 << 30,
-        threads: 2,
-    };
-    let s = run(&opts, &indicatif::ProgressBar::hidden(), &|_| {}).unwrap();
+        ..Default::default()
+    }
+    .check()
+    .unwrap();
+    let s = run(tiles, out, &params, ByteSize::mib(1024), 2, &Silent).unwrap();
     assert_eq!(s.totals.rows, s.totals.patches * rotations as u64);
     s.totals.rows
 }

@@ -1,8 +1,8 @@
 //! `patchdict info`: what a file's header says, and with `--verify` what its points say.
 
 use super::{progress_bar, warn_all};
-use crate::error::Result;
-use crate::points::{self, Bounds, FileInfo, PointChunk, ReadOptions};
+use patchdict::error::Result;
+use patchdict::points::{self, Bounds, FileInfo, PointChunk, ReadOptions};
 use serde::Serialize;
 use std::path::Path;
 
@@ -51,7 +51,7 @@ pub(super) fn run(
             actual_bounds: verified.and_then(|v| (!v.2.is_empty()).then_some(v.2)),
         };
         let text = serde_json::to_string_pretty(&out)
-            .map_err(|e| crate::Error::Usage(format!("cannot print JSON: {e}")))?;
+            .map_err(|e| patchdict::Error::Usage(format!("cannot print JSON: {e}")))?;
         println!("{text}");
         warn_all(&info.warnings);
     } else {

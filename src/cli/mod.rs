@@ -3,17 +3,18 @@
 //! Exit codes: 0 success, 2 bad input or bad usage, 1 internal or I/O failure. Errors go to
 //! stderr as `error: ...`, naming the file and what is wrong.
 
+mod bars;
 mod info;
 mod patches;
 mod tile;
 mod train;
 
-pub(crate) use tile::{parse_bytes as parse_bytes_pub, tile_progress};
-
-use crate::error::{Error, Result};
-use crate::points::ReadOptions;
+use bars::Bars;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use patchdict::error::{Error, Result};
+use patchdict::points::ReadOptions;
+use patchdict::progress::{Observer, Phase};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -153,8 +154,8 @@ enum Command {
         #[arg(long)]
         work: Option<PathBuf>,
         /// Start at this stage; earlier stages' outputs must exist.
-        #[arg(long, value_parser = ["tile", "patches", "train", "report"], default_value = "tile")]
-        from: String,
+        #[arg(long, default_value_t = patchdict::pipeline::From::Tile)]
+        from: patchdict::pipeline::From,
         /// Discard each run's outputs from the --from stage onwards (after a parameter
         /// change) and redo them; generated data is kept when its parameters are unchanged.
         #[arg(long)]
@@ -202,7 +203,11 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            match &e {
+                // A parameter in command-line words: `--grid 128: expected …`.
+                Error::Param(p) => eprintln!("error: {}", p.for_cli()),
+                e => eprintln!("error: {e}"),
+            }
             ExitCode::from(if e.is_input_error() { 2 } else { 1 })
         }
     }
@@ -231,13 +236,11 @@ fn run(cli: Cli) -> Result<()> {
             from,
             force,
             json,
-        } => run_pipeline(config, work, &from, force, json, cli.quiet),
+        } => run_pipeline(config, work, from, force, json, cli.quiet),
         Command::Report { model, out, json } => {
-            let s = crate::report::report(&model, out.as_deref())?;
+            let s = patchdict::report::report(&model, out.as_deref())?;
             if json {
-                let text = serde_json::to_string_pretty(&s)
-                    .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
-                println!("{text}");
+                print_json(&s)?;
             } else if !cli.quiet {
                 eprintln!("wrote {} in {}", s.files.join(", "), s.out.display());
             }
@@ -249,12 +252,12 @@ fn run(cli: Cli) -> Result<()> {
 fn run_pipeline(
     config: Option<PathBuf>,
     work: Option<PathBuf>,
-    from: &str,
+    from: patchdict::pipeline::From,
     force: bool,
     json: bool,
     quiet: bool,
 ) -> Result<()> {
-    use crate::pipeline::{self, From};
+    use patchdict::pipeline;
     let (cfg, base, origin) = match &config {
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, "cannot read", e))?;
@@ -271,26 +274,15 @@ fn run_pipeline(
             )
         }
     };
-    pipeline::check_inputs(&cfg, &base, &origin)?;
+    cfg.check_inputs(&base, &origin)?;
     let work = work
         .or_else(|| cfg.work.clone())
         .unwrap_or_else(|| PathBuf::from("patchdict-work"));
-    let from = match from {
-        "patches" => From::Patches,
-        "train" => From::Train,
-        "report" => From::Report,
-        _ => From::Tile,
-    };
-    let say = |m: String| {
-        if !quiet {
-            eprintln!("{m}");
-        }
-    };
-    let s = pipeline::run(&cfg, &base, &work, from, force, quiet, &say)?;
+    let bars = Bars::new(quiet).with_info(!quiet);
+    let s = pipeline::run(&cfg, &base, &work, from, force, &bars)?;
+    bars.clear();
     if json {
-        let text = serde_json::to_string_pretty(&s)
-            .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
-        println!("{text}");
+        print_json(&s)?;
     } else if !quiet {
         eprintln!("\nsummary ({}):", s.work.display());
         for st in &s.stages {
@@ -348,11 +340,14 @@ fn convert(
     chunk_points: u64,
     quiet: bool,
 ) -> Result<()> {
-    let mut reader = crate::points::open_with(file, &read_options(chunk_points)?)?;
+    let mut reader = patchdict::points::open_with(file, &read_options(chunk_points)?)?;
     warn_all(&reader.info().warnings);
-    let bar = progress_bar(reader.info().points, quiet, "converting");
-    let report = crate::points::convert::convert(&mut reader, out, &mut |n| bar.set_position(n))?;
-    bar.finish_and_clear();
+    let bars = Bars::new(quiet);
+    bars.begin(Phase::Read, reader.info().points);
+    let report = patchdict::points::convert::convert(&mut reader, out, &mut |n| {
+        bars.position(Phase::Read, n)
+    })?;
+    bars.clear();
     if report.dropped > 0 {
         eprintln!(
             "warning: {}: dropped {} points with NaN or infinite coordinates",
@@ -401,6 +396,13 @@ fn warn_all(warnings: &[String]) {
     }
 }
 
+/// Prints a summary as pretty JSON on stdout.
+fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(v)
+        .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
+    println!("{text}");
+    Ok(())
+}
 /// A points/s progress bar on stderr, hidden when stderr is not a terminal or under
 /// `--quiet`.
 pub(crate) fn progress_bar(total: u64, quiet: bool, what: &'static str) -> ProgressBar {

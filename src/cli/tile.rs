@@ -1,10 +1,10 @@
-//! `patchdict tile`: the command-line face of [`crate::tiles`].
+//! `patchdict tile`: the command-line face of [`patchdict::tiles`].
 
-use crate::error::{Error, Result};
-use crate::tiles::grid::Mode;
-use crate::tiles::{tile, Pass, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use clap::{Args, ValueEnum};
 use indicatif::{MultiProgress, ProgressDrawTarget};
+use patchdict::error::{Error, Result};
+use patchdict::tiles::grid::Mode;
+use patchdict::tiles::{tile, Pass, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 

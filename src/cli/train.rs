@@ -1,12 +1,12 @@
-//! `patchdict train` and `patchdict encode`: the command-line face of [`crate::dict`].
+//! `patchdict train` and `patchdict encode`: the command-line face of [`patchdict::dict`].
 
-use crate::dict::encode::{encode, EncodeOptions};
-use crate::dict::train::{
-    train, Algorithm, TrainOptions, DEFAULT_EPOCHS, DEFAULT_FORGETTING, DEFAULT_TOLERANCE,
-};
-use crate::error::{Error, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use patchdict::dict::encode::{encode, EncodeOptions};
+use patchdict::dict::train::{
+    train, Algorithm, TrainOptions, DEFAULT_EPOCHS, DEFAULT_FORGETTING, DEFAULT_TOLERANCE,
+};
+use patchdict::error::{Error, Result};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 

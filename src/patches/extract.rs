@@ -15,8 +15,7 @@ use std::hash::Hasher;
 use std::num::NonZeroUsize;
 use std::path::Path;
 
-/// Rounds of the seed rule (see [`seeds`]).
-pub const SEED_ROUNDS: usize = 4;
+pub use super::params::{NormalSource, SEED_ROUNDS};
 
 /// How normals are oriented.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,17 +26,6 @@ pub enum Orient {
     Outward([f64; 3]),
     /// Towards a point.
     Viewpoint([f64; 3]),
-}
-
-/// Where normals come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NormalSource {
-    /// The input's where present (non-zero), PCA elsewhere.
-    Auto,
-    /// The input's only; a point without one is an error.
-    Input,
-    /// PCA always.
-    Pca,
 }
 
 /// Per-run parameters of the patch stage.

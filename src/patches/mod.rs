@@ -11,72 +11,28 @@
 pub mod extract;
 pub mod fit;
 pub mod knn;
+pub mod manifest;
+pub mod params;
 pub mod shards;
 
+pub use manifest::{verify_folder, PatchManifest, RunParams, ShardEntry, Totals};
+pub use params::{NormalSource, OrientChoice, PatchParams, ValidPatchParams, DEFAULT_SPACING};
+
 use crate::error::{Error, Location, Result};
+use crate::params::{differences, ByteSize};
+use crate::progress::{Observer, Phase};
 use crate::tiles::format::TileFile;
 use crate::tiles::grid::Mode;
 use crate::tiles::manifest::{read_json, write_json, Manifest as TilesManifest};
 use arrow_array::StringArray;
 use crossbeam::channel::bounded;
-use extract::{NormalSource, Orient, Params, TileResult, SEED_ROUNDS};
-use indicatif::ProgressBar;
-use serde::{Deserialize, Serialize};
+use extract::{Orient, Params, TileResult};
+use manifest::{check_entries, is_shard_name};
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// How normals are oriented, as asked.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum OrientChoice {
-    /// `up` for xy tilings, `outward` for xyz.
-    Auto,
-    /// +z.
-    Up,
-    /// Away from the input's centroid.
-    Outward,
-    /// Towards a point.
-    Viewpoint([f64; 3]),
-}
-
-/// What `patchdict patches` is asked to do.
-#[derive(Debug, Clone)]
-pub struct PatchOptions {
-    /// The `patchdict tile` output.
-    pub tiles: PathBuf,
-    /// The output folder.
-    pub out: PathBuf,
-    /// Patch radius R (tile units).
-    pub radius: f64,
-    /// RBF grid size G.
-    pub grid: usize,
-    /// Rotated copies per patch.
-    pub rotations: usize,
-    /// Seed spacing S; default [`DEFAULT_SPACING`]·R.
-    pub seed_spacing: Option<f64>,
-    /// Normal source.
-    pub normals: NormalSource,
-    /// Neighbours for PCA normals.
-    pub knn: usize,
-    /// Orientation.
-    pub orient: OrientChoice,
-    /// RBF width W; default the grid spacing 2R/(G−1).
-    pub rbf_width: Option<f64>,
-    /// Ridge λ.
-    pub lambda: f64,
-    /// Rows per shard (shards close at tile boundaries once they reach it).
-    pub shard_rows: u64,
-    /// Memory budget in bytes.
-    pub memory_budget: u64,
-    /// Threads.
-    pub threads: usize,
-}
-
-/// The default seed spacing as a fraction of R, calibrated on the paper's Experiment A
-/// (§III.A, 5,500-point unit sphere): with our seed rule it gives the paper's 196/74/38
-/// patches for R = 0.3/0.5/0.7 exactly (0.7 gave 175/69/34).
-/// `datasets-tools/tests/paper_counts.rs` asserts the issue's ±12%.
-pub const DEFAULT_SPACING: f64 = 0.66;
 /// Bytes one tile point costs while its tile is processed (its copy, normal, k-d tree
 /// node, priority, assignment and the mapped record).
 pub const BYTES_PER_POINT: u64 = 200;
@@ -84,139 +40,6 @@ pub const BYTES_PER_POINT: u64 = 200;
 /// [`shards::ROW_GROUP_BYTES`]) and three row batches in flight (at most
 /// [`extract::BATCH_BYTES`] each).
 pub const OUTPUT_RESERVE: u64 = shards::ROW_GROUP_BYTES as u64 + 3 * extract::BATCH_BYTES as u64;
-
-/// The resolved parameters, as recorded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunParams {
-    /// R.
-    pub radius: f64,
-    /// G.
-    pub grid: usize,
-    /// Rotations.
-    pub rotations: usize,
-    /// S.
-    pub seed_spacing: f64,
-    /// The seed rule's reach D = (2·rounds − 1)·S.
-    pub seed_reach: f64,
-    /// `input`, `pca` or `auto`.
-    pub normals: String,
-    /// k.
-    pub knn: usize,
-    /// `up`, `outward`, `viewpoint:x,y,z`.
-    pub orient: String,
-    /// W.
-    pub rbf_width: f64,
-    /// λ.
-    pub lambda: f64,
-    /// Rows per shard.
-    pub shard_rows: u64,
-    /// The tiles manifest's tile count and points, to notice a retiling.
-    pub tiles: usize,
-    /// Points in the tiling.
-    pub points: u64,
-    /// XXH64 of the tiles' manifest.json: a retiling, even one with the same tile count,
-    /// is noticed.
-    pub tiles_manifest: String,
-}
-
-/// One closed shard.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ShardEntry {
-    /// File name in the output folder.
-    pub file: String,
-    /// Rows.
-    pub rows: u64,
-    /// Tiles it covers: `[first, end)` in the tiles manifest's order.
-    pub tiles: [usize; 2],
-    /// File size.
-    pub bytes: u64,
-    /// XXH64 of the file, hex ([`shards::verify`]).
-    pub xxh64: String,
-}
-
-impl ShardEntry {
-    /// Checks the shard in `dir` against its recorded size and checksum.
-    pub fn verify(&self, dir: &Path) -> Result<()> {
-        let path = dir.join(&self.file);
-        let sum = u64::from_str_radix(&self.xxh64, 16).map_err(|_| {
-            Error::malformed(
-                &dir.join("_manifest.json"),
-                Location::File,
-                format!("shard {}: xxh64 is not 16 hex digits", self.file),
-            )
-        })?;
-        shards::verify(&path, self.bytes, sum)
-    }
-}
-
-/// Verifies a patch folder for the stages that read one (`train`, `encode`), if `dir` has a
-/// `_manifest.json`: the run must be complete, every shard it lists must match its size and
-/// XXH64, and no other `*.parquet` may be there (one a killed run closed but never listed,
-/// which `patches` would delete on resume, or a stranger's). Returns whether a manifest was
-/// found; a folder without one is plain Parquet, read as it is.
-pub fn verify_folder(dir: &Path) -> Result<bool> {
-    let path = dir.join("_manifest.json");
-    if !path.is_file() {
-        return Ok(false);
-    }
-    let m: PatchManifest = read_json(&path)?;
-    if !m.complete {
-        return Err(Error::Usage(format!(
-            "{} is an unfinished `patchdict patches` output ({} tiles done); rerun patches to finish it first",
-            dir.display(),
-            m.totals.tiles
-        )));
-    }
-    for s in &m.shards {
-        s.verify(dir)?;
-    }
-    let listed: std::collections::HashSet<&str> =
-        m.shards.iter().map(|s| s.file.as_str()).collect();
-    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, "cannot list", e))? {
-        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.ends_with(".parquet") && !name.starts_with('.') && !listed.contains(name.as_str()) {
-            return Err(Error::malformed(
-                &e.path(),
-                Location::File,
-                "not listed in the folder's _manifest.json: not a shard of this patch run; move it elsewhere",
-            ));
-        }
-    }
-    Ok(true)
-}
-
-/// Totals.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Totals {
-    /// Tiles done.
-    pub tiles: usize,
-    /// Patches (seeds in cores).
-    pub patches: u64,
-    /// Rows (patches × rotations).
-    pub rows: u64,
-    /// Tile points processed (core and halo).
-    pub points: u64,
-    /// Core points whose normal neighbourhood reached past the halo.
-    pub normals_at_halo_edge: u64,
-    /// Points with no seed within R.
-    pub unassigned: u64,
-}
-
-/// `DIR/_manifest.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PatchManifest {
-    /// 1.
-    pub version: u32,
-    /// Parameters.
-    pub params: RunParams,
-    /// Closed shards in order.
-    pub shards: Vec<ShardEntry>,
-    /// Totals over the closed shards.
-    pub totals: Totals,
-    /// Every tile is in a closed shard.
-    pub complete: bool,
-}
 
 /// From the tile loop to the writer.
 enum Msg {
@@ -264,13 +87,22 @@ pub struct Timing {
     pub fit_s: f64,
 }
 
-/// Runs the patch stage. `bar` advances by tile points processed.
-pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Result<PatchSummary> {
+/// Runs the patch stage on the tiling in `tiles`, writing shards and `_manifest.json` to
+/// `out`, within `budget` bytes on `threads` threads (neither changes the output).
+/// Progress ([`Phase::Patches`]) counts tile points processed.
+pub fn run(
+    tiles: &Path,
+    out: &Path,
+    params: &ValidPatchParams,
+    budget: ByteSize,
+    threads: usize,
+    observer: &dyn Observer,
+) -> Result<PatchSummary> {
     let started = Instant::now();
-    let tiles_manifest_path = opts.tiles.join("manifest.json");
+    let tiles_manifest_path = tiles.join("manifest.json");
     if !tiles_manifest_path.exists() {
         return Err(Error::malformed(
-            &opts.tiles,
+            tiles,
             Location::File,
             "has no manifest.json: not a finished `patchdict tile` output",
         ));
@@ -279,47 +111,47 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     check_entries(&tiles_manifest_path, &tm)?;
     let tm_bytes = std::fs::read(&tiles_manifest_path)
         .map_err(|e| Error::io(&tiles_manifest_path, "cannot read", e))?;
-    let mut params = resolve(opts, &tm)?;
-    params.tiles_manifest = {
-        let mut h = twox_hash::XxHash64::with_seed(0);
-        std::hash::Hasher::write(&mut h, &tm_bytes);
-        format!("{:016x}", std::hash::Hasher::finish(&h))
+    let recorded = RunParams {
+        patch: params.clone(),
+        tiles: tm.tiles.len(),
+        points: tm.points,
+        tiles_manifest: crate::hash::xxh64_hex(&tm_bytes),
     };
-    let required = 2.0 * params.radius + params.seed_reach;
+    let required = params.required_halo();
     if tm.tiles.len() > 1 && tm.halo < required {
         return Err(Error::Usage(format!(
-            "the tiles in {} have halo {} but --radius {} needs at least {required} (2R + the seed rule's reach {} = 7S); retile with --halo {required}",
-            opts.tiles.display(),
+            "the tiles in {} have halo {} but radius {} needs at least {required} (2R + the seed rule's reach {} = 7S); retile with halo {required}",
+            tiles.display(),
             tm.halo,
             params.radius,
             params.seed_reach
         )));
     }
-    std::fs::create_dir_all(&opts.out)
-        .map_err(|e| Error::io(&opts.out, "cannot create output folder", e))?;
-    let _lock = crate::tiles::lock(&opts.out)?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, "cannot create output folder", e))?;
+    let _lock = crate::tiles::lock(out)?;
     // A killed run's temporaries (a shard, or the manifest it was rewriting).
-    crate::atomic::remove_stale_temporaries(&[&opts.out])?;
-    let manifest_path = opts.out.join("_manifest.json");
+    crate::atomic::remove_stale_temporaries(&[out])?;
+    let manifest_path = out.join("_manifest.json");
     let mut m = if manifest_path.exists() {
         let m: PatchManifest = read_json(&manifest_path)?;
-        if m.params != params {
-            return Err(Error::Usage(format!(
-                "{} holds patches made with other parameters or tiles ({:?}); use another --out or delete it",
-                opts.out.display(),
-                m.params
-            )));
+        let d = differences(&m.params, &recorded);
+        if !d.is_empty() {
+            return Err(Error::Mismatch {
+                path: out.to_path_buf(),
+                what: "patches",
+                differences: d,
+            });
         }
         m
     } else {
-        m_empty(params.clone())
+        manifest::empty(recorded.clone())
     };
     let resumed = !m.shards.is_empty() && !m.complete;
     // Anything not listed (a shard a killed run was writing, a temporary) goes.
     let listed: std::collections::HashSet<String> =
         m.shards.iter().map(|s| s.file.clone()).collect();
-    for e in std::fs::read_dir(&opts.out).map_err(|e| Error::io(&opts.out, "cannot list", e))? {
-        let e = e.map_err(|e| Error::io(&opts.out, "cannot list", e))?;
+    for e in std::fs::read_dir(out).map_err(|e| Error::io(out, "cannot list", e))? {
+        let e = e.map_err(|e| Error::io(out, "cannot list", e))?;
         let name = e.file_name().to_string_lossy().into_owned();
         let ours = is_shard_name(&name)
             || name
@@ -334,31 +166,31 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         }
     }
     if m.complete {
-        return Ok(summary(opts, &m, started, false));
+        return Ok(summary(out, &m, started, false));
     }
     if resumed {
         // The shards kept become part of the finished folder, which `train` trusts: check
         // each before building on them.
         for s in &m.shards {
-            s.verify(&opts.out)?;
+            s.verify(out)?;
         }
-        warn(format!(
+        observer.warn(&format!(
             "resuming in {} at tile {} of {}",
-            opts.out.display(),
+            out.display(),
             m.totals.tiles + 1,
             tm.tiles.len()
         ));
     }
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads.max(1))
+        .num_threads(threads.max(1))
         .build()
         .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
     let p = Params {
         radius: params.radius,
         spacing: params.seed_spacing,
         knn: params.knn,
-        normals: opts.normals,
-        orient: match opts.orient {
+        normals: params.normals,
+        orient: match params.orient {
             OrientChoice::Auto if tm.mode == Mode::Xy => Orient::Up,
             OrientChoice::Auto | OrientChoice::Outward => Orient::Outward(tm.centroid),
             OrientChoice::Up => Orient::Up,
@@ -376,13 +208,13 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         let need = (t.core.saturating_add(t.halo))
             .saturating_mul(BYTES_PER_POINT)
             .saturating_add(OUTPUT_RESERVE);
-        if need.saturating_add(64 << 20) > opts.memory_budget {
+        if need.saturating_add(64 << 20) > budget.bytes() {
             return Err(Error::Usage(format!(
-                "tile {} ({} points) needs about {} MiB, more than --memory-budget {} MiB allows; retile with a smaller --tile-size or give more memory",
+                "tile {} ({} points) needs about {} MiB, more than the memory budget of {} MiB allows; retile with a smaller tile size or give more memory",
                 t.file,
                 t.core + t.halo,
                 need >> 20,
-                opts.memory_budget >> 20
+                budget.bytes() >> 20
             )));
         }
     }
@@ -392,9 +224,13 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
             .map_or(i.path.clone(), |f| f.to_string_lossy().into_owned())
     })));
     let firsts: Vec<u64> = tm.inputs.iter().map(|i| i.first).collect();
-    let metadata = metadata(&params, &tm);
-    bar.set_length(tm.tiles.iter().map(|t| t.core + t.halo).sum());
-    bar.set_position(
+    let metadata = metadata(params, &tm);
+    observer.begin(
+        Phase::Patches,
+        tm.tiles.iter().map(|t| t.core + t.halo).sum(),
+    );
+    observer.position(
+        Phase::Patches,
         tm.tiles[..m.totals.tiles.min(tm.tiles.len())]
             .iter()
             .map(|t| t.core + t.halo)
@@ -402,7 +238,6 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     );
     let start_tile = m.totals.tiles;
     let (tx, rx) = bounded::<Msg>(2);
-    let out = opts.out.clone();
     let mut totals = m.totals.clone();
     let mut timing = Timing::default();
     let result = std::thread::scope(|s| -> Result<()> {
@@ -472,7 +307,7 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
         });
         let mut outcome = Ok(());
         for (index, t) in tm.tiles.iter().enumerate().skip(start_tile) {
-            let path = opts.tiles.join(&t.file);
+            let path = tiles.join(&t.file);
             let r = (|| {
                 let tile = TileFile::open(&path)?;
                 tile.verify()?;
@@ -496,7 +331,7 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
             })();
             match r {
                 Ok(r) => {
-                    bar.inc(t.core + t.halo);
+                    observer.advance(Phase::Patches, t.core + t.halo);
                     timing.normals_s += r.seconds[0];
                     timing.seeds_s += r.seconds[1];
                     timing.assign_s += r.seconds[2];
@@ -524,77 +359,22 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     });
     result?;
     if tm.tiles.is_empty() {
-        let mut m = m_empty(params);
+        let mut m = manifest::empty(recorded);
         m.complete = true;
         write_json(&manifest_path, &m)?;
     }
     let m: PatchManifest = read_json(&manifest_path)?;
     timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
-    let mut out = summary(opts, &m, started, resumed);
-    out.timing = timing;
-    Ok(out)
+    observer.end(Phase::Patches);
+    let mut s = summary(out, &m, started, resumed);
+    s.timing = timing;
+    Ok(s)
 }
 
-/// `part-NNNNN.parquet`.
-fn is_shard_name(name: &str) -> bool {
-    name.strip_prefix("part-")
-        .and_then(|n| n.strip_suffix(".parquet"))
-        .is_some_and(|d| d.len() == 5 && d.bytes().all(|b| b.is_ascii_digit()))
-}
-
-/// Tiles-manifest entries whose shape would break the stage (a hostile or hand-edited
-/// manifest): key, min and max must have one entry per tiled axis. Public for the fuzz
-/// target.
-#[doc(hidden)]
-pub fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
-    let dims = tm.mode.dims();
-    for (i, t) in tm.tiles.iter().enumerate() {
-        if t.key.len() != dims || t.min.len() != dims || t.max.len() != dims {
-            return Err(Error::malformed(
-                path,
-                Location::Record {
-                    what: "tile",
-                    index: i as u64,
-                },
-                format!(
-                    "key, min and max need {dims} entries each for a {} tiling",
-                    tm.mode.name()
-                ),
-            ));
-        }
-        if t.key.iter().any(|k| i32::try_from(*k).is_err()) {
-            return Err(Error::malformed(
-                path,
-                Location::Record {
-                    what: "tile",
-                    index: i as u64,
-                },
-                format!("key {:?} does not fit the shards' i32 tile columns", t.key),
-            ));
-        }
-    }
-    Ok(())
-}
-
-fn m_empty(params: RunParams) -> PatchManifest {
-    PatchManifest {
-        version: 1,
-        params,
-        shards: Vec::new(),
-        totals: Totals::default(),
-        complete: false,
-    }
-}
-
-fn summary(
-    opts: &PatchOptions,
-    m: &PatchManifest,
-    started: Instant,
-    resumed: bool,
-) -> PatchSummary {
+fn summary(out: &Path, m: &PatchManifest, started: Instant, resumed: bool) -> PatchSummary {
     let seconds = started.elapsed().as_secs_f64();
     PatchSummary {
-        out: opts.out.clone(),
+        out: out.to_path_buf(),
         totals: m.totals.clone(),
         shards: m.shards.len(),
         seconds,
@@ -605,82 +385,7 @@ fn summary(
     }
 }
 
-fn resolve(opts: &PatchOptions, tm: &TilesManifest) -> Result<RunParams> {
-    let r = opts.radius;
-    if !(r.is_finite() && r > 0.0) {
-        return Err(Error::Usage(format!(
-            "--radius {r} must be a finite number > 0"
-        )));
-    }
-    if opts.grid < 2 || opts.grid > 64 {
-        return Err(Error::Usage(format!(
-            "--grid {} must be between 2 and 64",
-            opts.grid
-        )));
-    }
-    if opts.rotations == 0 || opts.rotations > 360 {
-        return Err(Error::Usage(format!(
-            "--rotations {} must be between 1 and 360",
-            opts.rotations
-        )));
-    }
-    if opts.knn < 3 {
-        return Err(Error::Usage(format!(
-            "--knn {} must be at least 3",
-            opts.knn
-        )));
-    }
-    if !(opts.lambda.is_finite() && opts.lambda > 0.0) {
-        return Err(Error::Usage(format!(
-            "--lambda {} must be > 0",
-            opts.lambda
-        )));
-    }
-    if opts.shard_rows == 0 {
-        return Err(Error::Usage("--shard-rows must be at least 1".into()));
-    }
-    let s = opts.seed_spacing.unwrap_or(DEFAULT_SPACING * r);
-    if !(s.is_finite() && s > 0.0) {
-        return Err(Error::Usage(format!("--seed-spacing {s} must be > 0")));
-    }
-    let w = opts.rbf_width.unwrap_or(2.0 * r / (opts.grid - 1) as f64);
-    if !(r * r).is_normal() || !(w * w).is_normal() || !(s * s).is_normal() {
-        return Err(Error::Usage(format!(
-            "--radius {r}, spacing {s} and RBF width {w} must have squares that are normal f64 numbers"
-        )));
-    }
-    if !(w.is_finite() && w > 0.0) {
-        return Err(Error::Usage(format!("--rbf-width {w} must be > 0")));
-    }
-    Ok(RunParams {
-        radius: r,
-        grid: opts.grid,
-        rotations: opts.rotations,
-        seed_spacing: s,
-        seed_reach: (2 * SEED_ROUNDS - 1) as f64 * s,
-        normals: match opts.normals {
-            NormalSource::Auto => "auto",
-            NormalSource::Input => "input",
-            NormalSource::Pca => "pca",
-        }
-        .into(),
-        knn: opts.knn,
-        orient: match opts.orient {
-            OrientChoice::Auto => "auto".to_string(),
-            OrientChoice::Up => "up".to_string(),
-            OrientChoice::Outward => "outward".to_string(),
-            OrientChoice::Viewpoint(v) => format!("viewpoint:{},{},{}", v[0], v[1], v[2]),
-        },
-        rbf_width: w,
-        lambda: opts.lambda,
-        shard_rows: opts.shard_rows,
-        tiles: tm.tiles.len(),
-        points: tm.points,
-        tiles_manifest: String::new(),
-    })
-}
-
-fn metadata(p: &RunParams, tm: &TilesManifest) -> Vec<(String, String)> {
+fn metadata(p: &ValidPatchParams, tm: &TilesManifest) -> Vec<(String, String)> {
     let mut v = vec![
         (
             "patchdict.version".to_string(),
@@ -695,9 +400,9 @@ fn metadata(p: &RunParams, tm: &TilesManifest) -> Vec<(String, String)> {
             p.seed_spacing.to_string(),
         ),
         ("patchdict.rotations".to_string(), p.rotations.to_string()),
-        ("patchdict.normals".to_string(), p.normals.clone()),
+        ("patchdict.normals".to_string(), p.normals.to_string()),
         ("patchdict.knn".to_string(), p.knn.to_string()),
-        ("patchdict.orient".to_string(), p.orient.clone()),
+        ("patchdict.orient".to_string(), p.orient.to_string()),
     ];
     if let Some(c) = &tm.crs {
         v.push(("patchdict.crs".to_string(), c.clone()));

@@ -1,0 +1,176 @@
+//! `_manifest.json` of a patch folder: the recorded parameters, the closed shards and the
+//! totals, and the checks that `train` and `encode` run on a folder before reading it.
+
+use super::params::ValidPatchParams;
+use super::shards;
+use crate::error::{Error, Location, Result};
+use crate::tiles::manifest::read_json;
+use crate::tiles::manifest::Manifest as TilesManifest;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The parameters a patch folder records: the checked patch parameters and the tiling
+/// they were applied to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunParams {
+    /// The checked patch parameters.
+    #[serde(flatten)]
+    pub patch: ValidPatchParams,
+    /// The tiles manifest's tile count and points, to notice a retiling.
+    pub tiles: usize,
+    /// Points in the tiling.
+    pub points: u64,
+    /// XXH64 of the tiles' manifest.json: a retiling, even one with the same tile count,
+    /// is noticed.
+    pub tiles_manifest: String,
+}
+
+/// One closed shard.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardEntry {
+    /// File name in the output folder.
+    pub file: String,
+    /// Rows.
+    pub rows: u64,
+    /// Tiles it covers: `[first, end)` in the tiles manifest's order.
+    pub tiles: [usize; 2],
+    /// File size.
+    pub bytes: u64,
+    /// XXH64 of the file, hex ([`shards::verify`]).
+    pub xxh64: String,
+}
+
+impl ShardEntry {
+    /// Checks the shard in `dir` against its recorded size and checksum.
+    pub fn verify(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(&self.file);
+        let sum = u64::from_str_radix(&self.xxh64, 16).map_err(|_| {
+            Error::malformed(
+                &dir.join("_manifest.json"),
+                Location::File,
+                format!("shard {}: xxh64 is not 16 hex digits", self.file),
+            )
+        })?;
+        shards::verify(&path, self.bytes, sum)
+    }
+}
+
+/// Verifies a patch folder for the stages that read one (`train`, `encode`), if `dir` has a
+/// `_manifest.json`: the run must be complete, every shard it lists must match its size and
+/// XXH64, and no other `*.parquet` may be there (one a killed run closed but never listed,
+/// which `patches` would delete on resume, or a stranger's). Returns whether a manifest was
+/// found; a folder without one is plain Parquet, read as it is.
+pub fn verify_folder(dir: &Path) -> Result<bool> {
+    let path = dir.join("_manifest.json");
+    if !path.is_file() {
+        return Ok(false);
+    }
+    let m: PatchManifest = read_json(&path)?;
+    if !m.complete {
+        return Err(Error::Usage(format!(
+            "{} is an unfinished `patchdict patches` output ({} tiles done); rerun patches to finish it first",
+            dir.display(),
+            m.totals.tiles
+        )));
+    }
+    for s in &m.shards {
+        s.verify(dir)?;
+    }
+    let listed: std::collections::HashSet<&str> =
+        m.shards.iter().map(|s| s.file.as_str()).collect();
+    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, "cannot list", e))? {
+        let e = e.map_err(|e| Error::io(dir, "cannot list", e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".parquet") && !name.starts_with('.') && !listed.contains(name.as_str()) {
+            return Err(Error::malformed(
+                &e.path(),
+                Location::File,
+                "not listed in the folder's _manifest.json: not a shard of this patch run; move it elsewhere",
+            ));
+        }
+    }
+    Ok(true)
+}
+
+/// Totals.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Totals {
+    /// Tiles done.
+    pub tiles: usize,
+    /// Patches (seeds in cores).
+    pub patches: u64,
+    /// Rows (patches × rotations).
+    pub rows: u64,
+    /// Tile points processed (core and halo).
+    pub points: u64,
+    /// Core points whose normal neighbourhood reached past the halo.
+    pub normals_at_halo_edge: u64,
+    /// Points with no seed within R.
+    pub unassigned: u64,
+}
+
+/// `DIR/_manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PatchManifest {
+    /// 1.
+    pub version: u32,
+    /// Parameters.
+    pub params: RunParams,
+    /// Closed shards in order.
+    pub shards: Vec<ShardEntry>,
+    /// Totals over the closed shards.
+    pub totals: Totals,
+    /// Every tile is in a closed shard.
+    pub complete: bool,
+}
+
+/// `part-NNNNN.parquet`.
+pub(super) fn is_shard_name(name: &str) -> bool {
+    name.strip_prefix("part-")
+        .and_then(|n| n.strip_suffix(".parquet"))
+        .is_some_and(|d| d.len() == 5 && d.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// Tiles-manifest entries whose shape would break the stage (a hostile or hand-edited
+/// manifest): key, min and max must have one entry per tiled axis. Public for the fuzz
+/// target.
+#[doc(hidden)]
+pub fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
+    let dims = tm.mode.dims();
+    for (i, t) in tm.tiles.iter().enumerate() {
+        if t.key.len() != dims || t.min.len() != dims || t.max.len() != dims {
+            return Err(Error::malformed(
+                path,
+                Location::Record {
+                    what: "tile",
+                    index: i as u64,
+                },
+                format!(
+                    "key, min and max need {dims} entries each for a {} tiling",
+                    tm.mode.name()
+                ),
+            ));
+        }
+        if t.key.iter().any(|k| i32::try_from(*k).is_err()) {
+            return Err(Error::malformed(
+                path,
+                Location::Record {
+                    what: "tile",
+                    index: i as u64,
+                },
+                format!("key {:?} does not fit the shards' i32 tile columns", t.key),
+            ));
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn empty(params: RunParams) -> PatchManifest {
+    PatchManifest {
+        version: 1,
+        params,
+        shards: Vec::new(),
+        totals: Totals::default(),
+        complete: false,
+    }
+}

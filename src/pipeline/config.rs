@@ -1,0 +1,352 @@
+//! The TOML config of `patchdict run`: `[[dataset]]` tables (inputs or generated data, and
+//! their tiling) and `[[run]]` tables (datasets, and every patch and train parameter once).
+//!
+//! A `[[run]]` table is the stage parameter types themselves ([`PatchParams`],
+//! [`TrainKeys`]) plus the run's own keys ([`RunHead`]): each type takes the keys it
+//! declares, and a key none declares is an error. [`Config::check`] validates every run
+//! with the stages' own `check()` before any work, so a config and the command line refuse
+//! the same values, each in its own words (`grid` in `[[run]] "a"` vs `--grid`).
+
+use crate::error::{Error, Result};
+use crate::params::{keys_of, ByteSize, ParamError};
+use crate::patches::{PatchParams, ValidPatchParams};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A whole config file.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Default work folder (relative to the current directory); `--work` overrides.
+    pub work: Option<PathBuf>,
+    /// The datasets.
+    pub datasets: Vec<Dataset>,
+    /// The runs.
+    pub runs: Vec<Run>,
+}
+
+/// The file as TOML gives it, before the `[[run]]` tables are split among the stages.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    work: Option<PathBuf>,
+    #[serde(rename = "dataset", default)]
+    datasets: Vec<Dataset>,
+    #[serde(rename = "run", default)]
+    runs: Vec<toml::Table>,
+}
+
+/// Data to generate with `datasets-tools`' generators.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Generate {
+    /// `terrain` (LAS aerial tile), `sphere` or `bumpy-sphere` (PLY with normals).
+    pub kind: String,
+    /// Points.
+    pub points: u64,
+    /// Terrain only: points per m².
+    #[serde(default = "default_density")]
+    pub density: f64,
+    /// Seed.
+    #[serde(default = "one")]
+    pub seed: u64,
+}
+
+fn default_density() -> f64 {
+    10.0
+}
+fn one() -> u64 {
+    1
+}
+
+/// One dataset: its inputs and tiling.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dataset {
+    /// Name (a folder name under each run).
+    pub name: String,
+    /// LAS/LAZ/PLY files or folders (relative to the config file).
+    #[serde(default)]
+    pub inputs: Vec<PathBuf>,
+    /// Or: data to generate.
+    pub generate: Option<Generate>,
+    /// `xy` (terrain) or `xyz` (objects); default from the inputs.
+    pub mode: Option<String>,
+    /// `none` or `unit` (scale into [−1, 1]).
+    #[serde(default = "none")]
+    pub normalize: String,
+    /// Tile size; default from the density.
+    pub tile_size: Option<f64>,
+}
+
+fn none() -> String {
+    "none".into()
+}
+
+/// A run's own keys: its name, its datasets, and what is not a stage parameter.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(default)]
+pub struct RunHead {
+    /// Name (its folder under the work folder).
+    pub name: String,
+    /// Datasets whose patches are mixed into one training set.
+    pub datasets: Vec<String>,
+    /// Optional: one radius per dataset (in `datasets` order) instead of `radius`, for the
+    /// paper's mixing experiment (§III.C: the 0.5 and 0.7 sets of one model in one run).
+    pub radii: Option<Vec<f64>>,
+    /// Memory budget of every stage, e.g. "512MiB" (default: each stage's own).
+    pub memory_budget: Option<ByteSize>,
+}
+
+/// The training keys of a `[[run]]` table.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(default)]
+pub struct TrainKeys {
+    /// K.
+    pub atoms: usize,
+    /// s.
+    pub sparsity: usize,
+    /// `online` or `batch`.
+    pub algorithm: Option<String>,
+    /// Online epoch cap.
+    pub epochs: Option<u32>,
+    /// Batch iterations (default 30) or online step cap.
+    pub iterations: Option<u64>,
+    /// Mini-batch size.
+    pub batch_size: Option<usize>,
+    /// Online convergence tolerance (0: run all epochs).
+    pub tolerance: Option<f64>,
+    /// Training seed.
+    pub seed: u64,
+}
+
+/// One run: its datasets and every stage parameter.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The run's own keys.
+    pub head: RunHead,
+    /// The patch stage's parameters (with `radius`, or each of `radii`).
+    pub patch: PatchParams,
+    /// The training parameters.
+    pub train: TrainKeys,
+}
+
+impl Run {
+    /// The run's name.
+    pub fn name(&self) -> &str {
+        &self.head.name
+    }
+
+    /// The checked patch parameters for the `i`-th dataset of the run (its own radius
+    /// under `radii`).
+    pub fn patch_for(&self, i: usize) -> std::result::Result<ValidPatchParams, ParamError> {
+        let mut p = self.patch.clone();
+        if let Some(r) = self.head.radii.as_ref().and_then(|v| v.get(i)) {
+            p.radius = *r;
+        }
+        p.check()
+    }
+}
+
+/// Deserialises the keys of `table` that `T` declares, naming the key at fault.
+fn take<T: DeserializeOwned + Serialize + Default>(
+    table: &mut toml::Table,
+) -> std::result::Result<T, String> {
+    let mut mine = toml::Table::new();
+    for k in keys_of::<T>() {
+        if let Some(v) = table.remove(&k) {
+            mine.insert(k, v);
+        }
+    }
+    T::deserialize(toml::Value::Table(mine.clone())).map_err(|e| {
+        // serde does not say which member failed: find it by trying each alone.
+        let at = mine.iter().find(|(k, v)| {
+            let one: toml::Table = [((*k).clone(), (*v).clone())].into_iter().collect();
+            T::deserialize(toml::Value::Table(one)).is_err()
+        });
+        let msg = e.to_string().trim_end().replace('\n', " ");
+        match at {
+            Some((k, v)) => format!("{k} = {v}: {msg}"),
+            None => msg,
+        }
+    })
+}
+
+/// Parses and validates a config; `origin` names it in errors.
+pub fn parse(text: &str, origin: &str) -> Result<Config> {
+    let bad = |what: String| Error::Usage(format!("{origin}: {what}"));
+    let raw: RawConfig =
+        toml::from_str(text).map_err(|e| bad(e.to_string().trim_end().replace('\n', "\n  ")))?;
+    let mut runs = Vec::new();
+    for (i, mut t) in raw.runs.into_iter().enumerate() {
+        let label = match t.get("name") {
+            Some(toml::Value::String(n)) => format!("[[run]] \"{n}\""),
+            _ => format!("[[run]] number {}", i + 1),
+        };
+        let mut one = || -> std::result::Result<Run, String> {
+            let head: RunHead = take(&mut t)?;
+            let patch: PatchParams = take(&mut t)?;
+            let train: TrainKeys = take(&mut t)?;
+            if let Some(k) = t.keys().next() {
+                return Err(format!("unknown key {k:?}"));
+            }
+            Ok(Run { head, patch, train })
+        };
+        runs.push(one().map_err(|e| bad(format!("{label}: {e}")))?);
+    }
+    let c = Config {
+        work: raw.work,
+        datasets: raw.datasets,
+        runs,
+    };
+    c.check(origin)?;
+    Ok(c)
+}
+
+/// A parameter error in a config's words: `origin: [[run]] "a": grid = 128: expected …`.
+fn param(origin: &str, at: &str, e: ParamError) -> Error {
+    Error::Usage(format!("{origin}: {at}: {e}"))
+}
+
+impl Config {
+    /// Validates every dataset and run, with each stage's own `check()`, before any work.
+    pub fn check(&self, origin: &str) -> Result<()> {
+        let bad = |what: String| Err(Error::Usage(format!("{origin}: {what}")));
+        if self.runs.is_empty() {
+            return bad("no [[run]]: add at least one".into());
+        }
+        let mut names = std::collections::HashSet::new();
+        for d in &self.datasets {
+            let at = format!("[[dataset]] \"{}\"", d.name);
+            if d.name.is_empty()
+                || d.name.starts_with('.')
+                || d.name.contains(['/', '\\'])
+                || !names.insert(&d.name)
+            {
+                return bad(format!(
+                    "{at}: name: must be non-empty, unique, not start with '.' and have no slashes"
+                ));
+            }
+            match (&d.generate, d.inputs.is_empty()) {
+                (Some(_), false) => return bad(format!("{at}: give inputs or generate, not both")),
+                (None, true) => return bad(format!("{at}: inputs: none given (or use generate)")),
+                _ => {}
+            }
+            if let Some(g) = &d.generate {
+                if !["terrain", "sphere", "bumpy-sphere"].contains(&g.kind.as_str()) {
+                    return bad(format!(
+                        "{at}: generate.kind: {:?}; expected terrain, sphere or bumpy-sphere",
+                        g.kind
+                    ));
+                }
+                if g.points == 0 || !(g.density > 0.0 && g.density.is_finite()) {
+                    return bad(format!("{at}: generate: points and density must be > 0"));
+                }
+            }
+            if let Some(m) = &d.mode {
+                if m != "xy" && m != "xyz" {
+                    return bad(format!("{at}: mode: {m:?}; expected \"xy\" or \"xyz\""));
+                }
+            }
+            if d.normalize != "none" && d.normalize != "unit" {
+                return bad(format!(
+                    "{at}: normalize: {:?}; expected \"none\" or \"unit\"",
+                    d.normalize
+                ));
+            }
+            if d.tile_size.is_some_and(|t| !(t > 0.0 && t.is_finite())) {
+                return bad(format!("{at}: tile_size: must be > 0"));
+            }
+        }
+        let mut runs = std::collections::HashSet::new();
+        for r in &self.runs {
+            let h = &r.head;
+            let at = format!("[[run]] \"{}\"", h.name);
+            if h.name.is_empty()
+                || h.name.starts_with('.')
+                || h.name.contains(['/', '\\'])
+                || h.name == "data"
+                || !runs.insert(&h.name)
+            {
+                return bad(format!(
+                    "{at}: name: must be non-empty, unique, not \"data\", not start with '.' and \
+                     have no slashes"
+                ));
+            }
+            if h.datasets.is_empty() {
+                return bad(format!("{at}: datasets: none named"));
+            }
+            for d in &h.datasets {
+                if !self.datasets.iter().any(|x| &x.name == d) {
+                    return bad(format!("{at}: datasets: no dataset named {d:?}"));
+                }
+            }
+            if let Some(radii) = &h.radii {
+                if radii.len() != h.datasets.len() {
+                    return bad(format!(
+                        "{at}: radii: need one radius per dataset ({} datasets)",
+                        h.datasets.len()
+                    ));
+                }
+                if r.patch.seed_spacing.is_some() {
+                    return bad(format!(
+                        "{at}: seed_spacing: not with radii (it scales with each)"
+                    ));
+                }
+            }
+            for i in 0..h.datasets.len() {
+                r.patch_for(i).map_err(|e| param(origin, &at, e))?;
+            }
+            let t = &r.train;
+            if t.atoms == 0 || t.sparsity == 0 || t.sparsity > t.atoms {
+                return bad(format!(
+                    "{at}: atoms and sparsity: need 1 ≤ sparsity ≤ atoms (got {} and {})",
+                    t.sparsity, t.atoms
+                ));
+            }
+            if let Some(a) = &t.algorithm {
+                if a != "online" && a != "batch" {
+                    return bad(format!(
+                        "{at}: algorithm: {a:?}; expected \"online\" or \"batch\""
+                    ));
+                }
+            }
+            if t.tolerance.is_some_and(|t| !(t >= 0.0 && t.is_finite())) {
+                return bad(format!("{at}: tolerance: must be ≥ 0"));
+            }
+            if t.epochs == Some(0) || t.batch_size == Some(0) || t.iterations == Some(0) {
+                return bad(format!(
+                    "{at}: epochs, iterations and batch_size must be ≥ 1"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks that every listed input exists (relative paths against `base`), before any
+    /// work.
+    pub fn check_inputs(&self, base: &Path, origin: &str) -> Result<()> {
+        for d in &self.datasets {
+            for p in &d.inputs {
+                let q = resolve(base, p);
+                if !q.exists() {
+                    return Err(Error::Usage(format!(
+                        "{origin}: [[dataset]] \"{}\": inputs: {} does not exist",
+                        d.name,
+                        q.display()
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `p` against `base` unless it is absolute.
+pub(crate) fn resolve(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
