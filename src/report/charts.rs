@@ -1,0 +1,340 @@
+//! The four PNG charts: the atom mosaic, the singular values, the principal atoms and the
+//! convergence curves, each drawn on a [`Canvas`] and saved atomically.
+
+use super::canvas::{draw_err, text_style, viridis, Canvas};
+use super::model::{MetricRow, Model};
+use crate::error::Result;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Most atoms drawn in `atoms.png`.
+const MAX_DRAWN: usize = 1024;
+
+/// Draws one n-vector: a G×G heat map (row j, column i ↔ index j·G + i, v up) on the
+/// symmetric scale ±`scale`, or a profile when `grid` is None.
+fn draw_signal<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    x0: i32,
+    y0: i32,
+    size: i32,
+    v: &[f32],
+    grid: Option<usize>,
+    scale: f64,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    match grid {
+        Some(g) => {
+            let cell = size as f64 / g as f64;
+            for j in 0..g {
+                for i in 0..g {
+                    let t = 0.5 + v[j * g + i] as f64 / (2.0 * scale);
+                    let (px, py) = (
+                        x0 + (i as f64 * cell) as i32,
+                        y0 + ((g - 1 - j) as f64 * cell) as i32,
+                    );
+                    let (qx, qy) = (
+                        x0 + ((i + 1) as f64 * cell) as i32,
+                        y0 + ((g - j) as f64 * cell) as i32,
+                    );
+                    area.draw(&Rectangle::new([(px, py), (qx, qy)], viridis(t).filled()))?;
+                }
+            }
+        }
+        None => {
+            area.draw(&Rectangle::new(
+                [(x0, y0), (x0 + size, y0 + size)],
+                RGBColor(245, 245, 245).filled(),
+            ))?;
+            let n = v.len().max(2);
+            let pts: Vec<(i32, i32)> = v
+                .iter()
+                .enumerate()
+                .map(|(i, &y)| {
+                    let px = x0 + (i as f64 / (n - 1) as f64 * size as f64) as i32;
+                    let py = y0 + ((0.5 - y as f64 / (2.0 * scale)) * size as f64) as i32;
+                    (px, py)
+                })
+                .collect();
+            area.draw(&PathElement::new(pts, viridis(0.3).stroke_width(1)))?;
+        }
+    }
+    Ok(())
+}
+
+/// A vertical colour bar `h` pixels high at (`x`, `y`), labelled +`scale`, 0 and −`scale`.
+fn colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    x: i32,
+    y: i32,
+    h: i32,
+    scale: f64,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    for k in 0..h {
+        let t = 1.0 - k as f64 / (h - 1).max(1) as f64;
+        area.draw(&Rectangle::new(
+            [(x, y + k), (x + 14, y + k + 1)],
+            viridis(t).filled(),
+        ))?;
+    }
+    for (t, label) in [(0.0, scale), (0.5, 0.0), (1.0, -scale)] {
+        let py = y + (t * (h - 1) as f64) as i32;
+        area.draw(&Text::new(
+            format!("{label:+.3}"),
+            (x + 18, py - 6),
+            text_style(12),
+        ))?;
+    }
+    Ok(())
+}
+
+/// `atoms.png`: the (at most 1,024) most used atoms of `m`, most used first, on one
+/// symmetric scale with a colour bar.
+pub(super) fn atoms(path: &Path, m: &Model) -> Result<()> {
+    let (k, n, grid, usage) = (m.k, m.n, m.grid, &m.usage);
+    // Atoms by usage (descending), ties by index.
+    let mut order: Vec<usize> = (0..k).collect();
+    order.sort_by(|&a, &b| usage[b].cmp(&usage[a]).then(a.cmp(&b)));
+    // The mosaic shows at most the 1,024 most used atoms (its size grows with them).
+    order.truncate(MAX_DRAWN);
+    let scale = m.d.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12) as f64;
+
+    let shown = order.len();
+    let cols = (shown as f64).sqrt().ceil() as usize;
+    let rows = shown.div_ceil(cols);
+    let cell = if shown <= 64 { 72 } else { 44 };
+    let gap = 4;
+    let (left, top) = (16, 44);
+    let w = (left + cols * (cell + gap) + 90) as u32;
+    let h = (top + rows * (cell + gap) + 16) as u32;
+    let mut c = Canvas::new(w, h);
+    {
+        let area = c.area();
+        let title = format!(
+            "{}{k} atoms ({}), most used first; usage {}..{}",
+            if shown < k {
+                format!("{shown} of ")
+            } else {
+                String::new()
+            },
+            grid.map_or(format!("profiles of {n}"), |g| format!("{g}×{g}")),
+            usage.iter().max().copied().unwrap_or(0),
+            usage.iter().min().copied().unwrap_or(0)
+        );
+        area.draw(&Text::new(title, (left as i32, 12), text_style(16)))
+            .map_err(|e| draw_err(path, e))?;
+        for (p, &j) in order.iter().enumerate() {
+            let (r, q) = (p / cols, p % cols);
+            let x0 = (left + q * (cell + gap)) as i32;
+            let y0 = (top + r * (cell + gap)) as i32;
+            draw_signal(&area, x0, y0, cell as i32, m.atom(j), grid, scale)
+                .map_err(|e| draw_err(path, e))?;
+        }
+        colour_bar(
+            &area,
+            (left + cols * (cell + gap) + 12) as i32,
+            top as i32,
+            (rows * (cell + gap)).min(300) as i32,
+            scale,
+        )
+        .map_err(|e| draw_err(path, e))?;
+    }
+    c.save(path)
+}
+
+/// `singular_values.png`: a bar per singular value in `sv` (largest first), the first 4
+/// highlighted.
+pub(super) fn singular_values(path: &Path, sv: &[(f64, usize)]) -> Result<()> {
+    let mut c = Canvas::new(720, 420);
+    {
+        let area = c.area();
+        let ymax = sv.first().map_or(1.0, |s| s.0) * 1.08;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(
+                "Largest singular values of the dictionary (top 4 highlighted)",
+                text_style(16),
+            )
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(52)
+            .build_cartesian_2d(0..sv.len() as i32, 0.0..ymax)
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("rank")
+            .y_desc("singular value")
+            .label_style(text_style(12))
+            .axis_desc_style(text_style(13))
+            .disable_x_mesh()
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .draw_series(sv.iter().enumerate().map(|(i, s)| {
+                let colour = if i < 4 { viridis(0.95) } else { viridis(0.25) };
+                Rectangle::new([(i as i32, 0.0), (i as i32 + 1, s.0)], colour.filled())
+            }))
+            .map_err(|e| draw_err(path, e))?;
+    }
+    c.save(path)
+}
+
+/// `principal_atoms.png`: the right singular vectors `right` of the largest singular values
+/// `sv`, drawn like atoms on their own symmetric scale.
+pub(super) fn principal_atoms(
+    path: &Path,
+    sv: &[(f64, usize)],
+    right: &[Vec<f32>],
+    grid: Option<usize>,
+) -> Result<()> {
+    let pcell: i32 = 150;
+    let mut c = Canvas::new((16 + 4 * (pcell + 16) + 90) as u32, (pcell + 80) as u32);
+    {
+        let area = c.area();
+        area.draw(&Text::new(
+            "Right singular vectors of the 4 largest singular values",
+            (16, 10),
+            text_style(16),
+        ))
+        .map_err(|e| draw_err(path, e))?;
+        let mut pscale = 1e-12f64;
+        let mut vecs = Vec::new();
+        for (&(s, _), v) in sv.iter().zip(right) {
+            pscale = pscale.max(v.iter().fold(0f32, |m, x| m.max(x.abs())) as f64);
+            vecs.push((s, v));
+        }
+        for (i, (s, v)) in vecs.iter().enumerate() {
+            let x0 = 16 + i as i32 * (pcell + 16);
+            draw_signal(&area, x0, 40, pcell, v, grid, pscale).map_err(|e| draw_err(path, e))?;
+            area.draw(&Text::new(
+                format!("σ{} = {s:.3}", i + 1),
+                (x0, 40 + pcell + 8),
+                text_style(13),
+            ))
+            .map_err(|e| draw_err(path, e))?;
+        }
+        colour_bar(&area, 16 + 4 * (pcell + 16) + 4, 40, pcell, pscale)
+            .map_err(|e| draw_err(path, e))?;
+    }
+    c.save(path)
+}
+
+/// `convergence.png`: batch and held-out RMSE of `metrics` against the iteration (`batch`)
+/// or the signals seen (online).
+pub(super) fn convergence(path: &Path, metrics: &[MetricRow], batch: bool) -> Result<()> {
+    let mut c = Canvas::new(720, 420);
+    {
+        let area = c.area();
+        let xs = |m: &MetricRow| if batch { m.step as f64 } else { m.seen as f64 };
+        let xmax = metrics.iter().map(xs).fold(1.0, f64::max);
+        let ys = metrics
+            .iter()
+            .flat_map(|m| [m.batch_rmse, m.heldout_rmse])
+            .filter(|v| v.is_finite());
+        let ymax = ys.clone().fold(0.0, f64::max).max(1e-12) * 1.05;
+        let ymin = ys.fold(f64::INFINITY, f64::min).min(ymax) * 0.95;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(
+                if batch {
+                    "RMSE per K-SVD iteration"
+                } else {
+                    "RMSE against signals seen"
+                },
+                text_style(16),
+            )
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0.0..xmax, ymin.min(ymax * 0.99)..ymax)
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc(if batch { "iteration" } else { "signals seen" })
+            .y_desc("RMSE")
+            .label_style(text_style(12))
+            .axis_desc_style(text_style(13))
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        let train_pts: Vec<(f64, f64)> = metrics
+            .iter()
+            .filter(|m| m.batch_rmse.is_finite())
+            .map(|m| (xs(m), m.batch_rmse))
+            .collect();
+        let held: Vec<(f64, f64)> = metrics
+            .iter()
+            .filter(|m| m.heldout_rmse.is_finite())
+            .map(|m| (xs(m), m.heldout_rmse))
+            .collect();
+        let c1 = viridis(0.3);
+        let c2 = viridis(0.85);
+        chart
+            .draw_series(LineSeries::new(train_pts, c1.stroke_width(2)))
+            .map_err(|e| draw_err(path, e))?
+            .label(if batch {
+                "training RMSE"
+            } else {
+                "batch RMSE (before its update)"
+            })
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c1.stroke_width(2)));
+        chart
+            .draw_series(LineSeries::new(held.clone(), c2.stroke_width(2)))
+            .map_err(|e| draw_err(path, e))?
+            .label("held-out RMSE")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c2.stroke_width(2)));
+        chart
+            .draw_series(held.iter().map(|&p| Circle::new(p, 3, c2.filled())))
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_series_labels()
+            .label_font(text_style(12))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+    }
+    c.save(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::canvas::font_once;
+    use super::*;
+
+    #[test]
+    fn a_heat_map_puts_index_zero_bottom_left() {
+        let (w, h) = (6u32, 6u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let area = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            // G = 2 in 4 pixels: each cell 2×2; v = [-1, 1, 0.5, 0] on the scale ±1.
+            draw_signal(&area, 0, 0, 4, &[-1.0, 1.0, 0.5, 0.0], Some(2), 1.0).unwrap();
+        }
+        let px = |x: u32, y: u32| {
+            let o = ((y * w + x) * 3) as usize;
+            RGBColor(buf[o], buf[o + 1], buf[o + 2])
+        };
+        assert_eq!(px(0, 3), viridis(0.0));
+        assert_eq!(px(3, 3), viridis(1.0));
+        assert_eq!(px(0, 0), viridis(0.75));
+        assert_eq!(px(3, 0), viridis(0.5));
+    }
+
+    #[test]
+    fn the_atom_mosaic_has_its_layout_size() {
+        font_once().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let m = Model {
+            npy: dir.path().join("dictionary.npy"),
+            k: 3,
+            n: 4,
+            d: (0..12).map(|i| i as f32 - 6.0).collect(),
+            usage: vec![1, 5, 2],
+            grid: Some(2),
+            train: None,
+        };
+        let path = dir.path().join("atoms.png");
+        atoms(&path, &m).unwrap();
+        let r = png::Decoder::new(std::fs::File::open(&path).unwrap())
+            .read_info()
+            .unwrap();
+        // 3 atoms: 2 columns × 2 rows of 72 + 4 pixels, margins 16 + 90 and 44 + 16.
+        assert_eq!((r.info().width, r.info().height), (258, 212));
+    }
+}
