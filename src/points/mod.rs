@@ -21,7 +21,6 @@
 
 mod las;
 mod ply;
-mod ply_normals;
 
 pub mod convert;
 

@@ -11,9 +11,10 @@
 //! element streams past (the file grows with what is really there, never with what a header
 //! claims), then the file is extended by the accumulator and mapped.
 
-use super::ply::{check_face, truncated, Body, Header, VertexLayout};
-use super::PointChunk;
+use super::body::{check_face, truncated, Body};
+use super::header::{Header, VertexLayout};
 use crate::error::{Error, Result};
+use crate::points::PointChunk;
 use nalgebra::Vector3;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
