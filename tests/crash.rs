@@ -14,6 +14,7 @@
 use patchdict::tiles::format::TileFile;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+mod common;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -454,24 +455,6 @@ fn kill_9_at_random_moments_in_every_stage_then_rerun_gives_the_same_bytes() {
     eprintln!("kills survived: {kills:?}");
 }
 
-/// Runs `c` under a per-file size limit of `limit` bytes, as `ulimit -f` sets it.
-fn with_fsize_limit(c: &mut Command, limit: u64) {
-    // SAFETY: setrlimit is async-signal-safe and changes only the child's own limit.
-    unsafe {
-        use std::os::unix::process::CommandExt;
-        c.pre_exec(move || {
-            let rl = libc::rlimit {
-                rlim_cur: limit,
-                rlim_max: limit,
-            };
-            if libc::setrlimit(libc::RLIMIT_FSIZE, &rl) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
-}
-
 /// Stages whose inputs are made once for the fault tests: a scan, its tiling, patches and a
 /// model, each an uninterrupted reference run.
 struct Made {
@@ -542,7 +525,7 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
     for (stage, args, limit, check, reference) in stages {
         let out = PathBuf::from(&args[3]);
         let mut c = command(&args);
-        with_fsize_limit(&mut c, limit);
+        common::with_fsize_limit(&mut c, limit);
         let err = fails(c, 1, &["File too large", s(&out)]);
         eprintln!("{stage}: {}", err.lines().next().unwrap_or(""));
         check(&out);
@@ -565,7 +548,7 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
         "--out",
         s(&codes),
     ]);
-    with_fsize_limit(&mut c, 20_000);
+    common::with_fsize_limit(&mut c, 20_000);
     fails(c, 1, &["File too large", s(&codes)]);
     assert!(visible(&codes, ".parquet").is_empty() && !codes.join("_manifest.json").exists());
     ok(command(&[
@@ -580,7 +563,7 @@ fn a_full_disk_in_each_stage_fails_cleanly_and_the_rerun_finishes() {
     std::fs::create_dir_all(&demo).expect("mkdir");
     let mut c = command(&["run", "-q"]);
     c.current_dir(&demo);
-    with_fsize_limit(&mut c, 200_000);
+    common::with_fsize_limit(&mut c, 200_000);
     fails(c, 1, &["File too large"]);
     let mut c = command(&["run", "-q"]);
     c.current_dir(&demo);

@@ -8,32 +8,16 @@
 //! python3 benches/digests.py --patchdict target/debug/patchdict --work target/digests > benches/digests.expected
 //! ```
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn data_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("PATCHDICT_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"));
-    if dir.join("autzen_trim.laz").is_file() {
-        return Some(dir);
-    }
-    assert_ne!(
-        std::env::var("PATCHDICT_REQUIRE_REAL_DATA").as_deref(),
-        Ok("1"),
-        "PATCHDICT_REQUIRE_REAL_DATA=1 but {} has no autzen_trim.laz",
-        dir.display()
-    );
-    eprintln!(
-        "skipping: no real data at {} (set PATCHDICT_REAL_DATA)",
-        dir.display()
-    );
-    None
-}
+mod common;
 
 #[test]
 fn outputs_match_the_recorded_digests() {
-    let Some(data) = data_dir() else { return };
+    let Some(data) = common::real_data() else {
+        return;
+    };
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let work = Path::new(env!("CARGO_TARGET_TMPDIR")).join("digests");
     let out = Command::new("python3")

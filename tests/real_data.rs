@@ -10,24 +10,10 @@ use patchdict::points::{open, PointChunk};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+
 fn data_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("PATCHDICT_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"));
-    if dir.join("README.md").is_file() {
-        return Some(dir);
-    }
-    if std::env::var("PATCHDICT_REQUIRE_REAL_DATA").as_deref() == Ok("1") {
-        panic!(
-            "PATCHDICT_REQUIRE_REAL_DATA=1 but {} has no README.md: set PATCHDICT_REAL_DATA",
-            dir.display()
-        );
-    }
-    eprintln!(
-        "skipping: no real data at {} (set PATCHDICT_REAL_DATA)",
-        dir.display()
-    );
-    None
+    common::real_data()
 }
 
 /// The file names in the README's tables whose row says MALFORMED.

@@ -241,3 +241,81 @@ fn from_checks_the_earlier_stage_and_force_restarts_after_a_change() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     assert!(j["results"][0]["rows"].as_u64().expect("rows") > 0);
 }
+
+/// The same out-of-range stage parameter is refused by `patchdict run` before any work, in
+/// config words (the run and the key), and by the stage's command, in flag words (issue 13:
+/// every parameter declared and checked once).
+#[test]
+fn out_of_range_parameters_are_refused_before_any_work_in_each_front_ends_words() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let head = "[[dataset]]\nname = \"s\"\ngenerate = { kind = \"sphere\", points = 500 }\n\
+                [[run]]\nname = \"big\"\ndatasets = [\"s\"]\nradius = 0.5\n";
+    let cases = [
+        (
+            "grid = 128\natoms = 8\nsparsity = 2\n",
+            "grid = 128",
+            "--grid 128",
+        ),
+        (
+            "rotations = 400\natoms = 8\nsparsity = 2\n",
+            "rotations = 400",
+            "--rotations 400",
+        ),
+        (
+            "atoms = 70000\nsparsity = 2\n",
+            "atoms = 70000",
+            "--atoms 70000",
+        ),
+    ];
+    for (i, (tail, config_words, flag_words)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("p{i}.toml"));
+        std::fs::write(&p, format!("{head}{tail}")).expect("write");
+        let o = run_in(dir.path(), &[p.to_str().expect("utf8"), "-q"]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "case {i}: {e}");
+        assert!(
+            e.contains(&format!("p{i}.toml"))
+                && e.contains("[[run]] \"big\"")
+                && e.contains(config_words),
+            "case {i}: {e}"
+        );
+        assert!(
+            !e.contains("--"),
+            "case {i} names a flag in a config error: {e}"
+        );
+        assert!(
+            !dir.path().join("patchdict-work").exists(),
+            "case {i} started work"
+        );
+        // The same value on the command line names the flag.
+        let flag = flag_words.split(' ').collect::<Vec<_>>();
+        let args: Vec<&str> = if flag[0] == "--atoms" {
+            vec![
+                "train",
+                "nowhere",
+                "--out",
+                "m",
+                "--sparsity",
+                "2",
+                flag[0],
+                flag[1],
+            ]
+        } else {
+            vec![
+                "patches", "nowhere", "--out", "p", "--radius", "0.5", flag[0], flag[1],
+            ]
+        };
+        let o = Command::new(BIN)
+            .current_dir(dir.path())
+            .args(&args)
+            .output()
+            .expect("spawn");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(flag_words), "{args:?}: {e}");
+        assert!(
+            !dir.path().join(args[3]).exists(),
+            "{args:?} created its output"
+        );
+    }
+}

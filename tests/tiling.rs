@@ -8,7 +8,7 @@ use patchdict::tiles::format::TileFile;
 use patchdict::tiles::manifest::Manifest;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
 struct Lcg(u64);
 impl Lcg {
@@ -116,33 +116,8 @@ fn write_ply_at(path: &Path, n: usize, c: [f64; 3], trailing: usize) -> usize {
     nan + trailing
 }
 
-fn patchdict(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_patchdict"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = patchdict(args);
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "{args:?}: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails(args: &[&str], code: i32, needle: &str) -> String {
-    let out = patchdict(args);
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert_eq!(out.status.code(), Some(code), "{args:?}: {err}");
-    assert!(err.contains(needle), "expected `{needle}` in: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    err
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::{fails, ok, patchdict, s};
 
 /// Every tile the manifest lists exists, matches its entry and passes its checksum.
 fn verify_manifest_tiles(dir: &Path) {
@@ -900,20 +875,7 @@ fn a_full_disk_fails_cleanly_and_the_rerun_finishes() {
             "--tile-size",
             "10",
         ]);
-        // SAFETY: setrlimit is async-signal-safe and touches only the child's own limits.
-        unsafe {
-            use std::os::unix::process::CommandExt;
-            cmd.pre_exec(move || {
-                let rl = libc::rlimit {
-                    rlim_cur: limit,
-                    rlim_max: limit,
-                };
-                if libc::setrlimit(libc::RLIMIT_FSIZE, &rl) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
+        common::with_fsize_limit(&mut cmd, limit);
         let o = cmd.output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{err}");
