@@ -5,9 +5,10 @@
 //! takes is the one worth fuzzing. An `Err` is the expected outcome for most inputs; a panic,
 //! a hang or an allocation sized by an unchecked field is the bug the fuzzer looks for.
 
+use crate::io::{parse_json, read_json};
 use crate::points::{open_with, PointChunk, ReadOptions};
 use crate::tiles::format::TileFile;
-use crate::tiles::manifest::{parse_json, read_json, Journal, Manifest};
+use crate::tiles::manifest::{Journal, Manifest};
 use std::path::{Path, PathBuf};
 
 /// One scratch file per process and extension, in RAM where `/dev/shm` exists.

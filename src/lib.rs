@@ -19,6 +19,9 @@
 //! - [`pipeline`]: `patchdict run`, the whole chain from one TOML config.
 //! - [`cli`]: the `patchdict` command line, a thin layer over the library.
 //!
+//! Shared by every stage: [`io`] (the output-folder lock and sealed JSON), [`atomic`]
+//! (atomic file replacement), [`hash`] (non-cryptographic hashing helpers) and [`error`].
+//!
 //! Reading a file in bounded chunks:
 //!
 //! ```no_run
@@ -39,6 +42,8 @@ pub mod dict;
 pub mod error;
 #[doc(hidden)]
 pub mod fuzz_api;
+pub mod hash;
+pub mod io;
 pub mod patches;
 pub mod pipeline;
 pub mod points;

@@ -169,7 +169,7 @@ fn check_patches(dir: &Path) -> usize {
     let m = dir.join("_manifest.json");
     if m.exists() {
         let m: patchdict::patches::PatchManifest =
-            patchdict::tiles::manifest::read_json(&m).unwrap_or_else(|e| panic!("{e}"));
+            patchdict::io::read_json(&m).unwrap_or_else(|e| panic!("{e}"));
         for s in &m.shards {
             s.verify(dir).unwrap_or_else(|e| panic!("{e}"));
         }

@@ -652,6 +652,6 @@ fn bad_inputs_give_clear_errors() {
     fails(&args, "checksum");
     v.as_object_mut().unwrap().remove("xxh64");
     let text = serde_json::to_vec_pretty(&v).unwrap();
-    std::fs::write(&m, patchdict::tiles::manifest::seal(&text).unwrap()).unwrap();
+    std::fs::write(&m, patchdict::io::seal(&text).unwrap()).unwrap();
     fails(&args, "entries");
 }

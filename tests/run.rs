@@ -222,7 +222,7 @@ fn from_checks_the_earlier_stage_and_force_restarts_after_a_change() {
     v["complete"] = serde_json::Value::Bool(false);
     v.as_object_mut().expect("object").remove("xxh64");
     let edited = serde_json::to_vec_pretty(&v).expect("json");
-    std::fs::write(&m, patchdict::tiles::manifest::seal(&edited).expect("seal")).expect("edit");
+    std::fs::write(&m, patchdict::io::seal(&edited).expect("seal")).expect("edit");
     let o = run_in(dir.path(), &[c, "--work", "w", "--from", "train", "-q"]);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);

@@ -189,7 +189,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     );
     let dict = Dictionary::new(n, k, atoms);
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
-    let _lock = crate::tiles::lock(&opts.out)?;
+    let _lock = crate::io::lock(&opts.out)?;
     // Checked before the previous codes are cleared, so a bad input leaves them intact.
     super::signals::verify_patch_folders(&opts.inputs)?;
     clean(&opts.out)?;
@@ -280,7 +280,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             .collect(),
         summary: &summary,
     };
-    crate::tiles::manifest::write_json(&opts.out.join("_manifest.json"), &m)?;
+    crate::io::write_json(&opts.out.join("_manifest.json"), &m)?;
     Ok(summary)
 }
 

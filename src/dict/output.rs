@@ -66,17 +66,14 @@ pub fn write_train_json(
     };
     let text = serde_json::to_vec_pretty(&j)
         .map_err(|e| Error::Internal(format!("cannot encode train.json: {e}")))?;
-    write_atomic(
-        &dir.join("train.json"),
-        &crate::tiles::manifest::seal(&text)?,
-    )
+    write_atomic(&dir.join("train.json"), &crate::io::seal(&text)?)
 }
 
 /// Reads `train.json`.
 pub fn read_train_json(dir: &Path) -> Result<TrainJson> {
     let path = dir.join("train.json");
     let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, "cannot read", e))?;
-    let text = crate::tiles::manifest::unseal(&path, &bytes)?;
+    let text = crate::io::unseal(&path, &bytes)?;
     serde_json::from_slice(&text).map_err(|e| {
         Error::malformed(
             &path,

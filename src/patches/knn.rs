@@ -8,7 +8,7 @@
 //! Ties are broken by the points' source index, which every tiling shares, so a point's
 //! neighbourhood, hence its normal, does not depend on the tile it is computed in.
 
-use crate::tiles::bin::KeyHasher;
+use crate::hash::KeyHasher;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use std::cmp::Ordering;

@@ -14,9 +14,10 @@ pub mod knn;
 pub mod shards;
 
 use crate::error::{Error, Location, Result};
+use crate::io::{read_json, write_json};
 use crate::tiles::format::TileFile;
 use crate::tiles::grid::Mode;
-use crate::tiles::manifest::{read_json, write_json, Manifest as TilesManifest};
+use crate::tiles::manifest::Manifest as TilesManifest;
 use arrow_array::StringArray;
 use crossbeam::channel::bounded;
 use extract::{NormalSource, Orient, Params, TileResult, SEED_ROUNDS};
@@ -297,7 +298,7 @@ pub fn run(opts: &PatchOptions, bar: &ProgressBar, warn: &dyn Fn(String)) -> Res
     }
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| Error::io(&opts.out, "cannot create output folder", e))?;
-    let _lock = crate::tiles::lock(&opts.out)?;
+    let _lock = crate::io::lock(&opts.out)?;
     // A killed run's temporaries (a shard, or the manifest it was rewriting).
     crate::atomic::remove_stale_temporaries(&[&opts.out])?;
     let manifest_path = opts.out.join("_manifest.json");

@@ -379,7 +379,7 @@ fn context<T>(r: Result<T>, run: &str, stage: &str) -> Result<T> {
 fn require(path: &Path, what: &str, complete: bool) -> Result<()> {
     // A manifest that exists but fails its checksum is that error, not "incomplete".
     let sealed = match std::fs::read(path) {
-        Ok(b) => Some(crate::tiles::manifest::unseal(path, &b)?),
+        Ok(b) => Some(crate::io::unseal(path, &b)?),
         Err(_) => None,
     };
     let ok = sealed
@@ -409,7 +409,7 @@ pub fn run(
     std::fs::create_dir_all(work).map_err(|e| Error::io(work, "cannot create", e))?;
     // Each stage locks its own folder; this lock covers the rest (generated data, --force's
     // removals), so that a second `run` on the same folder is refused at once.
-    let _lock = crate::tiles::lock(work)?;
+    let _lock = crate::io::lock(work)?;
     let mut stages = Vec::new();
     let mut results = Vec::new();
     let n_stages = config

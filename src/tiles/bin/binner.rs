@@ -1,0 +1,336 @@
+//! The binner: places every point in its core tile's buffer and in the halo buffer of
+//! every neighbour whose grown box holds it, in input order, and sends full buffers to the
+//! tile's writer.
+
+use super::pool::Pool;
+use super::writer::{writer_failed, Msg};
+use super::{BinPlan, CORE, HALO};
+use crate::error::{Error, Location, Result};
+use crate::hash::KeyHasher;
+use crate::points::PointChunk;
+use crate::tiles::format::encode;
+use crate::tiles::grid::{Grid, Key};
+use crate::tiles::inputs::Input;
+use crate::tiles::manifest::{Journal, Normalize, SpillEntry};
+use crossbeam::channel::{bounded, Sender};
+use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// A decoded chunk with what is needed to number its points.
+pub(super) struct Batch {
+    pub(super) chunk: PointChunk,
+    /// File index of the chunk's first record.
+    pub(super) first: u64,
+    /// File index one past the previous batch (differs from `first` when the reader
+    /// skipped a chunk whose points were all dropped).
+    pub(super) begin: u64,
+    /// File index one past the chunk's last record.
+    pub(super) end: u64,
+    /// Kept positions when points were dropped, else empty.
+    pub(super) kept: Vec<u32>,
+}
+
+/// One tile's buffers and record counts.
+pub(super) struct TileBins {
+    pub(super) key: Key,
+    pub(super) bufs: [Option<Vec<u8>>; 2],
+    /// Records of each kind sent or buffered.
+    pub(super) counts: [u64; 2],
+}
+
+/// Places points in their tiles' buffers and sends full buffers to the writers.
+pub(super) struct Binner<'a> {
+    pub(super) grid: Grid,
+    pub(super) normalize: Option<Normalize>,
+    pub(super) normals: bool,
+    pub(super) rb: usize,
+    pub(super) plan: BinPlan,
+    pub(super) tiles: Vec<TileBins>,
+    /// Tile ids for keys inside pass 1's bounds (`u32::MAX`: none yet), indexed directly;
+    /// keys outside (points beyond the header's bounds, halo tiles past the edge) go to
+    /// `ids`.
+    pub(super) dense: Vec<u32>,
+    pub(super) dense_dims: [i64; 3],
+    pub(super) ids: HashMap<Key, u32, BuildHasherDefault<KeyHasher>>,
+    pub(super) last: Option<(Key, u32)>,
+    pub(super) writers: &'a [Sender<Msg>],
+    pub(super) pool: Pool,
+    pub(super) failed: &'a AtomicBool,
+}
+
+impl Binner<'_> {
+    pub(super) fn id(&mut self, key: Key) -> u32 {
+        if let Some((k, id)) = self.last {
+            if k == key {
+                return id;
+            }
+        }
+        let next = self.tiles.len() as u32;
+        let [nx, ny, nz] = self.dense_dims;
+        let id = if (0..nx).contains(&key[0])
+            && (0..ny).contains(&key[1])
+            && (0..nz).contains(&key[2])
+        {
+            let slot = &mut self.dense[((key[2] * ny + key[1]) * nx + key[0]) as usize];
+            if *slot == u32::MAX {
+                *slot = next;
+            }
+            *slot
+        } else {
+            *self.ids.entry(key).or_insert(next)
+        };
+        if id == next {
+            self.tiles.push(TileBins {
+                key,
+                bufs: [None, None],
+                counts: [0, 0],
+            });
+        }
+        self.last = Some((key, id));
+        id
+    }
+
+    /// A buffer from the pool: a returned one, a new one while under the cap, else every
+    /// buffer at least as full as the average is flushed and we wait for a writer to
+    /// return one. Flushing many at once keeps the O(tiles) scan rare when tiles outnumber
+    /// buffers.
+    fn acquire(&mut self) -> Result<Vec<u8>> {
+        if let Some(b) = self.pool.try_take(self.tiles.len())? {
+            return Ok(b);
+        }
+        // Flush every buffer holding at least the average: that frees about half the
+        // pool per O(tiles) scan, however many tiles share it.
+        let (mut total, mut count) = (0usize, 0usize);
+        for t in &self.tiles {
+            for b in t.bufs.iter().flatten() {
+                if !b.is_empty() {
+                    total += b.len();
+                    count += 1;
+                }
+            }
+        }
+        let mean = total / count.max(1);
+        for i in 0..self.tiles.len() {
+            for k in [CORE, HALO] {
+                let len = self.tiles[i].bufs[k].as_ref().map_or(0, Vec::len);
+                if len > 0 && len >= mean {
+                    self.flush(i, k)?;
+                }
+            }
+        }
+        self.pool.wait(self.failed)
+    }
+
+    fn flush(&mut self, id: usize, kind: usize) -> Result<()> {
+        let t = &mut self.tiles[id];
+        let Some(buf) = t.bufs[kind].take() else {
+            return Ok(());
+        };
+        if buf.is_empty() {
+            t.bufs[kind] = Some(buf);
+            return Ok(());
+        }
+        let records = (buf.len() / self.rb) as u64;
+        let w = &self.writers[id % self.writers.len()];
+        w.send(Msg::Data {
+            key: t.key,
+            kind,
+            records,
+            buf,
+        })
+        .map_err(|_| writer_failed())
+    }
+
+    #[inline]
+    fn push(&mut self, id: u32, kind: usize, rec: &[u8]) -> Result<()> {
+        let id = id as usize;
+        let mut buf = match self.tiles[id].bufs[kind].take() {
+            Some(b) => b,
+            None => self.acquire()?,
+        };
+        buf.extend_from_slice(rec);
+        let full = buf.len() + rec.len() > self.plan.buffer_bytes;
+        let t = &mut self.tiles[id];
+        t.bufs[kind] = Some(buf);
+        t.counts[kind] += 1;
+        if full {
+            self.flush(id, kind)?;
+        }
+        Ok(())
+    }
+
+    /// Flushes every partial buffer and waits until the writers have written it all.
+    pub(super) fn drain(&mut self) -> Result<()> {
+        for id in 0..self.tiles.len() {
+            for kind in [CORE, HALO] {
+                self.flush(id, kind)?;
+            }
+        }
+        let (tx, rx) = bounded(self.writers.len());
+        for w in self.writers {
+            w.send(Msg::Barrier(tx.clone()))
+                .map_err(|_| writer_failed())?;
+        }
+        drop(tx);
+        for _ in self.writers {
+            rx.recv().map_err(|_| writer_failed())?;
+        }
+        if self.failed.load(Ordering::Relaxed) {
+            return Err(writer_failed());
+        }
+        Ok(())
+    }
+
+    pub(super) fn spills(&self) -> Vec<SpillEntry> {
+        let mut s: Vec<SpillEntry> = self
+            .tiles
+            .iter()
+            .map(|t| SpillEntry {
+                key: t.key,
+                core: t.counts[CORE],
+                halo: t.counts[HALO],
+            })
+            .collect();
+        s.sort_by_key(|e| e.key);
+        s
+    }
+
+    /// Bins the points of `batch` whose file index is at least `skip`.
+    pub(super) fn bin(
+        &mut self,
+        input: &Input,
+        batch: &Batch,
+        skip: u64,
+        journal: &mut Journal,
+    ) -> Result<()> {
+        let c = &batch.chunk;
+        let has_normals = !c.nx.is_empty();
+        let rb = self.rb;
+        let mut rec = [0u8; 48];
+        let origin = self.grid.origin;
+        let start = if batch.first >= skip {
+            0
+        } else if batch.kept.is_empty() {
+            (skip - batch.first) as usize
+        } else {
+            batch
+                .kept
+                .partition_point(|&k| batch.first + u64::from(k) < skip)
+        };
+        let mut binned = 0u64;
+        for j in start..c.len() {
+            let local = batch.first
+                + if batch.kept.is_empty() {
+                    j as u64
+                } else {
+                    u64::from(batch.kept[j])
+                };
+            let raw = [c.x[j], c.y[j], c.z[j]];
+            let p = match &self.normalize {
+                Some(n) => n.apply(raw),
+                None => raw,
+            };
+            let Some(key) = self.grid.core_key(p) else {
+                return Err(Error::malformed(
+                    &input.path,
+                    Location::Record {
+                        what: "point",
+                        index: local,
+                    },
+                    format!(
+                        "({}, {}, {}) cannot be placed in the grid (tile size {}, origin {:?}): it lies more than 2^31 tiles away, far outside the bounds the headers gave",
+                        raw[0], raw[1], raw[2], self.grid.size, origin
+                    ),
+                ));
+            };
+            journal
+                .stats
+                .add(p, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]);
+            let normal = if !self.normals {
+                None
+            } else if has_normals {
+                Some([c.nx[j], c.ny[j], c.nz[j]])
+            } else {
+                Some([0.0; 3])
+            };
+            encode(&mut rec[..rb], p, input.first + local, normal);
+            let id = self.id(key);
+            self.push(id, CORE, &rec[..rb])?;
+            binned += 1;
+            if let Some(r) = self.grid.halo_range(p, key) {
+                for x in r.lo[0]..=r.hi[0] {
+                    for y in r.lo[1]..=r.hi[1] {
+                        for z in r.lo[2]..=r.hi[2] {
+                            let k = [x, y, z];
+                            if k != key {
+                                let id = self.id(k);
+                                self.push(id, HALO, &rec[..rb])?;
+                                journal.stats.halo_points += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Records of this batch at or after `skip` that were not binned were dropped.
+        let span = batch.end - batch.begin.max(skip).min(batch.end);
+        journal.stats.dropped += span - binned;
+        Ok(())
+    }
+}
+
+/// The dense id table covers tiles `[0, n)` per axis over pass 1's bounds, when that is at
+/// most 2^22 tiles (16 MiB); otherwise it is empty and every lookup hashes.
+pub(super) fn dense_dims(grid: &Grid, max: [f64; 3]) -> [i64; 3] {
+    let mut d = [1i64; 3];
+    for (a, n) in d.iter_mut().enumerate().take(grid.mode.dims()) {
+        let span = ((max[a] - grid.origin[a]) / grid.size).floor();
+        *n = if (0.0..4096.0).contains(&span) {
+            span as i64 + 1
+        } else {
+            0
+        };
+    }
+    if d.iter().product::<i64>() > 1 << 22 {
+        return [0; 3];
+    }
+    d
+}
+
+/// Entries of the dense id table.
+pub(super) fn dense_len(d: [i64; 3]) -> usize {
+    d.iter().product::<i64>().max(0) as usize
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tiles::grid::Mode;
+
+    fn grid(mode: Mode) -> Grid {
+        Grid {
+            mode,
+            origin: [0.0; 3],
+            size: 10.0,
+            halo: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_dense_table_covers_pass_one_bounds_on_the_tiled_axes() {
+        assert_eq!(dense_dims(&grid(Mode::Xy), [25.0, 9.0, 1e9]), [3, 1, 1]);
+        assert_eq!(dense_dims(&grid(Mode::Xyz), [25.0, 9.0, 30.0]), [3, 1, 4]);
+        assert_eq!(dense_len([3, 1, 4]), 12);
+    }
+
+    #[test]
+    fn too_large_or_negative_spans_fall_back_to_hashing() {
+        // 4096 tiles or more along an axis.
+        assert_eq!(dense_dims(&grid(Mode::Xy), [40960.0, 0.0, 0.0]), [0, 1, 1]);
+        assert_eq!(dense_dims(&grid(Mode::Xy), [-5.0, 0.0, 0.0]), [0, 1, 1]);
+        // More than 2^22 tiles in all.
+        assert_eq!(dense_dims(&grid(Mode::Xyz), [40000.0; 3]), [0; 3]);
+        assert_eq!(dense_len([0, 1, 1]), 0);
+    }
+}
