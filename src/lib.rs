@@ -19,11 +19,14 @@
 //! - [`pipeline`]: `patchdict run`, the whole chain from one TOML config.
 //! - [`params`]: what every stage's parameters share ([`params::ParamError`], sizes, the
 //!   one parameter comparison); [`progress`]: the [`progress::Observer`] trait through which
-//!   every stage reports; [`hash`]: hashing helpers.
+//!   every stage reports.
 //!
 //! The `patchdict` command line lives in the binary (`src/main.rs`, `src/cli/`): it parses
 //! arguments, calls this library and prints; the library itself never prints (it reports
 //! through [`progress::Observer`]).
+//!
+//! Shared by every stage: [`io`] (the output-folder lock and sealed JSON), [`atomic`]
+//! (atomic file replacement), [`hash`] (non-cryptographic hashing helpers) and [`error`].
 //!
 //! Reading a file in bounded chunks:
 //!
@@ -45,6 +48,7 @@ pub mod error;
 #[doc(hidden)]
 pub mod fuzz_api;
 pub mod hash;
+pub mod io;
 pub mod params;
 pub mod patches;
 pub mod pipeline;

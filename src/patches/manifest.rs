@@ -4,7 +4,7 @@
 use super::params::ValidPatchParams;
 use super::shards;
 use crate::error::{Error, Location, Result};
-use crate::tiles::manifest::read_json;
+use crate::io::read_json;
 use crate::tiles::manifest::Manifest as TilesManifest;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -19,11 +19,12 @@ pub use manifest::{verify_folder, PatchManifest, RunParams, ShardEntry, Totals};
 pub use params::{NormalSource, OrientChoice, PatchParams, ValidPatchParams, DEFAULT_SPACING};
 
 use crate::error::{Error, Location, Result};
+use crate::io::{lock, read_json, write_json};
 use crate::params::{differences, ByteSize};
 use crate::progress::{Observer, Phase};
 use crate::tiles::format::TileFile;
 use crate::tiles::grid::Mode;
-use crate::tiles::manifest::{read_json, write_json, Manifest as TilesManifest};
+use crate::tiles::manifest::Manifest as TilesManifest;
 use arrow_array::StringArray;
 use crossbeam::channel::bounded;
 use extract::{Orient, Params, TileResult};
@@ -128,7 +129,7 @@ pub fn run(
         )));
     }
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, "cannot create output folder", e))?;
-    let _lock = crate::tiles::lock(out)?;
+    let _lock = lock(out)?;
     // A killed run's temporaries (a shard, or the manifest it was rewriting).
     crate::atomic::remove_stale_temporaries(&[out])?;
     let manifest_path = out.join("_manifest.json");
