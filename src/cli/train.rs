@@ -129,6 +129,8 @@ fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
 }
 
 pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
+    // Checked before any input is read, as `patchdict run` checks it.
+    patchdict::params::within("atoms", a.atoms, 1, patchdict::dict::omp::MAX_ATOMS)?;
     let mut o = TrainOptions::new(a.inputs, a.out, a.atoms, a.sparsity);
     o.column = a.column;
     o.algorithm = if a.algorithm == "batch" {

@@ -15,6 +15,8 @@ use rayon::prelude::*;
 
 /// Signals per GEMM block and per parallel task.
 pub const BLOCK: usize = 256;
+/// The most atoms a dictionary may have: codes store atom indices as u16.
+pub const MAX_ATOMS: usize = 1 << 16;
 
 /// A dictionary: `k` unit-norm atoms of dimension `n`, atom j at `atoms[j*n..(j+1)*n]`
 /// (K × n, C order, the layout of `dictionary.npy`), with its Gram matrix.

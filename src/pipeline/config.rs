@@ -298,6 +298,8 @@ impl Config {
                 r.patch_for(i).map_err(|e| param(origin, &at, e))?;
             }
             let t = &r.train;
+            crate::params::within("atoms", t.atoms, 1, crate::dict::omp::MAX_ATOMS)
+                .map_err(|e| param(origin, &at, e))?;
             if t.atoms == 0 || t.sparsity == 0 || t.sparsity > t.atoms {
                 return bad(format!(
                     "{at}: atoms and sparsity: need 1 ≤ sparsity ≤ atoms (got {} and {})",
