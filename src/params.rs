@@ -201,8 +201,8 @@ impl fmt::Display for Difference {
     }
 }
 
-/// Every parameter that differs between `recorded` and `now`, by name, in declaration
-/// order: the one comparison behind every "made with other parameters" error.
+/// Every parameter that differs between `recorded` and `now`, by name, in key order: the
+/// one comparison behind every "made with other parameters" error.
 pub fn differences<T: Serialize>(recorded: &T, now: &T) -> Vec<Difference> {
     fn walk(key: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<Difference>) {
         use serde_json::Value;
@@ -327,8 +327,8 @@ mod tests {
         };
         let d = differences(&a, &b);
         assert_eq!(d.len(), 2, "{d:?}");
-        assert_eq!(d[0].to_string(), "radius: 0.5 recorded, 0.7 now");
-        assert_eq!(d[1].key, "inputs.1.1");
+        assert_eq!(d[0].key, "inputs.1.1");
+        assert_eq!(d[1].to_string(), "radius: 0.5 recorded, 0.7 now");
         assert!(differences(&a, &a).is_empty());
     }
 }
