@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod encode;
 pub mod omp;
 pub mod output;
+mod record;
 pub mod rng;
 pub mod signals;
 pub mod simd;

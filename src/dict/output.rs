@@ -4,7 +4,7 @@
 //! `dictionary.*` depend only on the training state, so identical runs (and resumed ones)
 //! give identical bytes; wall-clock figures live only in `metrics.csv` and `train.json`.
 
-use super::train::{Metric, Params, TrainSummary};
+use super::record::{Metric, Params, TrainSummary};
 use crate::atomic::AtomicFile;
 use crate::error::{Error, Location, Result};
 use arrow_array::{

@@ -1,0 +1,272 @@
+//! `patchdict train`: dictionary learning for the paper's eq. 1 (§II.B),
+//! min ‖F − DX‖²_F s.t. ‖x_i‖₀ ≤ s, on data far larger than memory.
+//!
+//! Two learners share one state, one checkpoint format and one output writer:
+//! - `online` (default): a streaming mini-batch K-SVD. Each batch is coded by Batch-OMP
+//!   with the current dictionary, its sufficient statistics A = Σ x̂x̂ᵀ, B = Σ f x̂ᵀ are
+//!   folded in with a forgetting factor, and every atom takes the K-SVD rank-1 step computed
+//!   from A and B, u_j = b_j − D a_j + d_j A_jj, normalised to unit norm.
+//! - `batch`: exact K-SVD (Aharon, Elad & Bruckstein 2006) for data that fits the budget,
+//!   each atom replaced by the leading singular pair of its restricted residual.
+//!
+//! Everything that decides the result is in [`State`], which a checkpoint stores bit for
+//! bit, and every computation is identical for any thread count, so a resumed run ends
+//! with the same bytes as an uninterrupted one.
+//!
+//! Where each step lives:
+//! - this file: [`train`], the entry point: checks, held-out rows, resume or start, the
+//!   learner, the model files.
+//! - `options`: [`TrainOptions`], [`Algorithm`], the defaults, [`Progress`].
+//! - `params`: building the recorded [`Params`] and comparing them with a checkpoint's
+//!   (the record types themselves are in `dict::record`, shared with `dict::output`).
+//! - `resume`: which checkpoint to continue from, and when to refuse.
+//! - `state`: the training state and its checkpoint encoding.
+//! - `plan`: the [`MemoryPlan`] against `--memory-budget`.
+//! - `source`: held-out and candidate rows, cached or streamed training rows.
+//! - `ctx`: what both learners share: the run context, checkpoint cadence, RMSE.
+//! - `online`: the online learner, the [`forgetting`] factor and the convergence rule
+//!   ([`convergence_window`]).
+//! - `sweep`: the online atom update (GEMM-blocked K-SVD rank-1 sweep).
+//! - `atoms` and `reservoir`: initial atoms, and replacing dead and duplicate ones.
+//! - `batch`: the exact K-SVD learner.
+
+mod atoms;
+mod batch;
+mod ctx;
+mod online;
+mod options;
+mod params;
+mod plan;
+mod reservoir;
+mod resume;
+mod source;
+mod state;
+mod sweep;
+
+pub use super::record::{InputId, Metric, Params, TrainSummary};
+pub use atoms::MAX_COHERENCE;
+pub use batch::MIN_USERS;
+pub use online::{convergence_window, forgetting};
+pub use options::{
+    Algorithm, Progress, TrainOptions, DEFAULT_BATCH, DEFAULT_EPOCHS, DEFAULT_FORGETTING,
+    DEFAULT_ITERATIONS, DEFAULT_TOLERANCE,
+};
+pub use plan::MemoryPlan;
+pub use state::read_checkpoint_for_fuzzing;
+
+use super::checkpoint;
+use super::output;
+use super::signals::SignalSet;
+use crate::error::{Error, Result};
+use atoms::initial_atoms;
+use batch::run_batch;
+use ctx::Ctx;
+use online::run_online;
+use plan::plan_memory;
+use source::{load_all, read_rows, smallest_rows, Source};
+use state::State;
+use std::time::Instant;
+
+/// Trains a dictionary into `opts.out`. `progress` is called after every step; `warn`
+/// receives warnings (a corrupt newest checkpoint, for one).
+pub fn train(
+    opts: &TrainOptions,
+    progress: &mut dyn FnMut(Progress),
+    warn: &mut dyn FnMut(String),
+) -> Result<TrainSummary> {
+    let (k, s) = (opts.atoms, opts.sparsity);
+    if k == 0 || k > u16::MAX as usize + 1 {
+        return Err(Error::Usage(format!(
+            "--atoms {k}: must be between 1 and 65536 (codes store atoms as u16)"
+        )));
+    }
+    if s == 0 || s > k {
+        return Err(Error::Usage(format!(
+            "--sparsity {s}: must be between 1 and --atoms ({k})"
+        )));
+    }
+    if opts.batch_size == Some(0) {
+        return Err(Error::Usage("--batch-size must be at least 1".into()));
+    }
+    if !(opts.forgetting >= 0.0 && opts.forgetting.is_finite()) {
+        return Err(Error::Usage("--forgetting must be ≥ 0".into()));
+    }
+    let started = Instant::now();
+    let set = SignalSet::open(&opts.inputs, &opts.column)?;
+    let n = set.dim;
+    if s > n {
+        return Err(Error::Usage(format!(
+            "--sparsity {s} exceeds the signal dimension {n}"
+        )));
+    }
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
+    let _lock = crate::tiles::lock(&opts.out)?;
+    // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
+    crate::atomic::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
+    // A finished model reads no training data again (unless its newest checkpoint turns out
+    // corrupt and training resumes from an older one, checked below); anything else checks
+    // its shards first.
+    let complete = output::read_train_json(&opts.out).is_ok_and(|t| t.complete);
+    if !complete {
+        super::signals::verify_patch_folders(&opts.inputs)?;
+    }
+    let pool = super::pool(opts.threads)?;
+    let threads = pool.current_num_threads();
+
+    // Held-out rows: the smallest seeded hashes of (file, row), at most 5% of the data.
+    let h = (opts.holdout as u64).min(set.total_rows / 20) as usize;
+    let held = smallest_rows(&set, opts.seed ^ 0x68656c64, h, &[]);
+    let train_rows = set.total_rows - held.len() as u64;
+    if train_rows < k as u64 {
+        return Err(Error::Usage(format!(
+            "{} training rows (after {} held out) cannot initialise {k} atoms; lower --atoms",
+            train_rows,
+            held.len()
+        )));
+    }
+    let reservoir = k.clamp(16, 512);
+    let window = (200 * k / s).max(1) as u64;
+
+    // Resume: the newest checkpoint that verifies.
+    let restored = resume::restore(opts, complete, warn)?;
+    let batch_hint = match (&restored, opts.batch_size) {
+        (_, Some(b)) => Some(b),
+        (Some((pj, _, _, _)), None) => serde_json::from_slice::<Params>(pj)
+            .ok()
+            .map(|p| p.batch_size),
+        _ => None,
+    };
+    let plan = plan_memory(
+        k,
+        n,
+        s,
+        threads,
+        held.len() as u64,
+        train_rows,
+        reservoir,
+        opts.algorithm,
+        batch_hint,
+        opts.memory_budget,
+        opts.cache,
+    )?;
+    let params = params::recorded(opts, &set, plan.batch, held.len() as u64, reservoir, window);
+    let params_json = serde_json::to_vec(&params)
+        .map_err(|e| Error::Internal(format!("cannot encode parameters: {e}")))?;
+    let resumed_from = restored.as_ref().map(|r| r.2);
+    if let Some((pj, _, _, _)) = &restored {
+        resume::check_params(opts, &params, pj)?;
+    }
+    output::write_train_json(&opts.out, &params, false, None)?;
+
+    // Rows needed up front: held-out rows and initial-atom candidates.
+    // Streaming, both come from one selective read (each read may decode the whole file).
+    let in_memory = plan.in_memory;
+    let fresh = restored.is_none();
+    let cand = if fresh {
+        smallest_rows(&set, opts.seed ^ 0x696e6974, 2 * k, &held)
+    } else {
+        Vec::new()
+    };
+    let mut data = Vec::new();
+    let mut cand_x = Vec::new();
+    let held_x = if in_memory {
+        let (d, h) = load_all(&set, &held, train_rows)?;
+        data = d;
+        h
+    } else {
+        let mut both = held.clone();
+        both.extend_from_slice(&cand);
+        let mut x = read_rows(&set, &both)?;
+        cand_x = x.split_off(held.len() * n);
+        x
+    };
+    let mut st = match restored {
+        Some((_, payload, _, path)) => State::decode(&path, &payload, k, n)?.1,
+        None => State::fresh(
+            initial_atoms(&set, &held, &cand, &data, cand_x, in_memory, k, train_rows)?,
+            k,
+            n,
+            reservoir,
+            opts.seed,
+        ),
+    };
+    let seen_at_start = st.seen;
+    let mut timings = output::read_timings(&opts.out, st.step);
+    let metrics_log =
+        std::sync::Mutex::new(output::MetricsLog::open(&opts.out, &st.metrics, &timings)?);
+    let ctx = Ctx {
+        opts,
+        set: &set,
+        held: &held,
+        params: &params,
+        params_json: &params_json,
+        k,
+        n,
+        s,
+        window,
+        pool: &pool,
+        metrics: &metrics_log,
+    };
+    let result = match opts.algorithm {
+        Algorithm::Online => {
+            let mut src = if in_memory {
+                Source::Memory {
+                    data: std::mem::take(&mut data),
+                }
+            } else {
+                Source::Stream {
+                    set: &set,
+                    held: &held,
+                    stream: None,
+                    pending: None,
+                }
+            };
+            run_online(
+                &ctx,
+                &mut st,
+                &mut src,
+                &held_x,
+                train_rows,
+                &mut timings,
+                progress,
+            )
+        }
+        Algorithm::Batch => run_batch(&ctx, &mut st, &data, &held_x, &mut timings, progress),
+    };
+    result?;
+    let last = st.metrics.last().copied();
+    output::write_model(&opts.out, &params, &st.d, &st.usage_last, k, n, set.grid)?;
+    metrics_log
+        .lock()
+        .map_err(|_| Error::Internal("metrics log poisoned".into()))?
+        .append(&st.metrics, &timings, true)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let coded = st.seen - seen_at_start;
+    let summary = TrainSummary {
+        out: opts.out.clone(),
+        atoms: k,
+        dim: n,
+        sparsity: s,
+        steps: st.step,
+        epochs: st.epoch,
+        passes: st.seen as f64 / train_rows.max(1) as f64,
+        signals_seen: st.seen,
+        train_rows,
+        holdout_rows: held.len() as u64,
+        rmse: last.map_or(f64::NAN, |m| m.batch_rmse),
+        heldout_rmse: st
+            .metrics
+            .iter()
+            .rev()
+            .find(|m| !m.heldout_rmse.is_nan())
+            .map_or(f64::NAN, |m| m.heldout_rmse),
+        resumed_from,
+        already_complete: coded == 0 && resumed_from.is_some(),
+        seconds,
+        signals_per_sec: coded as f64 / seconds.max(1e-9),
+        memory: plan.items.clone(),
+        batch_size: plan.batch,
+    };
+    output::write_train_json(&opts.out, &params, true, Some(&summary))?;
+    Ok(summary)
+}

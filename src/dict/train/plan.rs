@@ -1,0 +1,173 @@
+//! The memory plan ([`MemoryPlan`]): what the trainer holds against `--memory-budget`, the
+//! mini-batch size that fits it, and whether the training rows are cached.
+
+use super::options::{Algorithm, DEFAULT_BATCH};
+use crate::dict::omp::{self, Codes};
+use crate::dict::signals;
+use crate::error::{Error, Result};
+
+/// The memory plan: what the trainer holds, in bytes.
+#[derive(Debug, Clone)]
+pub struct MemoryPlan {
+    /// (what, bytes), summed against the budget.
+    pub items: Vec<(String, u64)>,
+    /// True when the training rows are held in memory (no re-reading per epoch).
+    pub in_memory: bool,
+    /// Mini-batch size.
+    pub batch: usize,
+}
+
+impl MemoryPlan {
+    /// Bytes in total.
+    pub fn total(&self) -> u64 {
+        self.items.iter().map(|i| i.1).sum()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn plan_memory(
+    k: usize,
+    n: usize,
+    s: usize,
+    threads: usize,
+    holdout: u64,
+    train_rows: u64,
+    reservoir: usize,
+    algorithm: Algorithm,
+    batch: Option<usize>,
+    budget: u64,
+    cache: bool,
+) -> Result<MemoryPlan> {
+    let (k64, n64) = (k as u64, n as u64);
+    let code = Codes::bytes_per_signal(s);
+    let mut fixed = vec![
+        (
+            "dictionary (f64 master, f32 copy)".to_string(),
+            k64 * n64 * 12,
+        ),
+        ("Gram matrix G".to_string(), k64 * k64 * 4),
+        ("statistics A (f64)".to_string(), k64 * k64 * 8),
+        ("statistics B (f64)".to_string(), k64 * n64 * 8),
+        (
+            "coding scratch".to_string(),
+            threads as u64 * omp::scratch_bytes(n, k, s),
+        ),
+        (
+            "decode buffers".to_string(),
+            signals::decode_bytes(n) + n64 * 4 * signals::DECODE_ROWS as u64,
+        ),
+        (
+            "reservoir".to_string(),
+            reservoir as u64 * (n64 * 4 + 64) * 2,
+        ),
+        (
+            "held-out rows and codes".to_string(),
+            holdout * (n64 * 4 + code + 16),
+        ),
+        (
+            "initial-atom candidates".to_string(),
+            2 * k64 * (n64 * 4 + 16),
+        ),
+        ("atom sweep P = A·D (f64)".to_string(), k64 * n64 * 8),
+        (
+            "dictionary being rebuilt".to_string(),
+            k64 * n64 * 4 + k64 * k64 * 4,
+        ),
+        (
+            // The encoded state and its framed copy; the metrics it also holds grow by
+            // 56 bytes a step and are not counted.
+            "checkpoint being written (×2)".to_string(),
+            2 * ((2 * k64 * n64 + k64 * k64 + 3 * k64) * 8 + reservoir as u64 * (n64 * 4 + 32)),
+        ),
+    ];
+    let fixed_sum: u64 = fixed.iter().map(|i| i.1).sum();
+    let per_batch_row = n64 * 4 + code;
+    let data = train_rows * (n64 * 4 + 12);
+    if algorithm == Algorithm::Batch {
+        // All signals, their codes, the per-atom index, and the worst-case restricted
+        // residual (an atom used by every signal).
+        fixed.push(("training signals".into(), data));
+        fixed.push(("codes of all signals".into(), train_rows * code));
+        // The per-atom lists may hold up to twice their length while they grow.
+        fixed.push(("atom → signal index".into(), 2 * train_rows * s as u64 * 8));
+        fixed.push(("worst-signal order".into(), train_rows * 8));
+        fixed.push((
+            "restricted residual (worst case)".into(),
+            train_rows * n64 * 8,
+        ));
+        let plan = MemoryPlan {
+            items: fixed,
+            in_memory: true,
+            batch: train_rows as usize,
+        };
+        if plan.total() > budget {
+            return Err(refusal(
+                &plan,
+                budget,
+                "batch K-SVD holds every signal; use --algorithm online or raise --memory-budget",
+            ));
+        }
+        return Ok(plan);
+    }
+    // The default batch is chosen without the per-thread scratch, so that it (and with it
+    // the result) does not depend on the thread count; the full plan is checked below.
+    let scratch = threads as u64 * omp::scratch_bytes(n, k, s);
+    let fit = |b: usize| {
+        (b as u64)
+            .checked_mul(per_batch_row)
+            .is_some_and(|v| fixed_sum - scratch + v <= budget)
+    };
+    let b = match batch {
+        Some(b) => b.min(train_rows.max(1) as usize),
+        None => {
+            // At most 1/8 of the data, so that even a small set gets several updates an
+            // epoch.
+            let mut b = DEFAULT_BATCH.min((train_rows / 8).max(64) as usize);
+            while b > 64 && !fit(b) {
+                b /= 2;
+            }
+            b
+        }
+    };
+    fixed.push((
+        format!("mini-batch ({b} signals and codes)"),
+        (b as u64).saturating_mul(per_batch_row),
+    ));
+    let mut plan = MemoryPlan {
+        items: fixed,
+        in_memory: false,
+        batch: b,
+    };
+    if plan.total() > budget {
+        return Err(refusal(
+            &plan,
+            budget,
+            "lower --batch-size or --atoms, or raise --memory-budget",
+        ));
+    }
+    // Whole training set in memory when it fits beside everything else: later epochs then
+    // cost no decoding. The result is the same either way.
+    if cache && plan.total() + data <= budget {
+        plan.items.push(("training signals (cached)".into(), data));
+        plan.in_memory = true;
+    }
+    Ok(plan)
+}
+
+fn mib(b: u64) -> String {
+    format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64)
+}
+
+fn refusal(plan: &MemoryPlan, budget: u64, hint: &str) -> Error {
+    let items: Vec<String> = plan
+        .items
+        .iter()
+        .map(|(w, b)| format!("{w} {}", mib(*b)))
+        .collect();
+    Error::Usage(format!(
+        "--memory-budget {} cannot hold the trainer: it needs {} ({}); {hint}",
+        mib(budget),
+        mib(plan.total()),
+        items.join(", ")
+    ))
+}
