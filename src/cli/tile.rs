@@ -3,6 +3,7 @@
 use clap::{Args, ValueEnum};
 use indicatif::{MultiProgress, ProgressDrawTarget};
 use patchdict::error::{Error, Result};
+use patchdict::params::ByteSize;
 use patchdict::tiles::grid::Mode;
 use patchdict::tiles::{tile, Pass, Progress, TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use std::io::IsTerminal;
@@ -51,8 +52,8 @@ pub(crate) struct TileArgs {
     #[arg(long, value_enum, default_value = "none")]
     normalize: NormalizeArg,
     /// Memory the tiler may use, e.g. 512MiB, 4GiB (peak RSS stays within it plus ~64 MiB).
-    #[arg(long, default_value = "1GiB", value_parser = parse_bytes)]
-    memory_budget: u64,
+    #[arg(long, default_value = "1GiB")]
+    memory_budget: ByteSize,
     /// Threads for decoding and writing tiles. Default: all cores. The output is the same
     /// for every value.
     #[arg(long)]
@@ -93,35 +94,6 @@ pub(crate) fn tile_progress(quiet: bool) -> (MultiProgress, Progress) {
     (multi, progress)
 }
 
-/// Parses `1GiB`, `512MiB`, `2G`, `100M`, `4096` (bytes).
-pub(crate) fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
-    let t = s.trim();
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(t.len());
-    let (num, unit) = t.split_at(split);
-    let v: f64 = num
-        .parse()
-        .map_err(|_| format!("{s:?} is not a size like 512MiB or 4GiB"))?;
-    let mult: u64 = match unit.trim().to_ascii_lowercase().as_str() {
-        "" | "b" => 1,
-        "k" | "kb" | "kib" => 1 << 10,
-        "m" | "mb" | "mib" => 1 << 20,
-        "g" | "gb" | "gib" => 1 << 30,
-        "t" | "tb" | "tib" => 1 << 40,
-        other => {
-            return Err(format!(
-                "unknown unit {other:?} in {s:?}; use KiB, MiB, GiB or TiB"
-            ))
-        }
-    };
-    let bytes = v * mult as f64;
-    if !(bytes.is_finite() && bytes >= 1.0 && bytes < u64::MAX as f64) {
-        return Err(format!("{s:?} is not a usable size"));
-    }
-    Ok(bytes as u64)
-}
-
 pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
     let threads = args
         .threads
@@ -139,7 +111,7 @@ pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
             ModeArg::Xyz => Mode::Xyz,
         }),
         normalize: args.normalize == NormalizeArg::Unit,
-        memory_budget: args.memory_budget,
+        memory_budget: args.memory_budget.bytes(),
         threads,
         force: args.force,
         checkpoint_points: args.checkpoint_points,
@@ -183,21 +155,4 @@ pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
         }
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::parse_bytes;
-
-    #[test]
-    fn sizes_parse() {
-        assert_eq!(parse_bytes("1GiB"), Ok(1 << 30));
-        assert_eq!(parse_bytes("512MiB"), Ok(512 << 20));
-        assert_eq!(parse_bytes("2g"), Ok(2 << 30));
-        assert_eq!(parse_bytes("1.5 GiB"), Ok(3 << 29));
-        assert_eq!(parse_bytes("4096"), Ok(4096));
-        assert!(parse_bytes("lots").is_err());
-        assert!(parse_bytes("5 parsecs").is_err());
-        assert!(parse_bytes("0").is_err());
-    }
 }

@@ -43,8 +43,8 @@ pub(crate) struct TrainArgs {
     #[arg(long)]
     batch_size: Option<usize>,
     /// Memory the trainer may hold, e.g. 128MiB; refused up front if it cannot fit.
-    #[arg(long, default_value = "512MiB", value_parser = super::tile::parse_bytes)]
-    memory_budget: u64,
+    #[arg(long, default_value = "512MiB")]
+    memory_budget: patchdict::params::ByteSize,
     /// Checkpoint every N mini-batches (or iterations).
     #[arg(long, conflicts_with = "checkpoint_secs")]
     checkpoint_every: Option<u64>,
@@ -141,7 +141,7 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
     o.epochs = a.epochs;
     o.iterations = a.iterations;
     o.batch_size = a.batch_size;
-    o.memory_budget = a.memory_budget;
+    o.memory_budget = a.memory_budget.bytes();
     o.checkpoint_every = a.checkpoint_every;
     if let Some(s) = a.checkpoint_secs {
         if !(s >= 0.0 && s.is_finite()) {
