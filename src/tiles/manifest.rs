@@ -291,6 +291,22 @@ pub struct Journal {
     pub spills: Vec<SpillEntry>,
 }
 
+impl Journal {
+    /// The journal of a tiling that starts binning with `params`: nothing read yet.
+    pub(super) fn start(params: Params) -> Journal {
+        Journal {
+            version: JOURNAL_VERSION,
+            params,
+            phase: Phase::Binning,
+            next_input: 0,
+            next_record: 0,
+            done: Vec::new(),
+            stats: Stats::default(),
+            spills: Vec::new(),
+        }
+    }
+}
+
 /// A journal at the start of binning, with the given grid and no inputs, for unit tests.
 #[cfg(test)]
 pub(super) fn test_journal(
@@ -300,27 +316,18 @@ pub(super) fn test_journal(
     max: [f64; 3],
     normals: bool,
 ) -> Journal {
-    Journal {
-        version: JOURNAL_VERSION,
-        params: Params {
-            mode,
-            tile_size,
-            tile_size_auto: false,
-            halo,
-            origin: [0.0; 3],
-            max,
-            normalize: None,
-            crs: None,
-            normals,
-            inputs: Vec::new(),
-            counts: Vec::new(),
-            formats: Vec::new(),
-        },
-        phase: Phase::Binning,
-        next_input: 0,
-        next_record: 0,
-        done: Vec::new(),
-        stats: Stats::default(),
-        spills: Vec::new(),
-    }
+    Journal::start(Params {
+        mode,
+        tile_size,
+        tile_size_auto: false,
+        halo,
+        origin: [0.0; 3],
+        max,
+        normalize: None,
+        crs: None,
+        normals,
+        inputs: Vec::new(),
+        counts: Vec::new(),
+        formats: Vec::new(),
+    })
 }

@@ -53,7 +53,7 @@ use grid::{Grid, Mode};
 use indicatif::ProgressBar;
 use inputs::{common_crs, resolve_inputs, Input};
 use manifest::{
-    BoundsEntry, InputEntry, Journal, Manifest, Phase, Stats, JOURNAL_VERSION, MANIFEST_VERSION,
+    BoundsEntry, InputEntry, Journal, Manifest, Phase, JOURNAL_VERSION, MANIFEST_VERSION,
 };
 use plan::plan_memory;
 use resume::{check_same, restore_spills};
@@ -243,16 +243,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         let params = pool.install(|| plan_grid(opts, mode, crs, &inputs, progress))?;
         check_grid(&params)?;
         bounds_seconds = t.elapsed().as_secs_f64();
-        let j = Journal {
-            version: JOURNAL_VERSION,
-            params,
-            phase: Phase::Binning,
-            next_input: 0,
-            next_record: 0,
-            done: Vec::new(),
-            stats: Stats::default(),
-            spills: Vec::new(),
-        };
+        let j = Journal::start(params);
         std::fs::create_dir_all(&spill_dir)
             .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
         write_json(&journal_path, &j)?;
