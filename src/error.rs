@@ -99,12 +99,22 @@ pub enum Error {
     },
 
     /// Writing a Parquet or Arrow output failed.
-    #[error("{}: writing Parquet: {what}", path.display())]
+    #[error("{}: writing Parquet: {source}", path.display())]
     Parquet {
         /// The output file.
         path: PathBuf,
-        /// The writer's message.
-        what: String,
+        /// The writer's error (an `ArrowError`, a `ParquetError`, or a message).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+
+    /// Another running patchdict holds the output folder's lock.
+    #[error("{} is in use by another running patchdict (it holds {}); wait for it or use another --out", path.display(), lock.display())]
+    Busy {
+        /// The output folder.
+        path: PathBuf,
+        /// Its lock file.
+        lock: PathBuf,
     },
 
     /// A stage parameter has a value it cannot take (named as a config names it; the
@@ -170,9 +180,20 @@ impl Error {
                     | std::io::ErrorKind::InvalidData
             ),
             Error::Malformed { .. } | Error::Truncated { .. } | Error::Las { .. } => true,
-            Error::Usage(_) | Error::Param(_) | Error::Mismatch { .. } => true,
+            Error::Usage(_) | Error::Param(_) | Error::Mismatch { .. } | Error::Busy { .. } => true,
             Error::Stage { source, .. } => source.is_input_error(),
             Error::Parquet { .. } | Error::Internal(_) => false,
+        }
+    }
+
+    /// Shorthand for a Parquet or Arrow writing error on `path`.
+    pub fn parquet(
+        path: &Path,
+        source: impl Into<Box<dyn std::error::Error + Send + Sync>>,
+    ) -> Self {
+        Error::Parquet {
+            path: path.to_path_buf(),
+            source: source.into(),
         }
     }
 

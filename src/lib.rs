@@ -25,8 +25,8 @@
 //! arguments, calls this library and prints; the library itself never prints (it reports
 //! through [`progress::Observer`]).
 //!
-//! Shared by every stage: [`io`] (the output-folder lock and sealed JSON), [`atomic`]
-//! (atomic file replacement), [`hash`] (non-cryptographic hashing helpers) and [`error`].
+//! Shared by every stage: [`io`] (atomic files, the output-folder
+//! lock and protocol, sealed JSON), [`hash`] (non-cryptographic hashing helpers) and [`error`].
 //!
 //! Reading a file in bounded chunks:
 //!
@@ -42,7 +42,6 @@
 //! # Ok::<(), patchdict::Error>(())
 //! ```
 
-pub mod atomic;
 pub mod dict;
 pub mod error;
 #[doc(hidden)]

@@ -6,8 +6,8 @@
 //! training parameters as JSON, so a checkpoint names what it belongs to. Written as
 //! temp + fsync + rename, so a kill leaves either the old set or the new one.
 
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Location, Result};
+use crate::io::AtomicFile;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 

@@ -8,8 +8,8 @@
 use super::omp::{self, Codes, Dictionary};
 use super::output;
 use super::signals::{self, Cursor, SignalSet};
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
+use crate::io::AtomicFile;
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt16Builder};
 use arrow_array::{ArrayRef, Float32Array, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
@@ -110,11 +110,8 @@ fn schema(with_patch_id: bool) -> Arc<Schema> {
     Arc::new(Schema::new(f))
 }
 
-fn pq(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Parquet {
-        path: path.to_path_buf(),
-        what: e.to_string(),
-    }
+fn pq(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Error {
+    Error::parquet(path, e)
 }
 
 /// Encodes every row of the inputs.
@@ -193,7 +190,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     // Checked before the previous codes are cleared, so a bad input leaves them intact.
     super::signals::verify_patch_folders(&opts.inputs)?;
     clean(&opts.out)?;
-    crate::atomic::remove_stale_temporaries(&[&opts.out])?;
+    crate::io::remove_stale_temporaries(&[&opts.out])?;
     let with_pid = set.has_patch_id();
     let pool = super::pool(opts.threads)?;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());

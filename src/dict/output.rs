@@ -5,8 +5,8 @@
 //! give identical bytes; wall-clock figures live only in `metrics.csv` and `train.json`.
 
 use super::record::{Metric, Params, TrainSummary};
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Location, Result};
+use crate::io::AtomicFile;
 use arrow_array::{
     ArrayRef, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array, UInt64Array,
 };
@@ -174,10 +174,7 @@ pub fn write_model(
         ),
         Field::new("usage", DataType::UInt64, false),
     ]));
-    let pq = |e: &dyn std::fmt::Display| Error::Parquet {
-        path: path.clone(),
-        what: e.to_string(),
-    };
+    let pq = |e: &dyn std::fmt::Display| Error::parquet(&path, e.to_string());
     let coeffs =
         FixedSizeListArray::try_new(item, n as i32, Arc::new(Float32Array::from(atoms)), None)
             .map_err(|e| pq(&e))?;

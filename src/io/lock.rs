@@ -16,11 +16,10 @@ pub(crate) fn lock(out: &Path) -> Result<File> {
         .map_err(|e| Error::io(&path, "cannot create lock file", e))?;
     match f.try_lock() {
         Ok(()) => Ok(f),
-        Err(std::fs::TryLockError::WouldBlock) => Err(Error::Usage(format!(
-            "{} is in use by another running patchdict (it holds {}); wait for it or use another --out",
-            out.display(),
-            path.display()
-        ))),
+        Err(std::fs::TryLockError::WouldBlock) => Err(Error::Busy {
+            path: out.to_path_buf(),
+            lock: path,
+        }),
         Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, "cannot lock", e)),
     }
 }
@@ -34,8 +33,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let held = lock(dir.path()).unwrap();
         match lock(dir.path()) {
-            Err(Error::Usage(m)) => assert!(m.contains("in use"), "{m}"),
-            other => panic!("expected a usage error, got {other:?}"),
+            Err(e @ Error::Busy { .. }) => assert!(e.to_string().contains("in use"), "{e}"),
+            other => panic!("expected a busy error, got {other:?}"),
         }
         drop(held);
         lock(dir.path()).unwrap();

@@ -1,8 +1,8 @@
 //! Sealed JSON: every JSON file patchdict writes (manifests, journals, `train.json`) ends
 //! with an `"xxh64"` member, the XXH64 of the rest of its text, checked on every read.
 
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Location, Result};
+use crate::io::AtomicFile;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::Path;

@@ -9,6 +9,9 @@ use crate::tiles::manifest::Manifest as TilesManifest;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The manifest's name in a patch folder; written last, and rewritten as each shard closes.
+pub const MANIFEST: &str = "_manifest.json";
+
 /// The parameters a patch folder records: the checked patch parameters and the tiling
 /// they were applied to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,7 +49,7 @@ impl ShardEntry {
         let path = dir.join(&self.file);
         let sum = u64::from_str_radix(&self.xxh64, 16).map_err(|_| {
             Error::malformed(
-                &dir.join("_manifest.json"),
+                &dir.join(MANIFEST),
                 Location::File,
                 format!("shard {}: xxh64 is not 16 hex digits", self.file),
             )
@@ -61,7 +64,7 @@ impl ShardEntry {
 /// which `patches` would delete on resume, or a stranger's). Returns whether a manifest was
 /// found; a folder without one is plain Parquet, read as it is.
 pub fn verify_folder(dir: &Path) -> Result<bool> {
-    let path = dir.join("_manifest.json");
+    let path = dir.join(MANIFEST);
     if !path.is_file() {
         return Ok(false);
     }

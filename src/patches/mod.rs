@@ -19,8 +19,8 @@ pub use manifest::{verify_folder, PatchManifest, RunParams, ShardEntry, Totals};
 pub use params::{NormalSource, OrientChoice, PatchParams, ValidPatchParams, DEFAULT_SPACING};
 
 use crate::error::{Error, Location, Result};
-use crate::io::{lock, read_json, write_json};
-use crate::params::{differences, ByteSize};
+use crate::io::{read_json, same_params, OutputFolder};
+use crate::params::ByteSize;
 use crate::progress::{Observer, Phase};
 use crate::tiles::format::TileFile;
 use crate::tiles::grid::Mode;
@@ -28,7 +28,7 @@ use crate::tiles::manifest::Manifest as TilesManifest;
 use arrow_array::StringArray;
 use crossbeam::channel::bounded;
 use extract::{Orient, Params, TileResult};
-use manifest::{check_entries, is_shard_name};
+use manifest::{check_entries, is_shard_name, MANIFEST};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -128,24 +128,15 @@ pub fn run(
             params.seed_reach
         )));
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, "cannot create output folder", e))?;
-    let _lock = lock(out)?;
-    // A killed run's temporaries (a shard, or the manifest it was rewriting).
-    crate::atomic::remove_stale_temporaries(&[out])?;
-    let manifest_path = out.join("_manifest.json");
-    let mut m = if manifest_path.exists() {
-        let m: PatchManifest = read_json(&manifest_path)?;
-        let d = differences(&m.params, &recorded);
-        if !d.is_empty() {
-            return Err(Error::Mismatch {
-                path: out.to_path_buf(),
-                what: "patches",
-                differences: d,
-            });
+    // The stage protocol (lock, a killed run's temporaries, the sealed manifest and its
+    // parameters): `io::folder`.
+    let folder = OutputFolder::open(out, &[])?;
+    let mut m = match folder.read::<PatchManifest>(MANIFEST)? {
+        Some(m) => {
+            same_params(out, "patches", &m.params, &recorded)?;
+            m
         }
-        m
-    } else {
-        manifest::empty(recorded.clone())
+        None => manifest::empty(recorded.clone()),
     };
     let resumed = !m.shards.is_empty() && !m.complete;
     // Anything not listed (a shard a killed run was writing, a temporary) goes.
@@ -300,7 +291,7 @@ pub fn run(
                         });
                         m.totals = totals.clone();
                         m.complete = last;
-                        write_json(&manifest_path, &m)?;
+                        folder.write(MANIFEST, &m)?;
                     }
                 }
             }
@@ -362,9 +353,9 @@ pub fn run(
     if tm.tiles.is_empty() {
         let mut m = manifest::empty(recorded);
         m.complete = true;
-        write_json(&manifest_path, &m)?;
+        folder.write(MANIFEST, &m)?;
     }
-    let m: PatchManifest = read_json(&manifest_path)?;
+    let m: PatchManifest = read_json(&folder.join(MANIFEST))?;
     timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
     observer.end(Phase::Patches);
     let mut s = summary(out, &m, started, resumed);

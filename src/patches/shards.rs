@@ -2,8 +2,8 @@
 //! each written under a temporary name, fsynced and renamed when it closes.
 
 use super::extract::Row;
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
+use crate::io::AtomicFile;
 use arrow_array::types::Int32Type;
 use arrow_array::{
     ArrayRef, DictionaryArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
@@ -269,9 +269,6 @@ pub fn verify(path: &Path, bytes: u64, xxh64: u64) -> Result<()> {
     Ok(())
 }
 
-fn pq(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Parquet {
-        path: path.to_path_buf(),
-        what: e.to_string(),
-    }
+fn pq(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Error {
+    Error::parquet(path, e)
 }

@@ -7,8 +7,8 @@
 //! written through [`AtomicFile`], so a failed run leaves nothing that looks complete.
 
 use super::{PointChunk, PointReader};
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
+use crate::io::AtomicFile;
 use arrow_array::{ArrayRef, Float32Array, Float64Array, RecordBatch, UInt16Array, UInt8Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
@@ -116,10 +116,7 @@ pub fn convert(
         .set_key_value_metadata(Some(kv))
         .set_created_by(format!("patchdict {}", env!("CARGO_PKG_VERSION")))
         .build();
-    let pq_err = |e: String| Error::Parquet {
-        path: out.to_path_buf(),
-        what: e,
-    };
+    let pq_err = |e: String| Error::parquet(out, e);
     let file = AtomicFile::create(out)?;
     let mut writer = ArrowWriter::try_new(file.handle()?, schema.clone(), Some(props))
         .map_err(|e| pq_err(e.to_string()))?;

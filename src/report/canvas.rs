@@ -1,8 +1,8 @@
 //! The drawing surface of the report: an RGB buffer that plotters draws into, the embedded
 //! font, the viridis colour map, and the PNG encoding written atomically.
 
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
+use crate::io::AtomicFile;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 use std::path::Path;

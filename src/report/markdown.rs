@@ -2,8 +2,8 @@
 
 use super::model::{MetricRow, Model};
 use super::spectrum::{max_coherence, MAX_COHERENCE_ATOMS};
-use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
+use crate::io::AtomicFile;
 use std::io::Write;
 use std::path::Path;
 

@@ -63,7 +63,7 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, "cannot create", e))?;
     // No lock: a report may be drawn in a model folder while `train` still holds it. So only
     // the temporaries of report processes that no longer exist are removed.
-    crate::atomic::remove_dead_temporaries(&out, REPORT_FILES)?;
+    crate::io::remove_dead_temporaries(&out, REPORT_FILES)?;
     let metrics = model::read_metrics(model)?;
 
     let mut files = Vec::new();

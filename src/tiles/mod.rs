@@ -302,7 +302,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             }
         ));
     }
-    crate::atomic::remove_stale_temporaries(&[out, &tiles_dir, &work])?;
+    crate::io::remove_stale_temporaries(&[out, &tiles_dir, &work])?;
 
     let t = Instant::now();
     if journal.phase == Phase::Binning {

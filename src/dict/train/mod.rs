@@ -102,7 +102,7 @@ pub fn train(
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
     let _lock = crate::io::lock(&opts.out)?;
     // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
-    crate::atomic::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
+    crate::io::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
     // A finished model reads no training data again (unless its newest checkpoint turns out
     // corrupt and training resumes from an older one, checked below); anything else checks
     // its shards first.
