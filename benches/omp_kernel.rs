@@ -6,9 +6,7 @@ use patchdict::dict::omp::{encode, Codes, Dictionary};
 use std::time::Instant;
 
 fn lcg(state: &mut u64) -> f32 {
-    *state = state
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
+    *state = patchdict::hash::lcg(*state);
     ((*state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
 }
 

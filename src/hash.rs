@@ -1,4 +1,9 @@
-//! Non-cryptographic hashing helpers: the crate's one place for them.
+//! Non-cryptographic hashing and the small generators: the crate's one place for them.
+//!
+//! - Seeded hashing and [`SplitMix`]: everything random in training is a pure function of
+//!   `--seed` and the data, so runs repeat exactly and a checkpoint can hold the state.
+//! - [`lcg`]: Knuth's MMIX linear congruential step, for test and benchmark data only
+//!   (its low bits are weak; take the high ones, as [`unit`] does).
 //!
 //! [`KeyHasher`] hashes small integer keys (tile keys in the tiler's id table, grid cells
 //! in the patch stage's neighbour search) for `HashMap`s, much more cheaply than the
@@ -50,6 +55,58 @@ impl Hasher for KeyHasher {
 /// The XXH64 (seed 0) of `bytes` as 16 lowercase hex digits, as manifests record it.
 pub fn xxh64_hex(bytes: &[u8]) -> String {
     format!("{:016x}", twox_hash::XxHash64::oneshot(0, bytes))
+}
+
+/// SplitMix64's finaliser: a bijective, well-mixed map of 64-bit words.
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+    z ^ (z >> 31)
+}
+
+/// The hash of (file name, row) under `seed`, used to pick held-out rows and initial atoms.
+pub fn row_hash(seed: u64, name_hash: u64, row: u64) -> u64 {
+    mix64(mix64(seed ^ name_hash).wrapping_add(row.wrapping_mul(0x9e3779b97f4a7c15)))
+}
+
+/// XXH64 of a file name.
+pub fn name_hash(name: &str) -> u64 {
+    twox_hash::XxHash64::oneshot(0, name.as_bytes())
+}
+
+/// SplitMix64: one u64 of state, which a checkpoint stores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
+        mix64(self.0)
+    }
+
+    /// Uniform in `0..n` (n > 0), by rejection so that it is unbiased.
+    pub fn below(&mut self, n: u64) -> u64 {
+        let zone = u64::MAX - u64::MAX % n;
+        loop {
+            let v = self.next_u64();
+            if v < zone {
+                return v % n;
+            }
+        }
+    }
+}
+
+/// One step of Knuth's MMIX LCG: cheap, reproducible test and benchmark data.
+pub fn lcg(state: u64) -> u64 {
+    state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407)
+}
+
+/// The top 53 bits of `state` as a float in [0, 1).
+pub fn unit(state: u64) -> f64 {
+    (state >> 11) as f64 / (1u64 << 53) as f64
 }
 
 #[cfg(test)]

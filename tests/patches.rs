@@ -60,10 +60,8 @@ fn plane(side: f64, step: f64, a: f64, b: f64) -> Vec<[f64; 3]> {
     let mut seed = 3u64;
     for j in 0..n {
         for i in 0..n {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let jx = ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.3 * step;
+            seed = patchdict::hash::lcg(seed);
+            let jx = (patchdict::hash::unit(seed) - 0.5) * 0.3 * step;
             let x = i as f64 * step + jx;
             let y = j as f64 * step - jx;
             v.push([x, y, a * x + b * y]);

@@ -16,11 +16,8 @@ const BIN: &str = env!("CARGO_BIN_EXE_patchdict");
 struct Rng(u64);
 impl Rng {
     fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+        self.0 = patchdict::hash::lcg(self.0);
+        patchdict::hash::unit(self.0)
     }
     fn normal(&mut self) -> f64 {
         let (u, v) = (self.next().max(1e-300), self.next());

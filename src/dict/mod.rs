@@ -6,7 +6,6 @@ pub mod encode;
 pub mod omp;
 pub mod output;
 mod record;
-pub mod rng;
 pub mod signals;
 pub mod simd;
 pub mod train;

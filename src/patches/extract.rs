@@ -514,10 +514,8 @@ mod tests {
     fn closed_form_eigenvector_matches_nalgebra() {
         let mut s = 11u64;
         let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s) - 0.5
         };
         for t in 0..2000 {
             // Covariances of flattened clouds (a surface's), and a few generic ones.
@@ -600,10 +598,8 @@ mod tests {
         }
         let mut s = 9u64;
         let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
         };
         let cloud: Vec<[f64; 3]> = (0..1500)
             .map(|_| [rnd() * 3.0, rnd() * 3.0, rnd() * 0.2])

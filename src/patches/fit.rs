@@ -244,8 +244,8 @@ mod tests {
         let mut s = 7u64;
         for _ in 0..200 {
             let mut rnd = || {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
-                (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+                s = crate::hash::lcg(s);
+                crate::hash::unit(s) * 2.0 - 1.0
             };
             let (u, v) = (rnd(), rnd());
             uv.push([u, v]);

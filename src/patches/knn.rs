@@ -272,10 +272,8 @@ mod tests {
     fn grid_knn_equals_brute_force() {
         let mut s = 5u64;
         let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
         };
         // A plane with a few far outliers (these take the fallback).
         let mut pts: Vec<[f64; 3]> = (0..3000)

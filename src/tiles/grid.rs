@@ -288,10 +288,8 @@ mod tests {
         for _ in 0..20000 {
             let mut p = [0.0; 3];
             for v in &mut p {
-                rng = rng
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                *v = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 20.0 - 10.0;
+                rng = crate::hash::lcg(rng);
+                *v = crate::hash::unit(rng) * 20.0 - 10.0;
             }
             let k = g.core_key(p).unwrap();
             let (min, max) = g.core_box(k);
@@ -320,10 +318,8 @@ mod tests {
             for _ in 0..4000 {
                 let mut p = [0.0; 3];
                 for v in &mut p {
-                    rng = rng
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    *v = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 6.0 - 3.0;
+                    rng = crate::hash::lcg(rng);
+                    *v = crate::hash::unit(rng) * 6.0 - 3.0;
                 }
                 pts.push(p);
             }

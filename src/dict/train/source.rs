@@ -2,9 +2,9 @@
 //! rows, and the training rows of an epoch ([`Source`]: cached in memory or streamed from
 //! Parquet, held-out rows skipped), with the maps between row positions and ordinals.
 
-use crate::dict::rng::{name_hash, row_hash};
 use crate::dict::signals::{self, Cursor, Decoded, SignalSet, SignalStream};
 use crate::error::{Error, Result};
+use crate::hash::{name_hash, row_hash};
 use std::collections::BinaryHeap;
 
 /// The k rows with the smallest (hash, file, row), as (file, row) sorted by position.

@@ -5,9 +5,9 @@ use super::reservoir::Reservoir;
 use crate::dict::checkpoint::{self, Writer};
 use crate::dict::omp::Dictionary;
 use crate::dict::record::{Metric, Params};
-use crate::dict::rng::SplitMix;
 use crate::dict::signals::Cursor;
 use crate::error::{Error, Result};
+use crate::hash::SplitMix;
 use std::path::Path;
 
 /// The whole training state.
