@@ -4,7 +4,8 @@
 //! the same patches come out of any tiling, equal to rounding (sums over a patch's points
 //! run in tile order, which differs between tilings: ~1e-16 relative).
 
-use super::fit::{Fit, Fitter};
+use super::fit::{Fit, Fitter, Prior};
+use super::params::Support;
 use crate::error::{Error, Location, Result};
 use crate::tiles::format::TileFile;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -14,6 +15,7 @@ use rayon::prelude::*;
 use std::hash::Hasher;
 use std::num::NonZeroUsize;
 use std::path::Path;
+use std::sync::Arc;
 
 pub use super::params::{NormalSource, SEED_ROUNDS};
 
@@ -43,8 +45,14 @@ pub struct Params {
     pub orient: Orient,
     /// Grid size G.
     pub grid: usize,
-    /// RBF width W.
-    pub width: f64,
+    /// The basis (W in units of R) and its thin-plate prior, computed once per run.
+    pub prior: Arc<Prior>,
+    /// Which points each fit uses.
+    pub support: Support,
+    /// Patches with fewer support points are not written.
+    pub min_points: usize,
+    /// Thin-plate weight κ.
+    pub smoothness: f64,
     /// Ridge λ.
     pub lambda: f64,
     /// Rotated copies per patch.
@@ -70,8 +78,10 @@ pub struct Row {
     pub normal: [f32; 3],
     /// Rotation about the normal, degrees.
     pub rotation_deg: f32,
-    /// Points in the patch.
+    /// Points in the patch (those whose nearest seed it is).
     pub point_count: u32,
+    /// Points the surface was fitted from (the ball within R, or the patch's own).
+    pub support_points: u32,
     /// The fit.
     pub fit: Fit,
 }
@@ -85,6 +95,8 @@ pub struct TileResult {
     pub points: u64,
     /// Core seeds.
     pub patches: u64,
+    /// Core seeds not written: their support has fewer than `min_points` points.
+    pub few_points: u64,
     /// Core points whose k-neighbourhood reaches past the halo (its normal may be wrong).
     pub normals_at_halo_edge: u64,
     /// Points no seed lies within R of.
@@ -194,25 +206,34 @@ pub fn process(
     let row_bytes = p.grid * p.grid * 4 + 128;
     let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
     for batch in core_seeds.chunks(per_batch) {
-        let rows: Vec<Vec<Row>> = batch
+        let rows: Vec<Option<Vec<Row>>> = batch
             .par_iter()
             .map_init(
-                || Fitter::new(p.grid, p.radius, p.width, p.lambda),
+                || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
                 |fitter, &s| {
-                    patch(
+                    let support = match p.support {
+                        Support::Cell => members[s].clone(),
+                        Support::Ball => ball(&tree, &points[seeds[s]], r2, &sources),
+                    };
+                    if support.len() < p.min_points {
+                        return None;
+                    }
+                    Some(patch(
                         fitter,
                         &points,
                         &normals,
                         &members[s],
+                        &support,
                         seeds[s],
                         sources[seeds[s]],
                         key,
                         p,
-                    )
+                    ))
                 },
             )
             .collect();
-        let rows: Vec<Row> = rows.into_iter().flatten().collect();
+        result.few_points += rows.iter().filter(|r| r.is_none()).count() as u64;
+        let rows: Vec<Row> = rows.into_iter().flatten().flatten().collect();
         result.rows += rows.len() as u64;
         emit(rows)?;
     }
@@ -220,13 +241,35 @@ pub fn process(
     Ok(result)
 }
 
-/// The frame, height field and fit of one patch, for each rotation.
+/// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that
+/// the fit's sums, and so its bits, do not depend on the tiling.
+fn ball(
+    tree: &ImmutableKdTree<f64, 3>,
+    centre: &[f64; 3],
+    r2: f64,
+    sources: &[u64],
+) -> Vec<u32> {
+    let mut found: Vec<u32> = tree
+        .query(centre)
+        .within::<SquaredEuclidean<f64>>(r2)
+        .execute()
+        .iter()
+        .map(|n| n.item as u32)
+        .collect();
+    found.sort_by_key(|&i| sources[i as usize]);
+    found
+}
+
+/// The frame, height field and fit of one patch, for each rotation. The frame's normal
+/// averages the support's normals ("averaging vertex normals in a bounding sphere",
+/// §II.A); its origin is the seed.
 #[allow(clippy::too_many_arguments)]
 fn patch(
     fitter: &mut Fitter,
     points: &[[f64; 3]],
     normals: &[[f32; 3]],
     members: &[u32],
+    support: &[u32],
     seed: usize,
     source: u64,
     key: [i64; 3],
@@ -235,7 +278,7 @@ fn patch(
     let c = Vector3::from(points[seed]);
     let mut sum = Vector3::zeros();
     let f = |n: [f32; 3]| Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
-    for &m in members {
+    for &m in support {
         sum += f(normals[m as usize]);
     }
     let n = if sum.norm() > 1e-12 {
@@ -245,8 +288,8 @@ fn patch(
     };
     let (t1, t2) = tangents(&n);
     let mut rows = Vec::with_capacity(p.rotations);
-    let mut uv = Vec::with_capacity(members.len());
-    let mut h = Vec::with_capacity(members.len());
+    let mut uv = Vec::with_capacity(support.len());
+    let mut h = Vec::with_capacity(support.len());
     for k in 0..p.rotations {
         let theta = std::f64::consts::TAU * k as f64 / p.rotations as f64;
         let (s, co) = theta.sin_cos();
@@ -254,7 +297,7 @@ fn patch(
         let b = -t1 * s + t2 * co;
         uv.clear();
         h.clear();
-        for &m in members {
+        for &m in support {
             let d = Vector3::from(points[m as usize]) - c;
             uv.push([d.dot(&a), d.dot(&b)]);
             h.push(d.dot(&n));
@@ -274,6 +317,7 @@ fn patch(
             normal: [n.x as f32, n.y as f32, n.z as f32],
             rotation_deg: (360.0 * k as f64 / p.rotations as f64) as f32,
             point_count: members.len() as u32,
+            support_points: support.len() as u32,
             fit,
         });
     }

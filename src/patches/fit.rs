@@ -5,35 +5,69 @@
 //!
 //! `φ(r) = exp(−(r/W)²)`, truncated to zero beyond `r > 2W` (where φ < 0.02), so a point
 //! touches at most (4W/Δ + 1)² centres (25 at the default `W = Δ`, the grid spacing) and the
-//! normal matrix `ΦᵀΦ + λI` is banded: two centres that touch one point are at most 4W
-//! apart, so in row-major centre order its half-bandwidth is `2s·(G + 1)` with
-//! `s = ⌈2W/Δ⌉`. It is solved by a banded Cholesky factorisation in
-//! `O(G²·b²)` instead of the dense `O(G⁶)`.
+//! normal matrix `ΦᵀΦ + μT + λI` (T the thin-plate prior, see [`Fitter`]) is banded: two
+//! centres that touch one point are at most 4W apart, so in row-major centre order its
+//! half-bandwidth is `2s·(G + 1)` with `s = ⌈2W/Δ⌉`. It is solved by a banded Cholesky
+//! factorisation in `O(G²·b²)` instead of the dense `O(G⁶)`.
+
+use super::basis::{Banded, Basis};
+use std::sync::Arc;
 
 /// The fitted signal of one patch.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fit {
     /// G² coefficients, row-major: index `j·G + i` is the centre at `u = −R + iΔ`,
-    /// `v = −R + jΔ`.
+    /// `v = −R + jΔ`, in the input's height units.
     pub coeffs: Vec<f32>,
-    /// Root-mean-square residual of the fitted surface at the patch's points.
+    /// Root-mean-square residual of the fitted surface at the support's points, in input
+    /// units.
     pub rmse: f64,
     /// The fraction of centres with a point within W.
     pub coverage: f64,
 }
 
-/// A reusable fitter for one (G, R, W, λ).
+/// What every fit of a run shares, computed once: the basis in units of R and its
+/// thin-plate energy over the disc.
+#[derive(Debug, Clone)]
+pub struct Prior {
+    basis: Basis,
+    thin_plate: Banded,
+}
+
+impl Prior {
+    /// For a `g`×`g` grid of width `w_over_r` = W/R.
+    pub fn new(g: usize, w_over_r: f64) -> Prior {
+        let basis = Basis::new(g, w_over_r);
+        let thin_plate = basis.thin_plate();
+        Prior { basis, thin_plate }
+    }
+
+    /// The basis.
+    pub fn basis(&self) -> &Basis {
+        &self.basis
+    }
+}
+
+/// A reusable fitter for one (G, R, W, λ, κ).
+///
+/// The fit minimises, in units of R (u, v divided by R; heights kept in input units),
+///
+/// ```text
+/// Σ_p (f(u_p, v_p) − h_p)²  +  μ·∫_disc (f_uu² + 2f_uv² + f_vv²)  +  λ‖c‖²,   μ = κ·N/π,
+/// ```
+///
+/// with N the support's points. The data term is N/π times the mean squared misfit per
+/// unit of disc area, so κ weighs the thin-plate energy against that mean whatever N and
+/// R: the rule is scale-free, and one κ serves sparse aerial scans and dense objects. A
+/// plane through the seed along the frame has zero heights, hence zero coefficients. λ is a
+/// small ridge for the thin-plate energy's null space (the affine surfaces) where no point
+/// constrains it, e.g. the grid's corners outside the disc.
 #[derive(Debug, Clone)]
 pub struct Fitter {
-    g: usize,
+    prior: Arc<Prior>,
     r: f64,
-    w: f64,
     lambda: f64,
-    step: f64,
-    /// Support in grid steps.
-    s: usize,
-    /// Half-bandwidth of the normal matrix.
-    band: usize,
+    smoothness: f64,
     /// Banded normal matrix, row `i` holds `A[i][i..=i+band]`.
     a: Vec<f64>,
     rhs: Vec<f64>,
@@ -41,75 +75,103 @@ pub struct Fitter {
 }
 
 impl Fitter {
-    /// A fitter for a `g`×`g` grid over `[−r, r]²` with width `w` and ridge `lambda`.
-    pub fn new(g: usize, r: f64, w: f64, lambda: f64) -> Fitter {
-        let step = if g > 1 {
-            2.0 * r / (g - 1) as f64
-        } else {
-            2.0 * r
-        };
-        let s = ((2.0 * w / step).ceil() as usize).min(g.saturating_sub(1));
-        // Two centres that both touch one point are up to 4W apart: 2s steps per axis.
-        let band = (2 * s * (g + 1)).min((g * g).saturating_sub(1));
+    /// A fitter for patches of radius `r` with ridge `lambda` and thin-plate weight
+    /// `smoothness` (κ; 0: ridge only).
+    pub fn new(prior: Arc<Prior>, r: f64, lambda: f64, smoothness: f64) -> Fitter {
+        let n = prior.basis.len();
         Fitter {
-            g,
+            prior,
             r,
-            w,
             lambda,
-            step,
-            s,
-            band,
+            smoothness,
             a: Vec::new(),
             rhs: Vec::new(),
-            covered: vec![false; g * g],
+            covered: vec![false; n],
         }
     }
 
-    /// The centre coordinate of grid index `i`.
+    /// Calls `f(centre index, φ)` for every centre within 2W of `(u, v)` (input units).
     #[inline]
-    fn centre(&self, i: usize) -> f64 {
-        -self.r + i as f64 * self.step
+    fn each(&self, u: f64, v: f64, f: impl FnMut(usize, f64)) {
+        self.prior.basis.each(u / self.r, v / self.r, f);
     }
 
-    /// The grid indices (per axis) whose centres may be within 2W of `x`.
-    #[inline]
-    fn span(&self, x: f64) -> std::ops::RangeInclusive<usize> {
-        let f = ((x + self.r) / self.step).round() as i64;
-        let lo = (f - self.s as i64).max(0) as usize;
-        let hi = ((f + self.s as i64).max(0) as usize).min(self.g - 1);
-        lo..=hi
-    }
-
-    /// Calls `f(centre index, φ)` for every centre within 2W of `(u, v)`.
-    #[inline]
-    fn each(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64)) {
-        let cut = 4.0 * self.w * self.w;
-        let inv = 1.0 / (self.w * self.w);
-        for j in self.span(v) {
-            let dv = v - self.centre(j);
-            for i in self.span(u) {
-                let du = u - self.centre(i);
-                let r2 = du * du + dv * dv;
-                if r2 <= cut {
-                    f(j * self.g + i, (-r2 * inv).exp());
+    /// Fits heights `h` at tangent coordinates `uv` (input units).
+    pub fn fit(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Fit {
+        let n = self.prior.basis.len();
+        let b = &self.prior.basis;
+        self.covered.fill(false);
+        let w2 = b.width() * b.width();
+        let inv_r = 1.0 / self.r;
+        for p in uv {
+            let (u, v) = (p[0] * inv_r, p[1] * inv_r);
+            for j in b.span(v) {
+                for i in b.span(u) {
+                    let (du, dv) = (u - b.centre(i), v - b.centre(j));
+                    if du * du + dv * dv <= w2 {
+                        self.covered[j * b.grid() + i] = true;
+                    }
                 }
             }
         }
+        let c = if self.smoothness > 0.0 {
+            self.solve_smooth(uv, h)
+        } else {
+            self.solve_ridge(uv, h)
+        };
+        let mut sse = 0.0;
+        for (p, &hv) in uv.iter().zip(h) {
+            let mut f = 0.0;
+            self.each(p[0], p[1], |ci, phi| f += c[ci] * phi);
+            sse += (f - hv) * (f - hv);
+        }
+        Fit {
+            coeffs: c.iter().map(|&v| v as f32).collect(),
+            rmse: if uv.is_empty() {
+                0.0
+            } else {
+                (sse / uv.len() as f64).sqrt()
+            },
+            coverage: self.covered.iter().filter(|c| **c).count() as f64 / n as f64,
+        }
     }
 
-    /// Fits heights `h` at tangent coordinates `uv`.
-    ///
-    /// Only centres within 2W of some point enter the system: any other centre's row of
-    /// `ΦᵀΦ + λI` is `λ` on the diagonal with a zero right-hand side, so its coefficient
-    /// is exactly 0. A sparse patch (a few points, as on aerial terrain) then solves a
-    /// system of tens of unknowns instead of G².
-    pub fn fit(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Fit {
-        let n = self.g * self.g;
-        self.covered.fill(false);
+    /// `(ΦᵀΦ + μT + λI)c = Φᵀh` over all G² centres (the prior couples every centre).
+    fn solve_smooth(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+        let t = &self.prior.thin_plate;
+        let (n, band) = (t.n, t.band);
+        let bw = band + 1;
+        let mu = self.smoothness * uv.len() as f64 / std::f64::consts::PI;
+        self.a.clear();
+        self.a.extend(t.a.iter().map(|&v| mu * v));
+        for k in 0..n {
+            self.a[k * bw] += self.lambda;
+        }
+        self.rhs.clear();
+        self.rhs.resize(n, 0.0);
+        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
+        for (p, &hv) in uv.iter().zip(h) {
+            idx.clear();
+            self.each(p[0], p[1], |c, phi| idx.push((c, phi)));
+            for (x, &(ci, pi)) in idx.iter().enumerate() {
+                self.rhs[ci] += pi * hv;
+                for &(cj, pj) in &idx[x..] {
+                    self.a[ci * bw + (cj - ci)] += pi * pj;
+                }
+            }
+        }
+        solve_banded(&mut self.a, &self.rhs, n, band)
+    }
+
+    /// `(ΦᵀΦ + λI)c = Φᵀh`. Only centres within 2W of some point enter the system: any
+    /// other centre's row is `λ` on the diagonal with a zero right-hand side, so its
+    /// coefficient is exactly 0. A sparse patch then solves a system of tens of unknowns
+    /// instead of G².
+    fn solve_ridge(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+        let n = self.prior.basis.len();
         // Pass 1: which centres are touched, and by which point (first and last index).
         let mut touched = vec![false; n];
         let mut spans: Vec<(usize, usize)> = Vec::with_capacity(uv.len());
-        let w2 = self.w * self.w;
         for p in uv {
             let (mut lo, mut hi) = (usize::MAX, 0);
             self.each(p[0], p[1], |c, _| {
@@ -118,14 +180,6 @@ impl Fitter {
                 hi = hi.max(c);
             });
             spans.push((lo, hi));
-            for j in self.span(p[1]) {
-                for i in self.span(p[0]) {
-                    let (du, dv) = (p[0] - self.centre(i), p[1] - self.centre(j));
-                    if du * du + dv * dv <= w2 {
-                        self.covered[j * self.g + i] = true;
-                    }
-                }
-            }
         }
         let mut pos = vec![usize::MAX; n];
         let mut m = 0;
@@ -141,7 +195,7 @@ impl Fitter {
             .map(|&(lo, hi)| pos[hi] - pos[lo])
             .max()
             .unwrap_or(0)
-            .min(self.band);
+            .min(self.prior.basis.band());
         let bw = band + 1;
         self.a.clear();
         self.a.resize(m * bw, 0.0);
@@ -170,21 +224,7 @@ impl Fitter {
                 c[k] = x[pos[k]];
             }
         }
-        let mut sse = 0.0;
-        for (p, &hv) in uv.iter().zip(h) {
-            let mut f = 0.0;
-            self.each(p[0], p[1], |ci, phi| f += c[ci] * phi);
-            sse += (f - hv) * (f - hv);
-        }
-        Fit {
-            coeffs: c.iter().map(|&v| v as f32).collect(),
-            rmse: if uv.is_empty() {
-                0.0
-            } else {
-                (sse / uv.len() as f64).sqrt()
-            },
-            coverage: self.covered.iter().filter(|c| **c).count() as f64 / n as f64,
-        }
+        c
     }
 }
 
@@ -238,7 +278,7 @@ mod tests {
     #[test]
     fn banded_solve_matches_dense() {
         let (g, r, w, l) = (6, 1.0, 0.4, 1e-3);
-        let mut f = Fitter::new(g, r, w, l);
+        let mut f = Fitter::new(Arc::new(Prior::new(g, w / r)), r, l, 0.0);
         let mut uv = Vec::new();
         let mut h = Vec::new();
         let mut s = 7u64;
@@ -279,8 +319,91 @@ mod tests {
     }
 
     #[test]
+    fn smooth_fit_matches_a_dense_solve_with_the_prior() {
+        let (g, r, l, kappa) = (8, 2.0, 1e-3, 1e-3);
+        let prior = Arc::new(Prior::new(g, 2.0 / (g - 1) as f64));
+        let mut f = Fitter::new(prior.clone(), r, l, kappa);
+        let mut s = 3u64;
+        let mut rnd = || {
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s) * 2.0 - 1.0
+        };
+        let mut uv = Vec::new();
+        let mut h = Vec::new();
+        for _ in 0..60 {
+            let (u, v) = (rnd() * r * 0.7, rnd() * r * 0.7);
+            uv.push([u, v]);
+            h.push(0.3 * (u * u - v) / r);
+        }
+        let fit = f.fit(&uv, &h);
+        let n = g * g;
+        let t = &prior.thin_plate;
+        let mu = kappa * uv.len() as f64 / std::f64::consts::PI;
+        let mut a = nalgebra::DMatrix::<f64>::identity(n, n) * l;
+        for i in 0..n {
+            for j in i..(i + t.band + 1).min(n) {
+                let v = mu * t.a[i * (t.band + 1) + (j - i)];
+                a[(i, j)] += v;
+                if j != i {
+                    a[(j, i)] += v;
+                }
+            }
+        }
+        let mut b = nalgebra::DVector::<f64>::zeros(n);
+        for (p, &hv) in uv.iter().zip(&h) {
+            let mut row = vec![0.0; n];
+            f.each(p[0], p[1], |c, phi| row[c] = phi);
+            for i in 0..n {
+                b[i] += row[i] * hv;
+                for j in 0..n {
+                    a[(i, j)] += row[i] * row[j];
+                }
+            }
+        }
+        let x = a.cholesky().unwrap().solve(&b);
+        for i in 0..n {
+            assert!((x[i] as f32 - fit.coeffs[i]).abs() < 1e-4, "{i}");
+        }
+        // Unlike the ridge-only fit, centres far from every point follow the surface.
+        assert!(fit.coeffs.iter().filter(|c| c.abs() > 1e-3).count() > n / 2);
+    }
+
+    #[test]
+    fn a_noisy_plane_renders_within_three_sigma_everywhere_on_the_disc() {
+        // Issue acceptance: σ = 0.01 R; a dense patch like a demo ball (~120 points).
+        let r = 1.5;
+        let sigma = 0.01 * r;
+        let prior = Arc::new(Prior::new(16, 2.0 / 15.0));
+        let mut f = Fitter::new(prior.clone(), r, 1e-3, super::super::params::DEFAULT_SMOOTHNESS);
+        let mut s = 11u64;
+        let mut next = || {
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
+        };
+        let (mut uv, mut h) = (Vec::new(), Vec::new());
+        while uv.len() < 120 {
+            let (u, v) = (next() * 2.0 - 1.0, next() * 2.0 - 1.0);
+            if u * u + v * v > 1.0 {
+                continue;
+            }
+            // Box–Muller.
+            let z = (-2.0 * next().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * next()).cos();
+            uv.push([u * r, v * r]);
+            h.push(sigma * z);
+        }
+        let fit = f.fit(&uv, &h);
+        let worst = prior
+            .basis()
+            .render(&fit.coeffs, 64)
+            .into_iter()
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(worst < 3.0 * sigma, "worst {worst} vs 3σ = {}", 3.0 * sigma);
+    }
+
+    #[test]
     fn plane_gives_zero_coefficients() {
-        let mut f = Fitter::new(16, 0.5, 2.0 * 0.5 / 15.0, 1e-3);
+        let mut f = Fitter::new(Arc::new(Prior::new(16, 2.0 / 15.0)), 0.5, 1e-3, 1e-4);
         let uv: Vec<[f64; 2]> = (0..400)
             .map(|k| {
                 [

@@ -102,7 +102,10 @@ pub struct Totals {
     pub tiles: usize,
     /// Patches (seeds in cores).
     pub patches: u64,
-    /// Rows (patches × rotations).
+    /// Patches not written, by reason: support below `min_points`.
+    #[serde(default)]
+    pub few_points: u64,
+    /// Rows (written patches × rotations).
     pub rows: u64,
     /// Tile points processed (core and halo).
     pub points: u64,

@@ -8,6 +8,7 @@
 //! a kill deletes any shard it does not list and resumes at the first tile not covered, so
 //! it ends with the same rows (and bytes) as an uninterrupted run.
 
+pub mod basis;
 pub mod extract;
 pub mod fit;
 pub mod knn;
@@ -189,7 +190,13 @@ pub fn run(
             OrientChoice::Viewpoint(v) => Orient::Viewpoint(v),
         },
         grid: params.grid,
-        width: params.rbf_width,
+        prior: Arc::new(fit::Prior::new(
+            params.grid,
+            params.rbf_width / params.radius,
+        )),
+        support: params.support,
+        min_points: params.min_points,
+        smoothness: params.smoothness,
         lambda: params.lambda,
         rotations: params.rotations,
         dims: tm.mode.dims(),
@@ -270,6 +277,7 @@ pub fn run(
                 open(&mut shard, index, m.shards.len())?;
                 totals.tiles = index + 1;
                 totals.patches += r.patches;
+                totals.few_points += r.few_points;
                 totals.rows += r.rows;
                 totals.points += r.points;
                 totals.normals_at_halo_edge += r.normals_at_halo_edge;
@@ -387,6 +395,9 @@ fn metadata(p: &ValidPatchParams, tm: &TilesManifest) -> Vec<(String, String)> {
         ("patchdict.radius".to_string(), p.radius.to_string()),
         ("patchdict.rbf_width".to_string(), p.rbf_width.to_string()),
         ("patchdict.lambda".to_string(), p.lambda.to_string()),
+        ("patchdict.support".to_string(), p.support.to_string()),
+        ("patchdict.min_points".to_string(), p.min_points.to_string()),
+        ("patchdict.smoothness".to_string(), p.smoothness.to_string()),
         (
             "patchdict.seed_spacing".to_string(),
             p.seed_spacing.to_string(),

@@ -23,6 +23,16 @@ pub const DEFAULT_KNN: usize = 16;
 pub const MIN_KNN: usize = 3;
 /// The default ridge λ of the RBF fit.
 pub const DEFAULT_LAMBDA: f64 = 1e-3;
+/// The default thin-plate weight κ of the RBF fit (see [`super::fit::Fitter`]): μ = κ·N/π
+/// in units of R. Measured with `benches/signals.py` (G = 16, W = Δ): a sphere cap's
+/// surface correlates with its paraboloid 0.954 at κ = 0 (ridge only: oscillations where
+/// points are sparse), 0.991 at 1e-5, 0.986 at 4e-5, 0.978 at 1e-4 and 0.91 at 1e-3 (bowls
+/// flatten); on the demo terrain 4-atom codes leave a relative surface error of 0.28 at
+/// 2e-5, 0.25 at 4e-5 and 0.22 at 1e-4. 4e-5 keeps both within the bounds.
+pub const DEFAULT_SMOOTHNESS: f64 = 4e-5;
+/// The default fewest support points a written patch has: a quadric (6 parameters) with
+/// margin, and one point per grid row at G = 16.
+pub const DEFAULT_MIN_POINTS: usize = 16;
 /// The default rows per shard.
 pub const DEFAULT_SHARD_ROWS: u64 = 1_000_000;
 /// The default seed spacing as a fraction of R, calibrated on the paper's Experiment A
@@ -64,6 +74,39 @@ impl fmt::Display for NormalSource {
             NormalSource::Auto => "auto",
             NormalSource::Input => "input",
             NormalSource::Pca => "pca",
+        })
+    }
+}
+
+/// Which points a patch's surface is fitted from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub enum Support {
+    /// Every point within R of the seed (the bounding sphere, paper §II.A): the surface is
+    /// constrained across the whole disc.
+    #[default]
+    Ball,
+    /// Only the patch's own points (those whose nearest seed it is): the disc is covered
+    /// only near the seed (seed spacing 0.66 R).
+    Cell,
+}
+
+impl FromStr for Support {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ball" => Ok(Support::Ball),
+            "cell" => Ok(Support::Cell),
+            _ => Err(format!("{s:?}: expected ball or cell")),
+        }
+    }
+}
+
+impl fmt::Display for Support {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Support::Ball => "ball",
+            Support::Cell => "cell",
         })
     }
 }
@@ -133,7 +176,7 @@ macro_rules! string_conversions {
         }
     )*};
 }
-string_conversions!(NormalSource, OrientChoice);
+string_conversions!(NormalSource, OrientChoice, Support);
 
 /// What `patchdict patches` is asked to do: every parameter that changes its output.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
@@ -165,7 +208,19 @@ pub struct PatchParams {
     /// Gaussian RBF width W. Default: the grid spacing 2R/(G−1).
     #[arg(long)]
     pub rbf_width: Option<f64>,
-    /// Ridge λ of the least-squares fit (ΦᵀΦ + λI)c = Φᵀh.
+    /// Which points the surface is fitted from. ball: every point within R of the seed
+    /// (the whole disc). cell: only the patch's own points (nearest-seed membership, which
+    /// always defines the patch and its point_count).
+    #[arg(long, default_value_t = Support::Ball)]
+    pub support: Support,
+    /// Patches whose support has fewer points are not written (counted in the manifest).
+    #[arg(long, default_value_t = DEFAULT_MIN_POINTS)]
+    pub min_points: usize,
+    /// Thin-plate smoothness κ: the fit adds κ·N/π times the surface's bending energy over
+    /// the disc (u, v in units of R; N support points), a scale-free weight. 0: ridge only.
+    #[arg(long, default_value_t = DEFAULT_SMOOTHNESS)]
+    pub smoothness: f64,
+    /// Ridge λ of the least-squares fit (ΦᵀΦ + μT + λI)c = Φᵀh.
     #[arg(long, default_value_t = DEFAULT_LAMBDA)]
     pub lambda: f64,
     /// Rows per shard; shards close at a tile boundary once they reach it.
@@ -185,6 +240,9 @@ impl Default for PatchParams {
             knn: DEFAULT_KNN,
             orient: OrientChoice::Auto,
             rbf_width: None,
+            support: Support::Ball,
+            min_points: DEFAULT_MIN_POINTS,
+            smoothness: DEFAULT_SMOOTHNESS,
             lambda: DEFAULT_LAMBDA,
             shard_rows: DEFAULT_SHARD_ROWS,
         }
@@ -213,6 +271,12 @@ pub struct ValidPatchParams {
     pub orient: OrientChoice,
     /// W.
     pub rbf_width: f64,
+    /// The fit's support.
+    pub support: Support,
+    /// The fewest support points of a written patch.
+    pub min_points: usize,
+    /// κ: the thin-plate weight is μ = κ·N/π.
+    pub smoothness: f64,
     /// λ.
     pub lambda: f64,
     /// Rows per shard.
@@ -240,6 +304,14 @@ impl PatchParams {
         let rotations = within("rotations", self.rotations, 1, MAX_ROTATIONS)?;
         let knn = at_least("knn", self.knn, MIN_KNN)?;
         let lambda = positive("lambda", self.lambda)?;
+        let min_points = at_least("min_points", self.min_points, 1)?;
+        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
+            return Err(ParamError::new(
+                "smoothness",
+                self.smoothness,
+                "a finite number ≥ 0",
+            ));
+        }
         at_least("shard_rows", self.shard_rows, 1)?;
         let s = positive("seed_spacing", self.spacing())?;
         let w = positive(
@@ -266,6 +338,9 @@ impl PatchParams {
             knn,
             orient: self.orient,
             rbf_width: w,
+            support: self.support,
+            min_points,
+            smoothness: self.smoothness,
             lambda,
             shard_rows: self.shard_rows,
         })
@@ -349,6 +424,9 @@ mod tests {
     fn enums_round_trip_through_text() {
         for s in ["auto", "up", "outward", "viewpoint:1,2.5,-3"] {
             assert_eq!(s.parse::<OrientChoice>().unwrap().to_string(), s);
+        }
+        for s in ["ball", "cell"] {
+            assert_eq!(s.parse::<Support>().unwrap().to_string(), s);
         }
         for s in ["auto", "input", "pca"] {
             assert_eq!(s.parse::<NormalSource>().unwrap().to_string(), s);

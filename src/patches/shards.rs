@@ -50,7 +50,9 @@ pub fn schema(g2: usize) -> Arc<Schema> {
         f("radius", DataType::Float32),
         f("rotation_deg", DataType::Float32),
         f("point_count", DataType::UInt32),
+        f("support_points", DataType::UInt32),
         f("fit_rmse", DataType::Float32),
+        f("fit_rmse_r", DataType::Float32),
         f("coverage", DataType::Float32),
         f(
             "coeffs",
@@ -165,7 +167,11 @@ impl Shard {
             Arc::new(UInt32Array::from_iter_values(
                 rows.iter().map(|r| r.point_count),
             )),
+            Arc::new(UInt32Array::from_iter_values(
+                rows.iter().map(|r| r.support_points),
+            )),
             col_f32(&|r| r.fit.rmse as f32),
+            col_f32(&|r| (r.fit.rmse / f64::from(radius)) as f32),
             col_f32(&|r| r.fit.coverage as f32),
             Arc::new(coeffs),
         ];
