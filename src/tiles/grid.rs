@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 /// How the grid divides space.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Columns over x and y, unbounded in z: aerial and terrestrial scans of terrain.
@@ -38,6 +38,23 @@ impl Mode {
             Mode::Xy => "xy",
             Mode::Xyz => "xyz",
         }
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "xy" => Ok(Mode::Xy),
+            "xyz" => Ok(Mode::Xyz),
+            _ => Err(format!("{s:?}: expected xy or xyz")),
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
