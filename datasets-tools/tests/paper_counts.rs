@@ -6,7 +6,7 @@
 use patchdict::params::ByteSize;
 use patchdict::patches::{run, PatchParams};
 use patchdict::progress::Silent;
-use patchdict::tiles::{tile, Progress, TileOptions};
+use patchdict::tiles::{tile, Normalization, TileParams};
 use std::path::Path;
 use std::process::Command;
 
@@ -39,23 +39,15 @@ fn experiment_a_patch_counts() {
             .unwrap();
         assert!(st.status.success());
         let tiles = dir.path().join(format!("{shape}-tiles"));
-        tile(
-            &TileOptions {
-                inputs: vec![ply],
-                out: tiles.clone(),
-                halo: 1.0,
-                tile_size: None,
-                mode: None,
-                normalize: true,
-                memory_budget: 1 << 30,
-                threads: 2,
-                force: false,
-                checkpoint_points: 1 << 25,
-            },
-            &Progress::hidden(),
-            &|_| {},
-        )
+        let params = TileParams {
+            halo: 1.0,
+            normalize: Normalization::Unit,
+            threads: Some(2),
+            ..Default::default()
+        }
+        .check()
         .unwrap();
+        tile(&[ply], &tiles, &params, false, &Silent).unwrap();
         for (k, r) in [0.3, 0.5, 0.7].into_iter().enumerate() {
             let got = patches(&tiles, &dir.path().join(format!("{shape}-{r}")), r, 1);
             let rel = got as f64 / want[k] as f64 - 1.0;

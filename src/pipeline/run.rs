@@ -7,17 +7,14 @@ use crate::dict::train::{train, Algorithm, TrainOptions};
 use crate::error::{Error, Result};
 use crate::io::{lock, unseal};
 use crate::params::threads_or_all;
-use crate::params::ByteSize;
 use crate::patches::params::DEFAULT_BUDGET as PATCH_BUDGET;
 use crate::progress::{Observer, Phase};
 use crate::tiles::grid::Mode;
-use crate::tiles::{TileOptions, DEFAULT_CHECKPOINT_POINTS};
+use crate::tiles::params::DEFAULT_BUDGET as TILE_BUDGET;
+use crate::tiles::{Normalization, TileParams};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// The tiler's default budget.
-const TILE_BUDGET: ByteSize = ByteSize::mib(1024);
 
 /// One stage's outcome for the summary.
 #[derive(Debug, Clone, Serialize)]
@@ -204,24 +201,27 @@ pub fn run(
             if from <= From::Tile {
                 let t = Instant::now();
                 say(format!("{} tile {dname} → {}", step(), tiles.display()));
-                let opts = TileOptions {
-                    inputs,
-                    out: tiles.clone(),
+                let params = TileParams {
                     halo,
                     tile_size: d.tile_size,
                     mode: d
                         .mode
                         .as_deref()
                         .map(|m| if m == "xy" { Mode::Xy } else { Mode::Xyz }),
-                    normalize: d.normalize == "unit",
-                    memory_budget: budget.unwrap_or(TILE_BUDGET).bytes(),
-                    threads,
-                    force: false,
-                    checkpoint_points: DEFAULT_CHECKPOINT_POINTS,
+                    normalize: if d.normalize == "unit" {
+                        Normalization::Unit
+                    } else {
+                        Normalization::None
+                    },
+                    memory_budget: budget.unwrap_or(TILE_BUDGET),
+                    threads: Some(threads),
+                    ..TileParams::default()
                 };
-                let warn = |w: String| observer.warn(&w);
                 let s = context(
-                    crate::tiles::tile(&opts, &crate::tiles::Progress::hidden(), &warn),
+                    params
+                        .check()
+                        .map_err(Error::from)
+                        .and_then(|p| crate::tiles::tile(&inputs, &tiles, &p, false, observer)),
                     name,
                     "tile",
                 )?;

@@ -10,6 +10,7 @@ use super::format::{Checksum, TileHeader, CHECKSUM_AT};
 use super::grid::Grid;
 use super::manifest::{SpillEntry, TileEntry};
 use crate::error::{Error, Location, Result};
+use crate::progress::{Observer, Phase};
 use rayon::prelude::*;
 use std::fs::{File, OpenOptions};
 use std::io::Read;
@@ -20,7 +21,7 @@ use std::path::Path;
 pub(super) const COPY_BYTES: usize = 1 << 20;
 
 /// Assembles every tile of `spills` into `tiles_dir`, returning the manifest entries in key
-/// order.
+/// order; each tile done is reported as [`Phase::TileAssemble`].
 pub(super) fn run(
     grid: &Grid,
     normals: bool,
@@ -28,7 +29,7 @@ pub(super) fn run(
     spill_dir: &Path,
     tiles_dir: &Path,
     pool: &rayon::ThreadPool,
-    bar: &indicatif::ProgressBar,
+    observer: &dyn Observer,
 ) -> Result<Vec<TileEntry>> {
     let dims = grid.mode.dims();
     pool.install(|| {
@@ -38,7 +39,7 @@ pub(super) fn run(
             // small tiles cost more than copying them.
             .map_init(Vec::new, |buf, s| {
                 let e = one(grid, normals, s, spill_dir, tiles_dir, buf)?;
-                bar.inc(s.core + s.halo);
+                observer.advance(Phase::TileAssemble, 1);
                 Ok(e)
             })
             .collect::<Result<Vec<_>>>()

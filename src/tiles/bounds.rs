@@ -5,10 +5,10 @@
 use super::grid::{auto_tile_size, Mode};
 use super::inputs::Input;
 use super::manifest::{Fingerprint, Normalize, Params};
-use super::{Pass, Progress, TileOptions, MAX_HALO_RATIO, MAX_TILES};
+use super::{ValidTileParams, MAX_HALO_RATIO, MAX_TILES};
 use crate::error::{Error, Result};
 use crate::points::{open_with, Bounds, PointChunk, ReadOptions};
-use indicatif::ProgressBar;
+use crate::progress::{Observer, Phase};
 use std::path::Path;
 
 /// Refuses grids that would explode: a halo many times the tile size (each point copied
@@ -52,13 +52,14 @@ pub(super) fn check_grid(p: &Params) -> Result<()> {
     Ok(())
 }
 
-/// Pass 1: the bounds, then the grid parameters.
+/// Pass 1: the bounds, then the grid parameters. Points read for bounds are reported as
+/// [`Phase::TileBounds`] (only when some input needs reading).
 pub(super) fn plan_grid(
-    opts: &TileOptions,
+    params: &ValidTileParams,
     mode: Mode,
     crs: Option<String>,
     inputs: &[Input],
-    progress: &Progress,
+    observer: &dyn Observer,
 ) -> Result<Params> {
     let usable = |b: &Option<Bounds>| {
         b.as_ref().is_some_and(|b| {
@@ -69,11 +70,10 @@ pub(super) fn plan_grid(
         .iter()
         .filter(|i| !usable(&i.bounds) && i.points > 0)
         .fold(0u64, |a, i| a.saturating_add(i.points));
-    let bar = if to_read > 0 {
-        progress.bar(to_read, Pass::Bounds)
-    } else {
-        ProgressBar::hidden()
-    };
+    if to_read > 0 {
+        observer.begin(Phase::TileBounds, to_read);
+        observer.position(Phase::TileBounds, 0);
+    }
     let mut all = Bounds::empty();
     for i in inputs {
         if i.points == 0 {
@@ -81,7 +81,7 @@ pub(super) fn plan_grid(
         }
         let b = match (usable(&i.bounds), i.bounds) {
             (true, Some(b)) => b,
-            _ => read_bounds(&i.path, &bar)?,
+            _ => read_bounds(&i.path, observer)?,
         };
         if !b.is_empty() {
             for a in 0..3 {
@@ -90,14 +90,16 @@ pub(super) fn plan_grid(
             }
         }
     }
-    bar.finish_and_clear();
+    if to_read > 0 {
+        observer.end(Phase::TileBounds);
+    }
     if all.is_empty() {
         all = Bounds {
             min: [0.0; 3],
             max: [0.0; 3],
         };
     }
-    let normalize = opts.normalize.then(|| {
+    let normalize = params.normalize.is_unit().then(|| {
         let longest = (0..3).map(|a| all.max[a] - all.min[a]).fold(0.0, f64::max);
         Normalize {
             scale: if longest > 0.0 { 2.0 / longest } else { 1.0 },
@@ -109,14 +111,14 @@ pub(super) fn plan_grid(
         None => (all.min, all.max),
     };
     let points = inputs.iter().fold(0u64, |a, i| a.saturating_add(i.points));
-    let tile_size = opts
+    let tile_size = params
         .tile_size
-        .unwrap_or_else(|| auto_tile_size(mode, points, min, max, opts.halo));
+        .unwrap_or_else(|| auto_tile_size(mode, points, min, max, params.halo));
     Ok(Params {
         mode,
         tile_size,
-        tile_size_auto: opts.tile_size.is_none(),
-        halo: opts.halo,
+        tile_size_auto: params.tile_size.is_none(),
+        halo: params.halo,
         origin: min,
         max,
         normalize,
@@ -135,7 +137,7 @@ pub(super) fn plan_grid(
     })
 }
 
-fn read_bounds(path: &Path, bar: &ProgressBar) -> Result<Bounds> {
+fn read_bounds(path: &Path, observer: &dyn Observer) -> Result<Bounds> {
     let mut reader = open_with(
         path,
         &ReadOptions {
@@ -148,7 +150,7 @@ fn read_bounds(path: &Path, bar: &ProgressBar) -> Result<Bounds> {
     let mut last = 0;
     while reader.read_chunk(&mut chunk)? > 0 {
         b.grow(&chunk);
-        bar.inc(reader.points_read() - last);
+        observer.advance(Phase::TileBounds, reader.points_read() - last);
         last = reader.points_read();
     }
     Ok(b)

@@ -2,9 +2,9 @@
 //! file given its path relative to the output folder and its global point numbering, and
 //! the inputs' common CRS.
 
-use super::TileOptions;
 use crate::error::{Error, Result};
 use crate::points::{open_with, Bounds, Format, ReadOptions};
+use crate::progress::Observer;
 use std::collections::HashSet;
 use std::path::{Component, Path, PathBuf};
 
@@ -24,16 +24,20 @@ pub(crate) struct Input {
 }
 
 /// Expands folders (recursively, sorted) into their LAS/LAZ/PLY files and reads every
-/// header.
-pub(super) fn resolve_inputs(opts: &TileOptions, warn: &dyn Fn(String)) -> Result<Vec<Input>> {
+/// header; paths are recorded relative to the output folder `out`.
+pub(super) fn resolve_inputs(
+    given: &[PathBuf],
+    out: &Path,
+    observer: &dyn Observer,
+) -> Result<Vec<Input>> {
     let mut files = Vec::new();
-    for p in &opts.inputs {
+    for p in given {
         let meta = std::fs::metadata(p).map_err(|e| Error::io(p, "cannot read input", e))?;
         if meta.is_dir() {
             let before = files.len();
             walk(p, &mut files)?;
             if files.len() == before {
-                warn(format!(
+                observer.warn(&format!(
                     "{}: folder holds no .las, .laz or .ply file",
                     p.display()
                 ));
@@ -47,7 +51,7 @@ pub(super) fn resolve_inputs(opts: &TileOptions, warn: &dyn Fn(String)) -> Resul
             "no LAS, LAZ or PLY file among the inputs".into(),
         ));
     }
-    let base = std::fs::canonicalize(&opts.out).ok();
+    let base = std::fs::canonicalize(out).ok();
     let mut seen = HashSet::new();
     let mut inputs = Vec::with_capacity(files.len());
     let mut first = 0u64;
@@ -75,7 +79,7 @@ pub(super) fn resolve_inputs(opts: &TileOptions, warn: &dyn Fn(String)) -> Resul
         )?;
         let info = reader.info();
         for w in &info.warnings {
-            warn(format!("{}: {w}", path.display()));
+            observer.warn(&format!("{}: {w}", path.display()));
         }
         let rel = match &base {
             Some(b) => relative(&canon, b),
@@ -140,7 +144,7 @@ fn relative(path: &Path, base: &Path) -> String {
 
 /// The inputs' shared CRS. Two different non-null CRSs are an error naming both files; a
 /// LAS/LAZ file without one (or any file without one when others have one) is a warning.
-pub(super) fn common_crs(inputs: &[Input], warn: &dyn Fn(String)) -> Result<Option<String>> {
+pub(super) fn common_crs(inputs: &[Input], observer: &dyn Observer) -> Result<Option<String>> {
     let mut crs: Option<(&Input, &String)> = None;
     for i in inputs {
         if let Some(c) = &i.crs {
@@ -161,7 +165,7 @@ pub(super) fn common_crs(inputs: &[Input], warn: &dyn Fn(String)) -> Result<Opti
     }
     for i in inputs {
         if i.crs.is_none() && (crs.is_some() || i.format != Format::Ply) {
-            warn(format!(
+            observer.warn(&format!(
                 "{}: no CRS; assuming it shares the others' coordinates",
                 i.path.display()
             ));

@@ -32,8 +32,10 @@
 //! The code, besides the public modules: `inputs.rs` finds the input files and reads
 //! their headers, `bounds.rs` is pass 1 (bounds, grid parameters, grid checks), `plan.rs`
 //! splits the memory budget for pass 2, and `resume.rs` checks a journal against the
-//! command line and brings the spill files back to its checkpoint. This file holds the
-//! options, the progress bars and [`tile`], which runs the passes in order.
+//! command line and brings the spill files back to its checkpoint. [`params`] declares the
+//! stage's parameters ([`TileParams`]). This file holds [`tile`], which runs the passes in
+//! order and reports their progress to an [`Observer`] (the phases
+//! [`progress::Phase::TileBounds`], `TileRead`, `TileWritten` and `TileAssemble`).
 
 pub mod assemble;
 pub mod bin;
@@ -42,15 +44,21 @@ pub mod format;
 pub mod grid;
 mod inputs;
 pub mod manifest;
+pub mod params;
 mod plan;
 mod resume;
 
+pub use params::{
+    Normalization, TileParams, ValidTileParams, DEFAULT_BUDGET, DEFAULT_CHECKPOINT_POINTS,
+    MAX_THREADS, MIN_BUDGET,
+};
+
 use crate::error::{Error, Result};
-use crate::io::{lock, read_json, write_json};
+use crate::io::OutputFolder;
 use crate::points::Format;
+use crate::progress::{self, Observer};
 use bounds::{check_grid, plan_grid};
 use grid::{Grid, Mode};
-use indicatif::ProgressBar;
 use inputs::{common_crs, resolve_inputs, Input};
 use manifest::{
     BoundsEntry, InputEntry, Journal, Manifest, Phase, JOURNAL_VERSION, MANIFEST_VERSION,
@@ -60,89 +68,16 @@ use resume::{check_same, restore_spills};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// The most threads accepted.
-pub const MAX_THREADS: usize = 256;
 /// The most tiles pass 1's bounds may imply; beyond, the tile size is surely a mistake.
 pub const MAX_TILES: f64 = (1u64 << 22) as f64;
 /// The most a halo may exceed the tile size: each point is copied into up to
 /// (2·ratio + 1)^dims tiles.
 pub const MAX_HALO_RATIO: f64 = 4.0;
 
-/// The smallest `--memory-budget` accepted.
-pub const MIN_BUDGET: u64 = 64 << 20;
-/// Points between checkpoints, by default: a few seconds of work at full speed.
-pub const DEFAULT_CHECKPOINT_POINTS: u64 = 32 << 20;
-
-/// What to tile and how.
-#[derive(Debug, Clone)]
-pub struct TileOptions {
-    /// LAS/LAZ/PLY files, or folders searched recursively for them.
-    pub inputs: Vec<PathBuf>,
-    /// The output folder.
-    pub out: PathBuf,
-    /// The halo width (normalised units under `normalize`).
-    pub halo: f64,
-    /// The tile size; `None` chooses one from the point density.
-    pub tile_size: Option<f64>,
-    /// `None`: `xy` when every input is LAS/LAZ, else `xyz`.
-    pub mode: Option<Mode>,
-    /// Scale and centre everything into [−1, 1] on the longest axis.
-    pub normalize: bool,
-    /// Bytes of memory the tiler may use (the OS-reported peak stays within this plus
-    /// the program's fixed ~64 MiB).
-    pub memory_budget: u64,
-    /// Threads for decoding and assembling.
-    pub threads: usize,
-    /// Start over even if `out` holds a tiling with other parameters or inputs.
-    pub force: bool,
-    /// Points between checkpoints.
-    pub checkpoint_points: u64,
-}
-
-/// Makes the progress bars the tiler advances, each when its pass starts: pass 1 "bounds"
-/// (only inputs without usable header bounds are read), pass 2 "read" and "written" (core
-/// points handed to spill files), pass 3 "tiles" (points written to tile files). The
-/// argument is the bar's total in points.
-pub struct Progress {
-    make: Box<dyn Fn(u64, Pass) -> ProgressBar + Sync>,
-}
-
-/// Which bar [`Progress`] is asked for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pass {
-    /// Pass 1, points read for bounds.
-    Bounds,
-    /// Pass 2, points read.
-    Read,
-    /// Pass 2, core points written.
-    Written,
-    /// Pass 3, points written to tiles.
-    Tiles,
-}
-
-impl Progress {
-    /// Bars from `make`, e.g. bars added to an `indicatif::MultiProgress`.
-    pub fn new(make: impl Fn(u64, Pass) -> ProgressBar + Sync + 'static) -> Self {
-        Progress {
-            make: Box::new(make),
-        }
-    }
-
-    /// No bars.
-    pub fn hidden() -> Self {
-        Progress::new(|_, _| ProgressBar::hidden())
-    }
-
-    pub(crate) fn bar(&self, total: u64, pass: Pass) -> ProgressBar {
-        (self.make)(total, pass)
-    }
-}
-
-impl std::fmt::Debug for Progress {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Progress")
-    }
-}
+/// The journal, relative to the output folder.
+const JOURNAL: &str = ".work/journal.json";
+/// The manifest, relative to the output folder.
+const MANIFEST: &str = "manifest.json";
 
 fn sum_counts(counts: &[u64]) -> u64 {
     counts.iter().fold(0u64, |a, &b| a.saturating_add(b))
@@ -183,28 +118,36 @@ pub struct TileSummary {
     pub points_per_sec: f64,
 }
 
-/// Tiles `opts.inputs` into `opts.out`, resuming an interrupted run there. `warn` receives
-/// warnings (a file without a CRS, a resumed run) as they arise.
-pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> Result<TileSummary> {
+/// Tiles `inputs` (LAS/LAZ/PLY files, or folders searched recursively for them) into the
+/// folder `out`, resuming an interrupted run there; with `force`, a tiling in `out` made
+/// with other parameters or inputs is discarded first instead of refused. Progress and
+/// warnings (a file without a CRS, a resumed run) go to `observer` as they arise.
+pub fn tile(
+    inputs: &[PathBuf],
+    out: &Path,
+    params: &ValidTileParams,
+    force: bool,
+    observer: &dyn Observer,
+) -> Result<TileSummary> {
     let started = Instant::now();
-    check_options(opts)?;
-    let out = &opts.out;
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, "cannot create output folder", e))?;
-    let _lock = lock(out)?;
-    let work = out.join(".work");
+    if inputs.is_empty() {
+        return Err(Error::Usage("no input given".into()));
+    }
+    let folder = OutputFolder::open(out, &["tiles", ".work"])?;
+    let work = folder.join(".work");
     let spill_dir = work.join("spill");
-    let tiles_dir = out.join("tiles");
-    let journal_path = work.join("journal.json");
-    let manifest_path = out.join("manifest.json");
+    let tiles_dir = folder.join("tiles");
+    let journal_path = folder.join(JOURNAL);
+    let manifest_path = folder.join(MANIFEST);
 
-    let threads = opts.threads;
+    let threads = params.threads;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| Error::Internal(format!("cannot start {threads} threads: {e}")))?;
-    let inputs = resolve_inputs(opts, warn)?;
-    let crs = common_crs(&inputs, warn)?;
-    let mode = opts
+    let inputs = resolve_inputs(inputs, out, observer)?;
+    let crs = common_crs(&inputs, observer)?;
+    let mode = params
         .mode
         .unwrap_or(if inputs.iter().all(|i| i.format != Format::Ply) {
             Mode::Xy
@@ -212,42 +155,44 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             Mode::Xyz
         });
 
-    if opts.force {
+    if force {
         for p in [&manifest_path, &tiles_dir, &work] {
             remove_any(p)?;
         }
     }
     let mut bounds_seconds = 0.0;
-    let mut journal: Journal = if journal_path.exists() {
-        let j: Journal = read_json(&journal_path)?;
-        if j.version != JOURNAL_VERSION {
-            return Err(Error::Usage(format!(
-                "{} was written by another patchdict version (journal version {}); rerun with --force to start over",
-                journal_path.display(),
-                j.version
-            )));
-        }
-        check_same(opts, mode, &inputs, &j.params, out)?;
-        j
-    } else {
-        for p in [&manifest_path, &tiles_dir] {
-            if p.exists() {
+    let mut journal: Journal = match folder.read::<Journal>(JOURNAL)? {
+        Some(j) => {
+            if j.version != JOURNAL_VERSION {
                 return Err(Error::Usage(format!(
-                    "{} exists but {} holds no patchdict tiling journal; refusing to overwrite it (use --force, or another --out)",
-                    p.display(),
-                    out.display()
+                    "{} was written by another patchdict version (journal version {}); rerun with --force to start over",
+                    journal_path.display(),
+                    j.version
                 )));
             }
+            check_same(params, mode, &inputs, &j.params, out)?;
+            j
         }
-        let t = Instant::now();
-        let params = pool.install(|| plan_grid(opts, mode, crs, &inputs, progress))?;
-        check_grid(&params)?;
-        bounds_seconds = t.elapsed().as_secs_f64();
-        let j = Journal::start(params);
-        std::fs::create_dir_all(&spill_dir)
-            .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
-        write_json(&journal_path, &j)?;
-        j
+        None => {
+            for p in [&manifest_path, &tiles_dir] {
+                if p.exists() {
+                    return Err(Error::Usage(format!(
+                        "{} exists but {} holds no patchdict tiling journal; refusing to overwrite it (use --force, or another --out)",
+                        p.display(),
+                        out.display()
+                    )));
+                }
+            }
+            let t = Instant::now();
+            let resolved = pool.install(|| plan_grid(params, mode, crs, &inputs, observer))?;
+            check_grid(&resolved)?;
+            bounds_seconds = t.elapsed().as_secs_f64();
+            let j = Journal::start(resolved);
+            std::fs::create_dir_all(&spill_dir)
+                .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
+            folder.write(JOURNAL, &j)?;
+            j
+        }
     };
     let grid = Grid {
         mode: journal.params.mode,
@@ -258,7 +203,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
     let summary = |j: &Journal, m: &Manifest, resumed, already, b, bin, asm| {
         let seconds = started.elapsed().as_secs_f64();
         TileSummary {
-            out: out.clone(),
+            out: out.to_path_buf(),
             tiles: m.tiles.len(),
             points: j.stats.points,
             halo_points: m.halo_points,
@@ -288,7 +233,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
     let resumed =
         journal.next_input > 0 || journal.next_record > 0 || journal.phase != Phase::Binning;
     if resumed {
-        warn(format!(
+        observer.warn(&format!(
             "resuming the interrupted tiling in {} ({})",
             out.display(),
             match journal.phase {
@@ -302,14 +247,13 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             }
         ));
     }
-    crate::io::remove_stale_temporaries(&[out, &tiles_dir, &work])?;
 
     let t = Instant::now();
     if journal.phase == Phase::Binning {
         std::fs::create_dir_all(&spill_dir)
             .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
         restore_spills(&journal, &spill_dir, grid.mode.dims())?;
-        let plan = plan_memory(opts, &journal, &grid)?;
+        let plan = plan_memory(params, &journal, &grid)?;
         bin::run(
             &inputs,
             grid,
@@ -319,7 +263,7 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
             &work,
             plan,
             &pool,
-            progress,
+            observer,
         )?;
     }
     let bin_seconds = t.elapsed().as_secs_f64();
@@ -334,12 +278,9 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         .filter(|s| s.core > 0)
         .cloned()
         .collect();
-    let bar = progress.bar(
-        spills
-            .iter()
-            .fold(0u64, |a, s| a.saturating_add(s.core + s.halo)),
-        Pass::Tiles,
-    );
+    let assembling = progress::Phase::TileAssemble;
+    observer.begin(assembling, spills.len() as u64);
+    observer.position(assembling, 0);
     let tiles = assemble::run(
         &grid,
         journal.params.normals,
@@ -347,13 +288,13 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         &spill_dir,
         &tiles_dir,
         &pool,
-        &bar,
+        observer,
     )?;
-    bar.finish_and_clear();
+    observer.end(assembling);
     let manifest = build_manifest(&journal, &inputs, tiles);
-    write_json(&manifest_path, &manifest)?;
+    folder.write(MANIFEST, &manifest)?;
     journal.phase = Phase::Complete;
-    write_json(&journal_path, &journal)?;
+    folder.write(JOURNAL, &journal)?;
     remove_any(&spill_dir)?;
     let assemble_seconds = t.elapsed().as_secs_f64();
     Ok(summary(
@@ -365,44 +306,6 @@ pub fn tile(opts: &TileOptions, progress: &Progress, warn: &dyn Fn(String)) -> R
         bin_seconds,
         assemble_seconds,
     ))
-}
-
-fn check_options(opts: &TileOptions) -> Result<()> {
-    if !(opts.halo >= 0.0 && opts.halo.is_finite()) {
-        return Err(Error::Usage(format!(
-            "--halo {} must be a finite number ≥ 0",
-            opts.halo
-        )));
-    }
-    if let Some(s) = opts.tile_size {
-        if !(s > 0.0 && s.is_finite()) {
-            return Err(Error::Usage(format!(
-                "--tile-size {s} must be a finite number > 0"
-            )));
-        }
-    }
-    if opts.memory_budget < MIN_BUDGET {
-        return Err(Error::Usage(format!(
-            "--memory-budget {} bytes is too small: the tiler needs at least {} MiB",
-            opts.memory_budget,
-            MIN_BUDGET >> 20
-        )));
-    }
-    if opts.inputs.is_empty() {
-        return Err(Error::Usage("no input given".into()));
-    }
-    if opts.threads == 0 || opts.threads > MAX_THREADS {
-        return Err(Error::Usage(format!(
-            "--threads {} must be between 1 and {MAX_THREADS}",
-            opts.threads
-        )));
-    }
-    if opts.checkpoint_points == 0 {
-        return Err(Error::Usage(
-            "--checkpoint-points must be at least 1".into(),
-        ));
-    }
-    Ok(())
 }
 
 fn remove_any(p: &Path) -> Result<()> {

@@ -3,7 +3,7 @@
 
 use super::grid::Grid;
 use super::manifest::Journal;
-use super::{assemble, bin, format, TileOptions, MAX_THREADS};
+use super::{assemble, bin, format, ValidTileParams, MAX_THREADS};
 use crate::error::{Error, Result};
 
 /// Splits the memory budget (see ARCHITECTURE.md, "Tiling memory"):
@@ -14,15 +14,15 @@ use crate::error::{Error, Result};
 /// - 16 MiB of slack for allocator fragmentation and channels;
 /// - the rest is the buffer pool, in buffers sized so each spill file can hold about two.
 pub(super) fn plan_memory(
-    opts: &TileOptions,
+    params: &ValidTileParams,
     journal: &Journal,
     grid: &Grid,
 ) -> Result<bin::BinPlan> {
-    let budget = opts.memory_budget;
+    let budget = params.memory_budget.bytes();
     let per_point = 100u64;
     let chunk_points = ((budget / 8) / (3 * per_point)).clamp(4096, 1 << 19);
     let reader = 3 * per_point * chunk_points;
-    let assembly = opts.threads.clamp(1, MAX_THREADS) as u64 * assemble::COPY_BYTES as u64;
+    let assembly = params.threads.clamp(1, MAX_THREADS) as u64 * assemble::COPY_BYTES as u64;
     // Tiles the pass-1 bounds imply; points outside them add more, charged as they appear
     // (`Binner::buffer_cap`). Only the parameters decide this, so a resumed run plans the
     // same as the first.
@@ -40,14 +40,14 @@ pub(super) fn plan_memory(
         })?;
     let rb = format::record_bytes(journal.params.normals) as u64;
     let buffer_bytes = (pool / (4 * est_tiles.max(1))).clamp(16 << 10, 1 << 20) / rb * rb;
-    let threads = opts.threads.clamp(1, MAX_THREADS);
+    let threads = params.threads.clamp(1, MAX_THREADS);
     Ok(bin::BinPlan {
         chunk_points: chunk_points as usize,
         buffer_bytes: buffer_bytes as usize,
         pool_bytes: pool,
         tiles_planned: est_tiles as usize,
         writers: (threads / 2).clamp(1, 4),
-        checkpoint_points: opts.checkpoint_points,
+        checkpoint_points: params.checkpoint_points,
     })
 }
 
@@ -67,19 +67,17 @@ mod tests {
     use crate::tiles::grid::Mode;
     use crate::tiles::manifest::test_journal;
 
-    fn options(memory_budget: u64, threads: usize) -> TileOptions {
-        TileOptions {
-            inputs: Vec::new(),
-            out: "out".into(),
+    fn options(memory_budget: u64, threads: usize) -> ValidTileParams {
+        crate::tiles::TileParams {
             halo: 1.0,
             tile_size: Some(10.0),
-            mode: None,
-            normalize: false,
-            memory_budget,
-            threads,
-            force: false,
+            memory_budget: crate::params::ByteSize(memory_budget),
+            threads: Some(threads),
             checkpoint_points: 7,
+            ..Default::default()
         }
+        .check()
+        .unwrap()
     }
 
     fn grid(j: &Journal) -> Grid {

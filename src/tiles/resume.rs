@@ -5,14 +5,19 @@
 use super::grid::Mode;
 use super::inputs::Input;
 use super::manifest::{Journal, Params};
-use super::{bin, format, TileOptions};
+use super::{bin, format, Normalization, ValidTileParams};
 use crate::error::{Error, Location, Result};
 use std::collections::HashSet;
 use std::path::Path;
 
-/// Refuses to resume a tiling started with other inputs or parameters.
+/// Refuses to resume a tiling started with other inputs or parameters, naming each
+/// difference in command-line words (`--halo 1 then, 2 now`) and the remedy, `--force`.
+///
+/// Not [`crate::io::same_params`]: the journal records the parameters resolved (the tile
+/// size chosen, the transform computed), so only what was asked can be compared, and the
+/// message names flags and files where `Error::Mismatch` names keys.
 pub(super) fn check_same(
-    opts: &TileOptions,
+    params: &ValidTileParams,
     mode: Mode,
     inputs: &[Input],
     p: &Params,
@@ -41,24 +46,23 @@ pub(super) fn check_same(
         }
     }
     if mode != p.mode {
+        diffs.push(format!("--mode {} then, {mode} now", p.mode));
+    }
+    if params.halo != p.halo {
+        diffs.push(format!("--halo {} then, {} now", p.halo, params.halo));
+    }
+    let normalized = if p.normalize.is_some() {
+        Normalization::Unit
+    } else {
+        Normalization::None
+    };
+    if params.normalize != normalized {
         diffs.push(format!(
-            "--mode {} then, {} now",
-            p.mode.name(),
-            mode.name()
+            "--normalize {normalized} then, {} now",
+            params.normalize
         ));
     }
-    if opts.halo != p.halo {
-        diffs.push(format!("--halo {} then, {} now", p.halo, opts.halo));
-    }
-    if opts.normalize != p.normalize.is_some() {
-        let name = |n: bool| if n { "unit" } else { "none" };
-        diffs.push(format!(
-            "--normalize {} then, {} now",
-            name(p.normalize.is_some()),
-            name(opts.normalize)
-        ));
-    }
-    match opts.tile_size {
+    match params.tile_size {
         Some(s) if s != p.tile_size => {
             diffs.push(format!("--tile-size {} then, {s} now", p.tile_size))
         }

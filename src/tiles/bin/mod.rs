@@ -34,8 +34,9 @@ use super::format::{header_bytes, record_bytes};
 use super::grid::{Grid, Key};
 use super::inputs::Input;
 use super::manifest::Journal;
-use super::{sum_counts, Pass, Progress};
+use super::sum_counts;
 use crate::error::{Error, Result};
+use crate::progress::{Observer, Phase};
 use binner::{dense_dims, dense_len, Binner};
 use crossbeam::channel::{bounded, unbounded};
 use pool::Pool;
@@ -86,7 +87,9 @@ pub(super) struct BinPlan {
     pub(crate) checkpoint_points: u64,
 }
 
-/// Runs pass 2 from where `journal` says, checkpointing into `journal_path`.
+/// Runs pass 2 from where `journal` says, checkpointing into `journal_path`. Points
+/// decoded are reported as [`Phase::TileRead`], core records written as
+/// [`Phase::TileWritten`], each from the counts a resumed run starts with.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run(
     inputs: &[Input],
@@ -97,7 +100,7 @@ pub(super) fn run(
     scratch_dir: &Path,
     plan: BinPlan,
     pool: &rayon::ThreadPool,
-    progress: &Progress,
+    observer: &dyn Observer,
 ) -> Result<()> {
     let normals = journal.params.normals;
     let dims = grid.mode.dims();
@@ -113,15 +116,15 @@ pub(super) fn run(
         receivers.push(rx);
     }
     let total = sum_counts(&journal.params.counts);
-    let read_bar = progress.bar(total, Pass::Read);
-    let written_bar = progress.bar(total, Pass::Written);
+    observer.begin(Phase::TileRead, total);
+    observer.begin(Phase::TileWritten, total);
     let already: u64 = journal.spills.iter().map(|s| s.core).sum();
-    written_bar.set_position(already);
-    read_bar.set_position(
+    observer.position(Phase::TileWritten, already);
+    observer.position(
+        Phase::TileRead,
         sum_counts(&journal.params.counts[..journal.next_input.min(inputs.len())])
             .saturating_add(journal.next_record),
     );
-    let (read_bar, written_bar) = (&read_bar, &written_bar);
 
     std::thread::scope(|s| -> Result<()> {
         let handles: Vec<_> = receivers
@@ -129,9 +132,7 @@ pub(super) fn run(
             .map(|rx| {
                 let free = free_tx.clone();
                 let failed = &failed;
-                s.spawn(move || {
-                    writer(rx, free, spill_dir, dims, header_bytes, failed, written_bar)
-                })
+                s.spawn(move || writer(rx, free, spill_dir, dims, header_bytes, failed, observer))
             })
             .collect();
         drop(free_tx);
@@ -162,7 +163,7 @@ pub(super) fn run(
             journal_path,
             scratch_dir,
             pool,
-            read_bar,
+            observer,
             s,
         );
         // Stop the writers whatever happened, then report the first error.
@@ -183,8 +184,8 @@ pub(super) fn run(
                 }
             }
         }
-        read_bar.finish_and_clear();
-        written_bar.finish_and_clear();
+        observer.end(Phase::TileRead);
+        observer.end(Phase::TileWritten);
         first.map_or(Ok(()), Err)
     })
 }

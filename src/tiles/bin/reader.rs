@@ -7,6 +7,7 @@ use super::writer::writer_failed;
 use crate::error::{Error, Result};
 use crate::io::write_json;
 use crate::points::{open_with, PointChunk, ReadOptions};
+use crate::progress::Observer;
 use crate::tiles::inputs::Input;
 use crate::tiles::manifest::{InputDone, Journal, Phase};
 use crossbeam::channel::bounded;
@@ -15,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 /// Bins every input from where `journal` says, one reader thread per input, checkpointing
-/// into `journal_path`.
+/// into `journal_path`; each batch's new points are reported as [`crate::progress::Phase::TileRead`].
 #[allow(clippy::too_many_arguments)]
 pub(super) fn bin_inputs<'s, 'e>(
     binner: &mut Binner<'_>,
@@ -24,7 +25,7 @@ pub(super) fn bin_inputs<'s, 'e>(
     journal_path: &Path,
     scratch_dir: &'e Path,
     pool: &'e rayon::ThreadPool,
-    read: &'e indicatif::ProgressBar,
+    observer: &dyn Observer,
     scope: &'s std::thread::Scope<'s, 'e>,
 ) -> Result<()> {
     let mut since_checkpoint = 0u64;
@@ -79,7 +80,7 @@ pub(super) fn bin_inputs<'s, 'e>(
                 break;
             }
             let span = batch.end - batch.begin.max(journal.next_record).min(batch.end);
-            read.inc(span);
+            observer.advance(crate::progress::Phase::TileRead, span);
             since_checkpoint += span;
             journal.next_record = batch.end;
             let _ = back_tx.try_send(batch.chunk);

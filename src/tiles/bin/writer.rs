@@ -4,6 +4,7 @@
 
 use super::{spill_path, CORE};
 use crate::error::{Error, Result};
+use crate::progress::{Observer, Phase};
 use crate::tiles::grid::Key;
 use crossbeam::channel::{Receiver, Sender};
 use std::fs::{File, OpenOptions};
@@ -37,7 +38,8 @@ pub(super) fn writer_failed() -> Error {
     Error::Internal("a spill writer failed".into())
 }
 
-/// A spill writer: appends buffers to spill files, returns them to the pool.
+/// A spill writer: appends buffers to spill files, returns them to the pool, and reports
+/// each core buffer's records as [`Phase::TileWritten`].
 pub(super) fn writer(
     rx: Receiver<Msg>,
     free: Sender<Vec<u8>>,
@@ -45,7 +47,7 @@ pub(super) fn writer(
     dims: usize,
     header_bytes: usize,
     failed: &AtomicBool,
-    written: &indicatif::ProgressBar,
+    observer: &dyn Observer,
 ) -> Result<()> {
     // Whatever ends this thread, a panic included, the binner must stop waiting on it.
     struct SetOnPanic<'a>(&'a AtomicBool);
@@ -76,7 +78,7 @@ pub(super) fn writer(
                         err = Some(e);
                         open.clear();
                     } else if kind == CORE {
-                        written.inc(records);
+                        observer.advance(Phase::TileWritten, records);
                     }
                 }
                 buf.clear();
