@@ -143,6 +143,39 @@ fn invalid_configs_name_the_key() {
     }
 }
 
+/// A `[[dataset]]`'s tiling keys are the tile stage's own types: a bad value names the
+/// dataset and the key, before any work.
+#[test]
+fn invalid_dataset_tiling_names_the_dataset_and_the_key() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let run = "[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n";
+    let cases = [
+        ("mode = \"xz\"", "mode = \"xz\""),
+        (
+            "normalize = \"scaled\"",
+            "normalize = \"scaled\": \"scaled\": expected none or unit",
+        ),
+        (
+            "tile_size = -1.0",
+            "tile_size = -1: expected a finite number > 0",
+        ),
+        ("tiles = 3", "unknown key \"tiles\""),
+    ];
+    for (i, (line, want)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("d{i}.toml"));
+        let text = format!("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n{line}\n{run}");
+        std::fs::write(&p, text).expect("write");
+        let o = run_in(dir.path(), &[p.to_str().expect("utf8"), "-q"]);
+        assert_eq!(o.status.code(), Some(2), "case {i}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains(&format!("d{i}.toml: [[dataset]] \"x\": {want}")),
+            "case {i}: {e}"
+        );
+        assert!(!dir.path().join("patchdict-work").exists(), "case {i}");
+    }
+}
+
 #[test]
 fn every_shipped_config_is_valid_and_the_demo_is_embedded() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");

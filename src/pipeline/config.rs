@@ -10,6 +10,8 @@
 use crate::error::{Error, Result};
 use crate::params::{keys_of, ByteSize, ParamError};
 use crate::patches::{PatchParams, ValidPatchParams};
+use crate::tiles::grid::Mode;
+use crate::tiles::{Normalization, TileParams};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -31,7 +33,7 @@ pub struct Config {
 struct RawConfig {
     work: Option<PathBuf>,
     #[serde(rename = "dataset", default)]
-    datasets: Vec<Dataset>,
+    datasets: Vec<toml::Table>,
     #[serde(rename = "run", default)]
     runs: Vec<toml::Table>,
 }
@@ -59,9 +61,10 @@ fn one() -> u64 {
     1
 }
 
-/// One dataset: its inputs and tiling.
-#[derive(Debug, Clone, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
+/// One dataset: its inputs and tiling (the tile stage's own types: a bad value is refused
+/// as `patchdict tile` refuses it, in config words).
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Dataset {
     /// Name (a folder name under each run).
     pub name: String,
@@ -71,16 +74,24 @@ pub struct Dataset {
     /// Or: data to generate.
     pub generate: Option<Generate>,
     /// `xy` (terrain) or `xyz` (objects); default from the inputs.
-    pub mode: Option<String>,
+    pub mode: Option<Mode>,
     /// `none` or `unit` (scale into [−1, 1]).
-    #[serde(default = "none")]
-    pub normalize: String,
+    pub normalize: Normalization,
     /// Tile size; default from the density.
     pub tile_size: Option<f64>,
 }
 
-fn none() -> String {
-    "none".into()
+impl Dataset {
+    /// The tile stage's parameters for this dataset: its grid choices, the tile stage's
+    /// defaults for the rest (the pipeline sets the halo and the budget per run).
+    pub fn tile_params(&self) -> TileParams {
+        TileParams {
+            tile_size: self.tile_size,
+            mode: self.mode,
+            normalize: self.normalize,
+            ..TileParams::default()
+        }
+    }
 }
 
 /// A run's own keys: its name, its datasets, and what is not a stage parameter.
@@ -177,6 +188,21 @@ pub fn parse(text: &str, origin: &str) -> Result<Config> {
     let bad = |what: String| Error::Usage(format!("{origin}: {what}"));
     let raw: RawConfig =
         toml::from_str(text).map_err(|e| bad(e.to_string().trim_end().replace('\n', "\n  ")))?;
+    let mut datasets = Vec::new();
+    for (i, mut t) in raw.datasets.into_iter().enumerate() {
+        let label = match t.get("name") {
+            Some(toml::Value::String(n)) => format!("[[dataset]] \"{n}\""),
+            _ => format!("[[dataset]] number {}", i + 1),
+        };
+        let mut one = || -> std::result::Result<Dataset, String> {
+            let d: Dataset = take(&mut t)?;
+            if let Some(k) = t.keys().next() {
+                return Err(format!("unknown key {k:?}"));
+            }
+            Ok(d)
+        };
+        datasets.push(one().map_err(|e| bad(format!("{label}: {e}")))?);
+    }
     let mut runs = Vec::new();
     for (i, mut t) in raw.runs.into_iter().enumerate() {
         let label = match t.get("name") {
@@ -196,7 +222,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Config> {
     }
     let c = Config {
         work: raw.work,
-        datasets: raw.datasets,
+        datasets,
         runs,
     };
     c.check(origin)?;
@@ -243,20 +269,7 @@ impl Config {
                     return bad(format!("{at}: generate: points and density must be > 0"));
                 }
             }
-            if let Some(m) = &d.mode {
-                if m != "xy" && m != "xyz" {
-                    return bad(format!("{at}: mode: {m:?}; expected \"xy\" or \"xyz\""));
-                }
-            }
-            if d.normalize != "none" && d.normalize != "unit" {
-                return bad(format!(
-                    "{at}: normalize: {:?}; expected \"none\" or \"unit\"",
-                    d.normalize
-                ));
-            }
-            if d.tile_size.is_some_and(|t| !(t > 0.0 && t.is_finite())) {
-                return bad(format!("{at}: tile_size: must be > 0"));
-            }
+            d.tile_params().check().map_err(|e| param(origin, &at, e))?;
         }
         let mut runs = std::collections::HashSet::new();
         for r in &self.runs {

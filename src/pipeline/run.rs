@@ -9,9 +9,8 @@ use crate::io::{lock, unseal};
 use crate::params::threads_or_all;
 use crate::patches::params::DEFAULT_BUDGET as PATCH_BUDGET;
 use crate::progress::{Observer, Phase};
-use crate::tiles::grid::Mode;
 use crate::tiles::params::DEFAULT_BUDGET as TILE_BUDGET;
-use crate::tiles::{Normalization, TileParams};
+use crate::tiles::TileParams;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -203,19 +202,9 @@ pub fn run(
                 say(format!("{} tile {dname} → {}", step(), tiles.display()));
                 let params = TileParams {
                     halo,
-                    tile_size: d.tile_size,
-                    mode: d
-                        .mode
-                        .as_deref()
-                        .map(|m| if m == "xy" { Mode::Xy } else { Mode::Xyz }),
-                    normalize: if d.normalize == "unit" {
-                        Normalization::Unit
-                    } else {
-                        Normalization::None
-                    },
                     memory_budget: budget.unwrap_or(TILE_BUDGET),
                     threads: Some(threads),
-                    ..TileParams::default()
+                    ..d.tile_params()
                 };
                 let s = context(
                     params
