@@ -1,8 +1,10 @@
 //! `patchdict info`: what a file's header says, and with `--verify` what its points say.
 
-use super::{progress_bar, warn_all};
+use super::bars::Bars;
+use super::warn_all;
 use patchdict::error::Result;
 use patchdict::points::{self, Bounds, FileInfo, PointChunk, ReadOptions};
+use patchdict::progress::{Observer, Phase};
 use serde::Serialize;
 use std::path::Path;
 
@@ -31,14 +33,15 @@ pub(super) fn run(
     let mut reader = points::open_with(file, &options)?;
     let mut verified = None;
     if verify {
-        let bar = progress_bar(reader.info().points, quiet, "verifying");
+        let bars = Bars::new(quiet);
+        bars.begin(Phase::Read, reader.info().points);
         let mut chunk = PointChunk::default();
         let mut bounds = Bounds::empty();
         while reader.read_chunk(&mut chunk)? > 0 {
             bounds.grow(&chunk);
-            bar.set_position(reader.points_read());
+            bars.position(Phase::Read, reader.points_read());
         }
-        bar.finish_and_clear();
+        bars.clear();
         verified = Some((reader.points_read(), reader.dropped(), bounds));
     }
     let info = reader.info();

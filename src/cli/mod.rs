@@ -11,11 +11,9 @@ mod train;
 
 use bars::Bars;
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use patchdict::error::{Error, Result};
 use patchdict::points::ReadOptions;
 use patchdict::progress::{Observer, Phase};
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -402,28 +400,4 @@ fn print_json<T: serde::Serialize>(v: &T) -> Result<()> {
         .map_err(|e| Error::Internal(format!("cannot encode the summary: {e}")))?;
     println!("{text}");
     Ok(())
-}
-/// A points/s progress bar on stderr, hidden when stderr is not a terminal or under
-/// `--quiet`.
-pub(crate) fn progress_bar(total: u64, quiet: bool, what: &'static str) -> ProgressBar {
-    if quiet || !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
-    if let Ok(style) = ProgressStyle::with_template(
-        "{msg} [{bar:30}] {human_pos}/{human_len} points, {rate}, ETA {eta}",
-    ) {
-        bar.set_style(
-            style
-                .with_key(
-                    "rate",
-                    |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
-                        let _ = write!(w, "{:.1} M pts/s", s.per_sec() / 1e6);
-                    },
-                )
-                .progress_chars("=> "),
-        );
-    }
-    bar.set_message(what);
-    bar
 }
