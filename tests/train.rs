@@ -5,7 +5,7 @@ use arrow_array::builder::{FixedSizeListBuilder, Float32Builder, ListBuilder};
 use arrow_array::{ArrayRef, RecordBatch, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
-use patchdict::dict::train::{train, Algorithm, TrainOptions};
+use patchdict::dict::train::{train, Algorithm, TrainParams};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -127,8 +127,17 @@ fn recovered(truth: &[f64], learned: &[f32], n: usize) -> f64 {
     found as f64 / k0 as f64
 }
 
-fn quiet_train(opts: &TrainOptions) -> patchdict::dict::train::TrainSummary {
-    train(opts, &mut |_| {}, &mut |w| eprintln!("warning: {w}")).expect("train")
+/// Trains `data` into `out`, printing warnings only.
+fn quiet_train(data: &Path, out: &Path, p: TrainParams) -> patchdict::dict::train::TrainSummary {
+    /// Prints warnings, ignores progress.
+    struct Stderr;
+    impl patchdict::progress::Observer for Stderr {
+        fn warn(&self, w: &str) {
+            eprintln!("warning: {w}");
+        }
+    }
+    let p = p.check().expect("parameters");
+    train(&[data.to_path_buf()], out, &p, false, &Stderr).expect("train")
 }
 
 #[test]
@@ -141,24 +150,29 @@ fn ksvd_paper_synthetic_protocol_over_ten_seeds() {
         let (d0, x) = synthetic(20, 50, 1500, 3, 20.0, seed);
         let data = dir.path().join(format!("s{seed}.parquet"));
         write_signals(&data, 20, &x, 512);
-        let mut o = TrainOptions::new(
-            vec![data.clone()],
-            dir.path().join(format!("b{seed}")),
-            50,
-            3,
+        let k_s = TrainParams {
+            atoms: 50,
+            sparsity: 3,
+            seed,
+            ..Default::default()
+        };
+        let out = dir.path().join(format!("b{seed}"));
+        quiet_train(
+            &data,
+            &out,
+            TrainParams {
+                algorithm: Algorithm::Batch,
+                iterations: Some(80),
+                // The protocol trains on all 1,500 signals.
+                holdout: 0,
+                ..k_s.clone()
+            },
         );
-        o.algorithm = Algorithm::Batch;
-        o.iterations = Some(80);
-        o.seed = seed;
-        // The protocol trains on all 1,500 signals.
-        o.holdout = 0;
-        quiet_train(&o);
-        let (_, _, d) = read_npy(&o.out.join("dictionary.npy"));
+        let (_, _, d) = read_npy(&out.join("dictionary.npy"));
         batch.push(recovered(&d0, &d, 20));
-        let mut o = TrainOptions::new(vec![data], dir.path().join(format!("o{seed}")), 50, 3);
-        o.seed = seed;
-        quiet_train(&o);
-        let (_, _, d) = read_npy(&o.out.join("dictionary.npy"));
+        let out = dir.path().join(format!("o{seed}"));
+        quiet_train(&data, &out, k_s);
+        let (_, _, d) = read_npy(&out.join("dictionary.npy"));
         online.push(recovered(&d0, &d, 20));
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -501,7 +515,7 @@ fn bad_inputs_are_clear_errors() {
     c.args(["--atoms", "33", "--sparsity", "4", "--resume", "-q"]);
     let (code, e) = run_err(c);
     assert_eq!(code, 2);
-    assert!(e.contains("atoms: 32 in the checkpoint, 33 now"), "{e}");
+    assert!(e.contains("atoms: 32 recorded, 33 now"), "{e}");
 
     // An input changed under a run: refused, naming it.
     let data2 = dir.path().join("changing.parquet");
@@ -516,7 +530,7 @@ fn bad_inputs_are_clear_errors() {
     let (code, e) = run_err(c);
     assert_eq!(code, 2, "{e}");
     assert!(
-        e.contains("inputs: now") && e.contains("changing.parquet"),
+        e.contains("inputs.0: ") && e.contains("changing.parquet"),
         "{e}"
     );
 
@@ -578,7 +592,10 @@ fn bad_inputs_are_clear_errors() {
     // A checkpoint interval of 0 would never checkpoint: refused.
     let (code, e) = run_err(train_cmd(&data, &out("j"), &["--checkpoint-every", "0"]));
     assert_eq!(code, 2, "{e}");
-    assert!(e.contains("--checkpoint-every must be at least 1"), "{e}");
+    assert!(
+        e.contains("--checkpoint-every 0: expected at least 1"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -141,9 +141,12 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// The checkpoint folder's name inside a model folder.
+pub const SUBFOLDER: &str = "checkpoints";
+
 /// The checkpoint folder of a model dir.
 pub fn dir(model: &Path) -> PathBuf {
-    model.join("checkpoints")
+    model.join(SUBFOLDER)
 }
 
 fn name(step: u64) -> String {

@@ -2,11 +2,12 @@
 //! their tiling) and `[[run]]` tables (datasets, and every patch and train parameter once).
 //!
 //! A `[[run]]` table is the stage parameter types themselves ([`PatchParams`],
-//! [`TrainKeys`]) plus the run's own keys ([`RunHead`]): each type takes the keys it
+//! [`TrainParams`]) plus the run's own keys ([`RunHead`]): each type takes the keys it
 //! declares, and a key none declares is an error. [`Config::check`] validates every run
 //! with the stages' own `check()` before any work, so a config and the command line refuse
 //! the same values, each in its own words (`grid` in `[[run]] "a"` vs `--grid`).
 
+use crate::dict::train::{TrainParams, ValidTrainParams};
 use crate::error::{Error, Result};
 use crate::params::{keys_of, ByteSize, ParamError};
 use crate::patches::{PatchParams, ValidPatchParams};
@@ -94,30 +95,9 @@ pub struct RunHead {
     /// Optional: one radius per dataset (in `datasets` order) instead of `radius`, for the
     /// paper's mixing experiment (§III.C: the 0.5 and 0.7 sets of one model in one run).
     pub radii: Option<Vec<f64>>,
-    /// Memory budget of every stage, e.g. "512MiB" (default: each stage's own).
+    /// Memory budget of every stage, e.g. "512MiB" (default: each stage's own). Taken
+    /// before the stages' keys, so it is also the training budget.
     pub memory_budget: Option<ByteSize>,
-}
-
-/// The training keys of a `[[run]]` table.
-#[derive(Debug, Clone, Default, Deserialize, Serialize)]
-#[serde(default)]
-pub struct TrainKeys {
-    /// K.
-    pub atoms: usize,
-    /// s.
-    pub sparsity: usize,
-    /// `online` or `batch`.
-    pub algorithm: Option<String>,
-    /// Online epoch cap.
-    pub epochs: Option<u32>,
-    /// Batch iterations (default 30) or online step cap.
-    pub iterations: Option<u64>,
-    /// Mini-batch size.
-    pub batch_size: Option<usize>,
-    /// Online convergence tolerance (0: run all epochs).
-    pub tolerance: Option<f64>,
-    /// Training seed.
-    pub seed: u64,
 }
 
 /// One run: its datasets and every stage parameter.
@@ -127,8 +107,9 @@ pub struct Run {
     pub head: RunHead,
     /// The patch stage's parameters (with `radius`, or each of `radii`).
     pub patch: PatchParams,
-    /// The training parameters.
-    pub train: TrainKeys,
+    /// The training parameters (any key of `patchdict train`'s but `memory_budget`,
+    /// which is the run's).
+    pub train: TrainParams,
 }
 
 impl Run {
@@ -145,6 +126,15 @@ impl Run {
             p.radius = *r;
         }
         p.check()
+    }
+
+    /// The checked training parameters, with the run's memory budget when it has one.
+    pub fn train_params(&self) -> std::result::Result<ValidTrainParams, ParamError> {
+        let mut t = self.train.clone();
+        if let Some(b) = self.head.memory_budget {
+            t.memory_budget = b;
+        }
+        t.check()
     }
 }
 
@@ -186,7 +176,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Config> {
         let mut one = || -> std::result::Result<Run, String> {
             let head: RunHead = take(&mut t)?;
             let patch: PatchParams = take(&mut t)?;
-            let train: TrainKeys = take(&mut t)?;
+            let train: TrainParams = take(&mut t)?;
             if let Some(k) = t.keys().next() {
                 return Err(format!("unknown key {k:?}"));
             }
@@ -297,30 +287,7 @@ impl Config {
             for i in 0..h.datasets.len() {
                 r.patch_for(i).map_err(|e| param(origin, &at, e))?;
             }
-            let t = &r.train;
-            crate::params::within("atoms", t.atoms, 1, crate::dict::omp::MAX_ATOMS)
-                .map_err(|e| param(origin, &at, e))?;
-            if t.atoms == 0 || t.sparsity == 0 || t.sparsity > t.atoms {
-                return bad(format!(
-                    "{at}: atoms and sparsity: need 1 ≤ sparsity ≤ atoms (got {} and {})",
-                    t.sparsity, t.atoms
-                ));
-            }
-            if let Some(a) = &t.algorithm {
-                if a != "online" && a != "batch" {
-                    return bad(format!(
-                        "{at}: algorithm: {a:?}; expected \"online\" or \"batch\""
-                    ));
-                }
-            }
-            if t.tolerance.is_some_and(|t| !(t >= 0.0 && t.is_finite())) {
-                return bad(format!("{at}: tolerance: must be ≥ 0"));
-            }
-            if t.epochs == Some(0) || t.batch_size == Some(0) || t.iterations == Some(0) {
-                return bad(format!(
-                    "{at}: epochs, iterations and batch_size must be ≥ 1"
-                ));
-            }
+            r.train_params().map_err(|e| param(origin, &at, e))?;
         }
         Ok(())
     }

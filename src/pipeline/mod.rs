@@ -15,7 +15,7 @@ mod config;
 mod generate;
 mod run;
 
-pub use config::{parse, Config, Dataset, Generate, Run, RunHead, TrainKeys};
+pub use config::{parse, Config, Dataset, Generate, Run, RunHead};
 pub use run::{run, From, RunResult, RunSummary, StageReport};
 
 /// The embedded default: `configs/demo.toml`, which `patchdict run` with no argument runs.

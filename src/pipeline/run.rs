@@ -3,13 +3,13 @@
 
 use super::config::Config;
 use super::generate::dataset_inputs;
-use crate::dict::train::{train, Algorithm, TrainOptions};
+use crate::dict::train::train;
 use crate::error::{Error, Result};
 use crate::io::{lock, unseal};
 use crate::params::threads_or_all;
 use crate::params::ByteSize;
 use crate::patches::params::DEFAULT_BUDGET as PATCH_BUDGET;
-use crate::progress::{Observer, Phase};
+use crate::progress::Observer;
 use crate::tiles::grid::Mode;
 use crate::tiles::{TileOptions, DEFAULT_CHECKPOINT_POINTS};
 use serde::Serialize;
@@ -269,39 +269,13 @@ pub fn run(
         if from <= From::Train {
             let started = Instant::now();
             say(format!("{} train → {}", step(), model.display()));
-            let t = &r.train;
-            let mut o = TrainOptions::new(patch_dirs.clone(), model.clone(), t.atoms, t.sparsity);
-            o.algorithm = if t.algorithm.as_deref() == Some("batch") {
-                Algorithm::Batch
-            } else {
-                Algorithm::Online
-            };
-            if let Some(e) = t.epochs {
-                o.epochs = e;
-            }
-            o.iterations = t.iterations;
-            o.batch_size = t.batch_size;
-            if let Some(t) = t.tolerance {
-                o.tolerance = t;
-            }
-            if let Some(b) = budget {
-                o.memory_budget = b.bytes();
-            }
-            o.seed = t.seed;
-            o.resume = true;
+            // Checked by `Config::check` already; the model folder always resumes.
+            let params = r.train_params()?;
             let s = context(
-                train(
-                    &o,
-                    &mut |p| {
-                        observer.begin(Phase::Train, p.total);
-                        observer.position(Phase::Train, p.seen.min(p.total));
-                    },
-                    &mut |w| observer.warn(&w),
-                ),
+                train(&patch_dirs, &model, &params, true, observer),
                 name,
                 "train",
             )?;
-            observer.end(Phase::Train);
             stages.push(StageReport {
                 run: name.to_string(),
                 stage: "train".into(),

@@ -3,12 +3,13 @@
 
 use super::atoms::{set_atom, MAX_COHERENCE};
 use super::ctx::{heldout_rmse, rmse, Cadence, Ctx};
-use super::options::{Progress, DEFAULT_ITERATIONS};
+use super::params::DEFAULT_ITERATIONS;
 use super::state::State;
 use crate::dict::omp::{self, Codes};
 use crate::dict::output;
 use crate::dict::record::Metric;
 use crate::error::Result;
+use crate::progress::Phase;
 use std::time::Instant;
 
 /// Batch K-SVD replaces an atom used by fewer signals than this (KSVD-Box's threshold).
@@ -57,7 +58,6 @@ pub(super) fn run_batch(
     data: &[f32],
     held_x: &[f32],
     timings: &mut output::Timings,
-    progress: &mut dyn FnMut(Progress),
 ) -> Result<()> {
     let (k, n, s) = (ctx.k, ctx.n, ctx.s);
     let rows = data.len() / n;
@@ -70,6 +70,8 @@ pub(super) fn run_batch(
     let mut e: Vec<f64> = Vec::new();
     let mut v: Vec<f64> = Vec::new();
     let mut u = vec![0f64; n];
+    // Progress counts the signals coded over all iterations.
+    ctx.observer.begin(Phase::Train, rows as u64 * iters);
     while !st.done && st.step < iters {
         let t0 = Instant::now();
         let dict = st.dictionary(n, k);
@@ -180,12 +182,7 @@ pub(super) fn run_batch(
             max_coherence: dict.max_coherence().0 as f64,
         });
         timings.insert(st.step, rows as f64 / t0.elapsed().as_secs_f64().max(1e-9));
-        progress(Progress {
-            seen: st.seen,
-            total: rows as u64 * iters,
-            rmse: err,
-            epoch: st.epoch,
-        });
+        ctx.progress(st.seen, rows as u64 * iters, st.epoch, err);
         if st.step >= iters {
             st.done = true;
             ctx.checkpoint(st, timings)?;

@@ -1,7 +1,7 @@
 //! What both learners share: the run context ([`Ctx`]) with its checkpoint writer, the
 //! checkpoint cadence ([`Cadence`]), and the RMSE of a coded set.
 
-use super::options::TrainOptions;
+use super::params::ValidTrainParams;
 use super::source::train_position;
 use super::state::State;
 use crate::dict::checkpoint;
@@ -10,6 +10,8 @@ use crate::dict::output;
 use crate::dict::record::Params;
 use crate::dict::signals::SignalSet;
 use crate::error::{Error, Result};
+use crate::progress::{Observer, Phase};
+use std::path::Path;
 use std::time::Instant;
 
 /// The RMSE of coded signals of dimension `n` (NaN for none).
@@ -29,10 +31,11 @@ pub(super) fn heldout_rmse(ctx: &Ctx, dict: &Dictionary, held: &[f32], codes: &m
     rmse(codes, dict.n)
 }
 
-/// What a learner needs besides the state: the options, inputs, parameters, sizes, threads
-/// and the metrics log.
+/// What a learner needs besides the state: the checked and the recorded parameters, the
+/// model folder, inputs, sizes, threads, the metrics log and whom to report progress to.
 pub(super) struct Ctx<'a> {
-    pub(super) opts: &'a TrainOptions,
+    pub(super) valid: &'a ValidTrainParams,
+    pub(super) out: &'a Path,
     pub(super) set: &'a SignalSet,
     pub(super) held: &'a [(u32, u64)],
     pub(super) params: &'a Params,
@@ -43,6 +46,7 @@ pub(super) struct Ctx<'a> {
     pub(super) window: u64,
     pub(super) pool: &'a rayon::ThreadPool,
     pub(super) metrics: &'a std::sync::Mutex<output::MetricsLog>,
+    pub(super) observer: &'a dyn Observer,
 }
 
 impl Ctx<'_> {
@@ -51,7 +55,7 @@ impl Ctx<'_> {
         // The cursor is derived from the ordinal, so a checkpoint is the same whether the
         // rows were cached or streamed, and a resume may switch between the two.
         st.cursor = train_position(self.set, self.held, st.ordinal);
-        checkpoint::write(&self.opts.out, st.step, &st.encode(self.params_json))?;
+        checkpoint::write(self.out, st.step, &st.encode(self.params_json))?;
         self.metrics
             .lock()
             .map_err(|_| Error::Internal("metrics log poisoned".into()))?
@@ -68,6 +72,15 @@ impl Ctx<'_> {
         }
         Ok(())
     }
+
+    /// Reports a step: `done` of the `total` signals the learner announced with
+    /// [`Observer::begin`] ([`Phase::Train`]), and the epoch (or iteration, 0-based) and
+    /// the latest RMSE as the status line.
+    pub(super) fn progress(&self, done: u64, total: u64, epoch: u32, rmse: f64) {
+        self.observer.position(Phase::Train, done.min(total));
+        self.observer
+            .status(Phase::Train, &format!("epoch {} rmse {rmse:.5}", epoch + 1));
+    }
 }
 
 /// When to checkpoint: every `--checkpoint-every` steps or `--checkpoint-secs` seconds.
@@ -81,10 +94,10 @@ impl Cadence {
     /// its checkpoints at the same steps as an uninterrupted one (and keeps the same two).
     pub(super) fn due(&mut self, ctx: &Ctx, step: u64) -> bool {
         let by_steps = ctx
-            .opts
+            .valid
             .checkpoint_every
             .is_some_and(|e| e > 0 && step.is_multiple_of(e));
-        let by_time = self.last.elapsed().as_secs_f64() >= ctx.opts.checkpoint_secs;
+        let by_time = self.last.elapsed().as_secs_f64() >= ctx.valid.checkpoint_secs;
         if by_steps || by_time {
             self.last = Instant::now();
             true

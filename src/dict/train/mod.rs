@@ -14,12 +14,13 @@
 //! with the same bytes as an uninterrupted one.
 //!
 //! Where each step lives:
-//! - this file: [`train`], the entry point: checks, held-out rows, resume or start, the
-//!   learner, the model files.
-//! - `options`: [`TrainOptions`], [`Algorithm`], the defaults, [`Progress`].
-//! - `params`: building the recorded [`Params`] and comparing them with a checkpoint's
-//!   (the record types themselves are in `dict::record`, shared with `dict::output`).
-//! - `resume`: which checkpoint to continue from, and when to refuse.
+//! - this file: [`train`], the entry point: the checks that need the data, the stage
+//!   protocol, held-out rows, resume or start, the learner, the model files.
+//! - `params`: [`TrainParams`] → [`TrainParams::check`] → [`ValidTrainParams`], the
+//!   learner ([`Algorithm`]) and the defaults, and building the recorded [`Params`] (the
+//!   record types themselves are in `dict::record`, shared with `dict::output`).
+//! - `resume`: which checkpoint to continue from, and the refusal of one trained with
+//!   other parameters.
 //! - `state`: the training state and its checkpoint encoding.
 //! - `plan`: the [`MemoryPlan`] against `--memory-budget`.
 //! - `source`: held-out and candidate rows, cached or streamed training rows.
@@ -34,7 +35,6 @@ mod atoms;
 mod batch;
 mod ctx;
 mod online;
-mod options;
 mod params;
 mod plan;
 mod reservoir;
@@ -47,8 +47,9 @@ pub use super::record::{InputId, Metric, Params, TrainSummary};
 pub use atoms::MAX_COHERENCE;
 pub use batch::MIN_USERS;
 pub use online::{convergence_window, forgetting};
-pub use options::{
-    Algorithm, Progress, TrainOptions, DEFAULT_BATCH, DEFAULT_EPOCHS, DEFAULT_FORGETTING,
+pub use params::{
+    Algorithm, TrainParams, ValidTrainParams, DEFAULT_BATCH, DEFAULT_BUDGET,
+    DEFAULT_CHECKPOINT_SECS, DEFAULT_COLUMN, DEFAULT_EPOCHS, DEFAULT_FORGETTING, DEFAULT_HOLDOUT,
     DEFAULT_ITERATIONS, DEFAULT_TOLERANCE,
 };
 pub use plan::MemoryPlan;
@@ -58,6 +59,9 @@ use super::checkpoint;
 use super::output;
 use super::signals::SignalSet;
 use crate::error::{Error, Result};
+use crate::io::OutputFolder;
+use crate::params::ParamError;
+use crate::progress::{Observer, Phase};
 use atoms::initial_atoms;
 use batch::run_batch;
 use ctx::Ctx;
@@ -65,57 +69,46 @@ use online::run_online;
 use plan::plan_memory;
 use source::{load_all, read_rows, smallest_rows, Source};
 use state::State;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Trains a dictionary into `opts.out`. `progress` is called after every step; `warn`
-/// receives warnings (a corrupt newest checkpoint, for one).
+/// Trains a dictionary on the signals in `inputs` (Parquet files or folders) into the
+/// model folder `out`. Without `resume` a folder that already holds a run is refused; with
+/// it, training continues from the newest good checkpoint (or starts, if there is none).
+/// Progress ([`Phase::Train`]) counts signals, with the epoch and the latest RMSE as the
+/// status; warnings (a corrupt newest checkpoint, for one) go to `observer` too.
 pub fn train(
-    opts: &TrainOptions,
-    progress: &mut dyn FnMut(Progress),
-    warn: &mut dyn FnMut(String),
+    inputs: &[PathBuf],
+    out: &Path,
+    params: &ValidTrainParams,
+    resume: bool,
+    observer: &dyn Observer,
 ) -> Result<TrainSummary> {
-    let (k, s) = (opts.atoms, opts.sparsity);
-    if k == 0 || k > u16::MAX as usize + 1 {
-        return Err(Error::Usage(format!(
-            "--atoms {k}: must be between 1 and 65536 (codes store atoms as u16)"
-        )));
-    }
-    if s == 0 || s > k {
-        return Err(Error::Usage(format!(
-            "--sparsity {s}: must be between 1 and --atoms ({k})"
-        )));
-    }
-    if opts.batch_size == Some(0) {
-        return Err(Error::Usage("--batch-size must be at least 1".into()));
-    }
-    if !(opts.forgetting >= 0.0 && opts.forgetting.is_finite()) {
-        return Err(Error::Usage("--forgetting must be ≥ 0".into()));
-    }
+    let (k, s) = (params.atoms, params.sparsity);
     let started = Instant::now();
-    let set = SignalSet::open(&opts.inputs, &opts.column)?;
+    let set = SignalSet::open(inputs, &params.column)?;
     let n = set.dim;
     if s > n {
-        return Err(Error::Usage(format!(
-            "--sparsity {s} exceeds the signal dimension {n}"
-        )));
+        return Err(
+            ParamError::new("sparsity", s, format!("at most the signal dimension {n}")).into(),
+        );
     }
-    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
-    let _lock = crate::io::lock(&opts.out)?;
-    // Temporaries of a killed run: nobody else can be writing them while we hold the lock.
-    crate::io::remove_stale_temporaries(&[&opts.out, &checkpoint::dir(&opts.out)])?;
+    // The stage protocol (lock, a killed run's temporaries here and in checkpoints/):
+    // `io::folder`. The parameters are compared with the resumed checkpoint's below.
+    let _folder = OutputFolder::open(out, &[checkpoint::SUBFOLDER])?;
     // A finished model reads no training data again (unless its newest checkpoint turns out
     // corrupt and training resumes from an older one, checked below); anything else checks
     // its shards first.
-    let complete = output::read_train_json(&opts.out).is_ok_and(|t| t.complete);
+    let complete = output::read_train_json(out).is_ok_and(|t| t.complete);
     if !complete {
-        super::signals::verify_patch_folders(&opts.inputs)?;
+        super::signals::verify_patch_folders(inputs)?;
     }
-    let pool = super::pool(opts.threads)?;
+    let pool = super::pool(params.threads)?;
     let threads = pool.current_num_threads();
 
     // Held-out rows: the smallest seeded hashes of (file, row), at most 5% of the data.
-    let h = (opts.holdout as u64).min(set.total_rows / 20) as usize;
-    let held = smallest_rows(&set, opts.seed ^ 0x68656c64, h, &[]);
+    let h = (params.holdout as u64).min(set.total_rows / 20) as usize;
+    let held = smallest_rows(&set, params.seed ^ 0x68656c64, h, &[]);
     let train_rows = set.total_rows - held.len() as u64;
     if train_rows < k as u64 {
         return Err(Error::Usage(format!(
@@ -128,8 +121,8 @@ pub fn train(
     let window = (200 * k / s).max(1) as u64;
 
     // Resume: the newest checkpoint that verifies.
-    let restored = resume::restore(opts, complete, warn)?;
-    let batch_hint = match (&restored, opts.batch_size) {
+    let restored = resume::restore(inputs, out, resume, complete, observer)?;
+    let batch_hint = match (&restored, params.batch_size) {
         (_, Some(b)) => Some(b),
         (Some((pj, _, _, _)), None) => serde_json::from_slice::<Params>(pj)
             .ok()
@@ -144,26 +137,26 @@ pub fn train(
         held.len() as u64,
         train_rows,
         reservoir,
-        opts.algorithm,
+        params.algorithm,
         batch_hint,
-        opts.memory_budget,
-        opts.cache,
+        params.memory_budget.bytes(),
+        params.cache,
     )?;
-    let params = params::recorded(opts, &set, plan.batch, held.len() as u64, reservoir, window);
-    let params_json = serde_json::to_vec(&params)
+    let recorded = params.record(&set, plan.batch, held.len() as u64, reservoir, window);
+    let params_json = serde_json::to_vec(&recorded)
         .map_err(|e| Error::Internal(format!("cannot encode parameters: {e}")))?;
     let resumed_from = restored.as_ref().map(|r| r.2);
     if let Some((pj, _, _, _)) = &restored {
-        resume::check_params(opts, &params, pj)?;
+        resume::check_params(out, &recorded, pj)?;
     }
-    output::write_train_json(&opts.out, &params, false, None)?;
+    output::write_train_json(out, &recorded, false, None)?;
 
     // Rows needed up front: held-out rows and initial-atom candidates.
     // Streaming, both come from one selective read (each read may decode the whole file).
     let in_memory = plan.in_memory;
     let fresh = restored.is_none();
     let cand = if fresh {
-        smallest_rows(&set, opts.seed ^ 0x696e6974, 2 * k, &held)
+        smallest_rows(&set, params.seed ^ 0x696e6974, 2 * k, &held)
     } else {
         Vec::new()
     };
@@ -187,18 +180,18 @@ pub fn train(
             k,
             n,
             reservoir,
-            opts.seed,
+            params.seed,
         ),
     };
     let seen_at_start = st.seen;
-    let mut timings = output::read_timings(&opts.out, st.step);
-    let metrics_log =
-        std::sync::Mutex::new(output::MetricsLog::open(&opts.out, &st.metrics, &timings)?);
+    let mut timings = output::read_timings(out, st.step);
+    let metrics_log = std::sync::Mutex::new(output::MetricsLog::open(out, &st.metrics, &timings)?);
     let ctx = Ctx {
-        opts,
+        valid: params,
+        out,
         set: &set,
         held: &held,
-        params: &params,
+        params: &recorded,
         params_json: &params_json,
         k,
         n,
@@ -206,8 +199,9 @@ pub fn train(
         window,
         pool: &pool,
         metrics: &metrics_log,
+        observer,
     };
-    let result = match opts.algorithm {
+    let result = match params.algorithm {
         Algorithm::Online => {
             let mut src = if in_memory {
                 Source::Memory {
@@ -221,21 +215,14 @@ pub fn train(
                     pending: None,
                 }
             };
-            run_online(
-                &ctx,
-                &mut st,
-                &mut src,
-                &held_x,
-                train_rows,
-                &mut timings,
-                progress,
-            )
+            run_online(&ctx, &mut st, &mut src, &held_x, train_rows, &mut timings)
         }
-        Algorithm::Batch => run_batch(&ctx, &mut st, &data, &held_x, &mut timings, progress),
+        Algorithm::Batch => run_batch(&ctx, &mut st, &data, &held_x, &mut timings),
     };
     result?;
+    observer.end(Phase::Train);
     let last = st.metrics.last().copied();
-    output::write_model(&opts.out, &params, &st.d, &st.usage_last, k, n, set.grid)?;
+    output::write_model(out, &recorded, &st.d, &st.usage_last, k, n, set.grid)?;
     metrics_log
         .lock()
         .map_err(|_| Error::Internal("metrics log poisoned".into()))?
@@ -243,7 +230,7 @@ pub fn train(
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
-        out: opts.out.clone(),
+        out: out.to_path_buf(),
         atoms: k,
         dim: n,
         sparsity: s,
@@ -267,6 +254,6 @@ pub fn train(
         memory: plan.items.clone(),
         batch_size: plan.batch,
     };
-    output::write_train_json(&opts.out, &params, true, Some(&summary))?;
+    output::write_train_json(out, &recorded, true, Some(&summary))?;
     Ok(summary)
 }

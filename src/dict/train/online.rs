@@ -5,7 +5,6 @@
 
 use super::atoms::replace_atoms;
 use super::ctx::{heldout_rmse, rmse, Cadence, Ctx};
-use super::options::Progress;
 use super::source::Source;
 use super::state::State;
 use super::sweep::update_atoms;
@@ -15,6 +14,7 @@ use crate::dict::record::Metric;
 use crate::dict::signals::Cursor;
 use crate::dict::simd::{self, multiversion};
 use crate::error::Result;
+use crate::progress::Phase;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -95,7 +95,6 @@ pub(super) fn run_online(
     held_x: &[f32],
     train_rows: u64,
     timings: &mut output::Timings,
-    progress: &mut dyn FnMut(Progress),
 ) -> Result<()> {
     let (k, n, s) = (ctx.k, ctx.n, ctx.s);
     let batch = ctx.params.batch_size;
@@ -109,6 +108,8 @@ pub(super) fn run_online(
     };
     let step_cap = ctx.params.iterations.unwrap_or(u64::MAX);
     let w = convergence_window(k, batch, train_rows);
+    // Progress counts the signals of the current epoch.
+    ctx.observer.begin(Phase::Train, train_rows);
     while !st.done {
         let t0 = Instant::now();
         let got = src.fill(n, &mut st.cursor, &mut st.ordinal, batch, &mut buf)?;
@@ -127,6 +128,8 @@ pub(super) fn run_online(
             src.rewind();
             if st.epoch >= ctx.params.epochs {
                 st.done = true;
+            } else {
+                ctx.observer.begin(Phase::Train, train_rows);
             }
             ctx.checkpoint(st, timings)?;
             continue;
@@ -170,12 +173,7 @@ pub(super) fn run_online(
             max_coherence: dict.max_coherence().0 as f64,
         });
         timings.insert(st.step, got as f64 / t0.elapsed().as_secs_f64().max(1e-9));
-        progress(Progress {
-            seen: st.ordinal,
-            total: train_rows,
-            rmse: batch_rmse,
-            epoch: st.epoch,
-        });
+        ctx.progress(st.ordinal, train_rows, st.epoch, batch_rmse);
         let stop = st.step >= step_cap || converged(&st.metrics, w, ctx.params.tolerance);
         if stop || st.step.is_multiple_of(4 * w) {
             let e = heldout_rmse(ctx, &dict, held_x, &mut held_codes);

@@ -1,7 +1,7 @@
 //! The memory plan ([`MemoryPlan`]): what the trainer holds against `--memory-budget`, the
 //! mini-batch size that fits it, and whether the training rows are cached.
 
-use super::options::{Algorithm, DEFAULT_BATCH};
+use super::params::{Algorithm, DEFAULT_BATCH};
 use crate::dict::omp::{self, Codes};
 use crate::dict::signals;
 use crate::error::{Error, Result};
@@ -171,3 +171,4 @@ fn refusal(plan: &MemoryPlan, budget: u64, hint: &str) -> Error {
         items.join(", ")
     ))
 }
+
