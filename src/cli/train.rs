@@ -3,11 +3,9 @@
 use super::bars::Bars;
 use super::print_json;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use patchdict::dict::encode::{encode, EncodeOptions};
+use patchdict::dict::encode::{encode, EncodeParams};
 use patchdict::dict::train::{train, TrainParams};
 use patchdict::error::Result;
-use std::io::IsTerminal;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -40,34 +38,11 @@ pub(crate) struct EncodeArgs {
     /// The output folder: part-NNNNN.parquet and _manifest.json.
     #[arg(long, short)]
     out: PathBuf,
-    /// The most atoms per code. Default: the training sparsity.
-    #[arg(long)]
-    sparsity: Option<usize>,
-    /// The signal column. Default: the training column.
-    #[arg(long)]
-    column: Option<String>,
-    /// Rows per output shard.
-    #[arg(long, default_value_t = 4_000_000)]
-    shard_rows: u64,
-    /// Threads. Default: all cores. The output is the same for every value.
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    params: EncodeParams,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     json: bool,
-}
-
-fn bar(quiet: bool, unit: &'static str) -> ProgressBar {
-    if quiet || !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
-    if let Ok(style) = ProgressStyle::with_template(&format!(
-        "{{msg}} [{{bar:30}}] {{human_pos}}/{{human_len}} {unit}, {{per_sec}}, ETA {{eta}}"
-    )) {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
 }
 
 pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
@@ -102,22 +77,10 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
 }
 
 pub(crate) fn run_encode(a: EncodeArgs, quiet: bool) -> Result<()> {
-    let o = EncodeOptions {
-        inputs: a.inputs,
-        model: a.model,
-        out: a.out,
-        sparsity: a.sparsity,
-        column: a.column,
-        shard_rows: a.shard_rows,
-        threads: a.threads.unwrap_or(0),
-    };
-    let pb = bar(quiet, "rows");
-    pb.set_message("encoding");
-    let s = encode(&o, &mut |done, total| {
-        pb.set_length(total);
-        pb.set_position(done);
-    })?;
-    pb.finish_and_clear();
+    let params = a.params.check()?;
+    let bars = Bars::new(quiet);
+    let s = encode(&a.inputs, &a.model, &a.out, &params, &bars)?;
+    bars.clear();
     if a.json {
         print_json(&s)?;
     } else if !quiet {
@@ -127,7 +90,7 @@ pub(crate) fn run_encode(a: EncodeArgs, quiet: bool) -> Result<()> {
             s.rows,
             s.sparsity,
             s.shards.len(),
-            o.out.display(),
+            a.out.display(),
             s.rmse,
             s.seconds,
             s.signals_per_sec,

@@ -3,13 +3,18 @@
 //!
 //! A reader thread decodes Parquet into fixed-size blocks that flow through a bounded
 //! channel to the coder (Batch-OMP on the rayon pool) and on to a writer thread, so memory
-//! is a few blocks whatever the input size.
+//! is a few blocks whatever the input size. Its parameters: [`params`].
+
+pub mod params;
+
+pub use params::{EncodeParams, ValidEncodeParams, DEFAULT_SHARD_ROWS};
 
 use super::omp::{self, Codes, Dictionary};
 use super::output;
 use super::signals::{self, Cursor, SignalSet};
 use crate::error::{Error, Result};
-use crate::io::AtomicFile;
+use crate::io::{AtomicFile, OutputFolder};
+use crate::progress::{Observer, Phase};
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt16Builder};
 use arrow_array::{ArrayRef, Float32Array, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
@@ -26,25 +31,6 @@ use std::time::Instant;
 
 /// Rows coded per block.
 pub const BLOCK_ROWS: usize = 8192;
-
-/// What to encode.
-#[derive(Debug, Clone)]
-pub struct EncodeOptions {
-    /// Parquet files or folders.
-    pub inputs: Vec<PathBuf>,
-    /// The model folder (`dictionary.npy`, `train.json`).
-    pub model: PathBuf,
-    /// The output folder.
-    pub out: PathBuf,
-    /// Non-zeros per code; the training sparsity by default.
-    pub sparsity: Option<usize>,
-    /// The signal column; the training column by default.
-    pub column: Option<String>,
-    /// Rows per output shard.
-    pub shard_rows: u64,
-    /// Worker threads (0: all cores).
-    pub threads: usize,
-}
 
 /// The outcome.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -114,28 +100,36 @@ fn pq(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Er
     Error::parquet(path, e)
 }
 
-/// Encodes every row of the inputs.
-pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Result<EncodeSummary> {
+/// Encodes every row of `inputs` (Parquet files or folders) with the dictionary of the
+/// model folder `model` into the folder `out`, replacing any codes a previous run left
+/// there. Progress ([`Phase::Encode`]) counts rows.
+pub fn encode(
+    inputs: &[PathBuf],
+    model: &Path,
+    out: &Path,
+    params: &ValidEncodeParams,
+    observer: &dyn Observer,
+) -> Result<EncodeSummary> {
     let started = Instant::now();
     // A missing train.json is allowed (a dictionary from elsewhere); a corrupt one is not.
-    let tj = if opts.model.join("train.json").exists() {
-        Some(output::read_train_json(&opts.model)?)
+    let tj = if model.join("train.json").exists() {
+        Some(output::read_train_json(model)?)
     } else {
         None
     };
-    let (k, n, atoms, dict_path) = output::read_dictionary(&opts.model)?;
-    let column = opts
+    let (k, n, atoms, dict_path) = output::read_dictionary(model)?;
+    let column = params
         .column
         .clone()
         .or_else(|| tj.as_ref().map(|t| t.params.column.clone()))
-        .unwrap_or_else(|| "coeffs".into());
-    let s = match (opts.sparsity, &tj) {
+        .unwrap_or_else(|| crate::dict::train::DEFAULT_COLUMN.into());
+    let s = match (params.sparsity, &tj) {
         (Some(s), _) => s,
         (None, Some(t)) => t.params.sparsity,
         (None, None) => {
             return Err(Error::Usage(format!(
                 "{} has no train.json; give --sparsity",
-                opts.model.display()
+                model.display()
             )))
         }
     };
@@ -166,16 +160,13 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             "the dictionary holds NaN or infinite values",
         ));
     }
-    let set = SignalSet::open(&opts.inputs, &column)?;
+    let set = SignalSet::open(inputs, &column)?;
     if set.dim != n {
         return Err(Error::Usage(format!(
             "the inputs' `{column}` has {} values per row, but {} has atoms of dimension {n}",
             set.dim,
             dict_path.display()
         )));
-    }
-    if opts.shard_rows == 0 {
-        return Err(Error::Usage("--shard-rows must be at least 1".into()));
     }
     let dict_hash = twox_hash::XxHash64::oneshot(
         0,
@@ -185,14 +176,14 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             .collect::<Vec<u8>>(),
     );
     let dict = Dictionary::new(n, k, atoms);
-    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, "cannot create", e))?;
-    let _lock = crate::io::lock(&opts.out)?;
+    // The stage protocol (lock, a killed run's temporaries): `io::folder`. Nothing is
+    // resumed: a run replaces whatever codes the folder held.
+    let _folder = OutputFolder::open(out, &[])?;
     // Checked before the previous codes are cleared, so a bad input leaves them intact.
-    super::signals::verify_patch_folders(&opts.inputs)?;
-    clean(&opts.out)?;
-    crate::io::remove_stale_temporaries(&[&opts.out])?;
+    super::signals::verify_patch_folders(inputs)?;
+    clean(out)?;
     let with_pid = set.has_patch_id();
-    let pool = super::pool(opts.threads)?;
+    let pool = super::pool(params.threads)?;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());
     let total = set.total_rows;
     let (tx, rx) = bounded::<Result<Block>>(2);
@@ -203,14 +194,14 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let mut err2 = 0f64;
     let mut rows_done = 0u64;
     let schema = schema(with_pid);
-    let out = opts.out.clone();
-    let shard_rows = opts.shard_rows;
+    let shard_rows = params.shard_rows;
+    observer.begin(Phase::Encode, total);
     let result: Result<Vec<(String, u64)>> = std::thread::scope(|scope| {
         let set_ref = &set;
         scope.spawn(move || read_blocks(set_ref, n, with_pid, tx, back_rx));
         let names_w = names.clone();
         let writer =
-            scope.spawn(move || write_shards(&out, schema, names_w, shard_rows, wrx, back_tx));
+            scope.spawn(move || write_shards(out, schema, names_w, shard_rows, wrx, back_tx));
         let mut fail = None;
         for block in rx.iter() {
             let mut block = match block {
@@ -226,7 +217,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             coding += t.elapsed().as_secs_f64();
             err2 += block.codes.residual2.iter().sum::<f64>();
             rows_done += block.codes.len() as u64;
-            progress(rows_done, total);
+            observer.position(Phase::Encode, rows_done);
             if wtx.send(block).is_err() {
                 break;
             }
@@ -245,10 +236,11 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
         Ok(s) => s,
         Err(e) => {
             // Leave no shard set that could pass for a finished one.
-            let _ = clean(&opts.out);
+            let _ = clean(out);
             return Err(e);
         }
     };
+    observer.end(Phase::Encode);
     let seconds = started.elapsed().as_secs_f64();
     let summary = EncodeSummary {
         rows: rows_done,
@@ -267,7 +259,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
     let m = Manifest {
         version: 1,
         complete: true,
-        model: opts.model.display().to_string(),
+        model: model.display().to_string(),
         dictionary_xxh64: format!("{dict_hash:016x}"),
         column: &column,
         inputs: set
@@ -277,7 +269,7 @@ pub fn encode(opts: &EncodeOptions, progress: &mut dyn FnMut(u64, u64)) -> Resul
             .collect(),
         summary: &summary,
     };
-    crate::io::write_json(&opts.out.join("_manifest.json"), &m)?;
+    crate::io::write_json(&out.join("_manifest.json"), &m)?;
     Ok(summary)
 }
 
