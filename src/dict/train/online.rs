@@ -222,6 +222,53 @@ fn converged(metrics: &[Metric], w: u64, tol: f64) -> bool {
 mod tests {
     use super::*;
 
+    /// Metrics whose batch RMSE at step i (0-based) is `rmse(i)`.
+    fn metrics(steps: usize, rmse: impl Fn(usize) -> f64) -> Vec<Metric> {
+        (0..steps)
+            .map(|i| Metric {
+                step: i as u64 + 1,
+                epoch: 0,
+                seen: 0,
+                batch_rmse: rmse(i),
+                heldout_rmse: f64::NAN,
+                replaced: 0,
+                max_coherence: 0.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_window_is_64_k_signals_within_one_step_and_one_epoch() {
+        // 64·50 = 3200 signals = 32 batches of 100; an epoch of 10,000 rows is 100 steps.
+        assert_eq!(convergence_window(50, 100, 10_000), 32);
+        // Rounded up: 3200 / 1024 → 4 steps.
+        assert_eq!(convergence_window(50, 1024, 1_000_000), 4);
+        // Never longer than an epoch (10 steps here), never shorter than one step.
+        assert_eq!(convergence_window(1000, 100, 1_000), 10);
+        assert_eq!(convergence_window(1, 1024, 1_000_000), 1);
+        assert_eq!(convergence_window(8, 64, 0), 1);
+    }
+
+    #[test]
+    fn convergence_is_judged_at_window_ends_after_eight_windows() {
+        let w = 4u64;
+        let flat = metrics(64, |_| 1.0);
+        // Flat from the start, but not before 8 windows, and only at a window's end.
+        assert!(!converged(&flat[..28], w, 0.01));
+        assert!(converged(&flat[..32], w, 0.01));
+        assert!(!converged(&flat[..33], w, 0.01));
+        assert!(converged(&flat[..36], w, 0.01));
+        // Tolerance 0: never.
+        assert!(!converged(&flat, w, 0.0));
+        // Improving by 2% a window: converged under a 5% tolerance, not under 1%.
+        let falling = metrics(32, |i| 0.98f64.powi((i / 4) as i32));
+        assert!(converged(&falling, w, 0.05));
+        assert!(!converged(&falling, w, 0.01));
+        // Getting worse always counts as converged.
+        let rising = metrics(32, |i| 1.0 + i as f64);
+        assert!(converged(&rising, w, 0.01));
+    }
+
     #[test]
     fn forgetting_keeps_a_growing_memory() {
         // Weight of the first batch after t batches is (1/t)^ρ, and the effective memory

@@ -172,3 +172,111 @@ fn refusal(plan: &MemoryPlan, budget: u64, hint: &str) -> Error {
     ))
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIB: u64 = 1 << 20;
+
+    /// K = 256, n = 256, s = 8 on `threads` threads with 10,000 held-out rows.
+    fn plan(
+        threads: usize,
+        train_rows: u64,
+        algorithm: Algorithm,
+        batch: Option<usize>,
+        budget: u64,
+        cache: bool,
+    ) -> Result<MemoryPlan> {
+        plan_memory(
+            256, 256, 8, threads, 10_000, train_rows, 256, algorithm, batch, budget, cache,
+        )
+    }
+
+    #[test]
+    fn the_default_batch_fits_the_budget_and_ignores_the_thread_count() {
+        let roomy = plan(1, 1_000_000, Algorithm::Online, None, 512 * MIB, false).unwrap();
+        assert_eq!(roomy.batch, DEFAULT_BATCH);
+        assert!(!roomy.in_memory);
+        assert!(roomy.total() <= 512 * MIB);
+        // A tight budget halves the batch until it fits (K = 64, n = 4096: the batch is a
+        // large share of the plan); the thread count changes only the scratch, never the
+        // batch, and so never the result.
+        for threads in [1, 2, 8] {
+            let p = plan_memory(
+                64,
+                4096,
+                4,
+                threads,
+                0,
+                1_000_000,
+                64,
+                Algorithm::Online,
+                None,
+                146 * MIB,
+                false,
+            )
+            .unwrap();
+            assert_eq!(p.batch, 512, "{threads} threads");
+            assert!(p.total() <= 146 * MIB, "{threads}: {}", p.total());
+        }
+        // At most an eighth of a small data set (at least 64), so an epoch has updates.
+        let small = plan(1, 2_000, Algorithm::Online, None, 512 * MIB, false).unwrap();
+        assert_eq!(small.batch, 250);
+        let tiny = plan(1, 100, Algorithm::Online, None, 512 * MIB, false).unwrap();
+        assert_eq!(tiny.batch, 64);
+        // An explicit batch is kept, but never more than the rows.
+        let given = plan(1, 2_000, Algorithm::Online, Some(5_000), 512 * MIB, false).unwrap();
+        assert_eq!(given.batch, 2_000);
+    }
+
+    #[test]
+    fn the_rows_are_cached_only_when_asked_and_when_they_fit() {
+        let rows = 100_000;
+        let cached = plan(1, rows, Algorithm::Online, None, 512 * MIB, true).unwrap();
+        let streamed = plan(1, rows, Algorithm::Online, None, 512 * MIB, false).unwrap();
+        assert!(cached.in_memory && !streamed.in_memory);
+        assert_eq!(cached.batch, streamed.batch);
+        assert_eq!(
+            cached.total() - streamed.total(),
+            rows * (256 * 4 + 12),
+            "the cache is the one difference"
+        );
+        let big = plan(1, 10_000_000, Algorithm::Online, None, 512 * MIB, true).unwrap();
+        assert!(!big.in_memory, "10M rows of 1 KiB do not fit 512 MiB");
+    }
+
+    #[test]
+    fn a_budget_too_small_is_refused_with_every_item() {
+        let e = plan(1, 1_000_000, Algorithm::Online, None, 4 * MIB, true).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, Error::Usage(_)), "{e:?}");
+        assert!(
+            msg.contains("--memory-budget 4.0 MiB cannot hold the trainer")
+                && msg.contains("Gram matrix G")
+                && msg.contains("mini-batch (64 signals and codes)"),
+            "{msg}"
+        );
+        let e = plan(
+            1,
+            1_000_000,
+            Algorithm::Online,
+            Some(1 << 40),
+            512 * MIB,
+            true,
+        );
+        assert!(e.is_err(), "an explicit batch that cannot fit is refused");
+    }
+
+    #[test]
+    fn batch_k_svd_holds_every_signal_or_is_refused() {
+        let p = plan(1, 10_000, Algorithm::Batch, None, 512 * MIB, false).unwrap();
+        assert!(
+            p.in_memory,
+            "batch K-SVD always holds the rows, cache or not"
+        );
+        assert_eq!(p.batch, 10_000);
+        assert!(p.items.iter().any(|(w, _)| w == "training signals"));
+        let e = plan(1, 10_000_000, Algorithm::Batch, None, 512 * MIB, true).unwrap_err();
+        assert!(e.to_string().contains("use --algorithm online"), "{e}");
+    }
+}
