@@ -139,8 +139,9 @@ enum Command {
         after_help = "A config has [[dataset]] tables (inputs = [...] or generate = {kind, points},\n\
         mode, normalize, tile_size) and [[run]] tables (datasets = [...], radius, grid,\n\
         rotations, seed_spacing, normals, knn, atoms, sparsity, algorithm, epochs, iterations,\n\
-        batch_size, memory_budget, seed); see configs/*.toml. The halo is 2R + 7S. Stages that\n\
-        are complete with the same parameters are skipped; a killed run continues when rerun.\n\
+        batch_size, memory_budget, seed, and any other train option with _ for -); see\n\
+        configs/*.toml. The halo is 2R + 7S. Stages that are complete with the same\n\
+        parameters are skipped; a killed run continues when rerun.\n\
         After changing a run's parameters, rerun with --force (or delete its folder).\n\n\
         Examples:\n  \
         patchdict run                                # the demo\n  \
