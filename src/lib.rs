@@ -42,6 +42,8 @@
 //! # Ok::<(), patchdict::Error>(())
 //! ```
 
+#![deny(missing_docs, unreachable_pub, unsafe_op_in_unsafe_fn)]
+
 pub mod dict;
 pub mod error;
 #[doc(hidden)]

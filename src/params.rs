@@ -50,12 +50,22 @@ impl ParamError {
     }
 }
 
+/// A number as a message shows it: plainly in the usual range, in exponent form when very
+/// large or very small (`1e300`, not three hundred digits).
+pub fn num(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e9).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
 /// Checks that `value` is a finite number greater than zero.
 pub fn positive(key: &'static str, value: f64) -> Result<f64, ParamError> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(ParamError::new(key, value, "a finite number > 0"))
+        Err(ParamError::new(key, num(value), "a finite number > 0"))
     }
 }
 

@@ -634,7 +634,7 @@ fn exploding_grids_are_refused() {
             "1e-12",
         ],
         2,
-        "too small",
+        "useful resolution",
     );
     fails(
         &[
@@ -662,7 +662,7 @@ fn exploding_grids_are_refused() {
             "1e308",
         ],
         2,
-        "overflows",
+        "overflow",
     );
     fails(
         &[

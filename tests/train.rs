@@ -500,7 +500,7 @@ fn bad_inputs_are_clear_errors() {
     let (code, e) = run_err(train_cmd(&data, &out("e"), &["--memory-budget", "1MiB"]));
     assert_eq!(code, 2, "{e}");
     assert!(
-        e.contains("cannot hold the trainer") && e.contains("MiB"),
+        e.contains("--memory-budget 1.0 MiB: expected room for the trainer") && e.contains("MiB"),
         "{e}"
     );
     assert!(!out("e").join("dictionary.npy").exists());

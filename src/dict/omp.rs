@@ -363,11 +363,11 @@ mod tests {
     /// A tiny deterministic generator for test data.
     pub(crate) struct Lcg(pub u64);
     impl Lcg {
-        pub fn next(&mut self) -> f64 {
+        pub(crate) fn next(&mut self) -> f64 {
             self.0 = crate::hash::lcg(self.0);
             crate::hash::unit(self.0)
         }
-        pub fn normal(&mut self) -> f64 {
+        pub(crate) fn normal(&mut self) -> f64 {
             let (u, v) = (self.next().max(1e-300), self.next());
             (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
         }

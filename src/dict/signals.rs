@@ -229,7 +229,7 @@ fn open_file(path: &Path, column: &str) -> Result<(SignalFile, Option<usize>, Op
         return Err(bad(
             path,
             format!(
-                "no column `{column}` (columns: {}); choose one with --column",
+                "no column `{column}` (columns: {}); choose one with the column parameter",
                 names.join(", ")
             ),
         ));

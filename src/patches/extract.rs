@@ -6,6 +6,7 @@
 
 use super::fit::{Fit, Fitter};
 use crate::error::{Error, Location, Result};
+use crate::params::ParamError;
 use crate::tiles::format::TileFile;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
@@ -313,7 +314,7 @@ fn normals(
     p: &Params,
 ) -> Result<(Vec<[f32; 3]>, u64, u64)> {
     let k = NonZeroUsize::new(p.knn.clamp(3, points.len().max(3)))
-        .ok_or_else(|| Error::Usage("--knn must be at least 3".into()))?;
+        .ok_or_else(|| Error::Param(ParamError::new("knn", p.knn, "at least 3")))?;
     let input = |i: usize| -> Option<[f64; 3]> {
         let n = tile.normal(i)?;
         let v = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));

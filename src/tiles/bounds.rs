@@ -7,6 +7,7 @@ use super::inputs::Input;
 use super::manifest::{Fingerprint, Normalize, Params};
 use super::{ValidTileParams, MAX_HALO_RATIO, MAX_TILES};
 use crate::error::{Error, Result};
+use crate::params::{num, ParamError};
 use crate::points::{open_with, Bounds, PointChunk, ReadOptions};
 use crate::progress::{Observer, Phase};
 use std::path::Path;
@@ -17,18 +18,23 @@ use std::path::Path;
 pub(super) fn check_grid(p: &Params) -> Result<()> {
     let dims = p.mode.dims();
     if p.halo > MAX_HALO_RATIO * p.tile_size {
-        return Err(Error::Usage(format!(
-            "--halo {} is more than {MAX_HALO_RATIO} times the tile size {}: every point would be copied into hundreds of tiles; use a larger --tile-size",
-            p.halo, p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "halo",
+            num(p.halo),
+            format!(
+                "at most {MAX_HALO_RATIO} times the tile size {} (else every point is copied into hundreds of tiles): use a larger tile size",
+                p.tile_size
+            ),
         )));
     }
     let magnitude = (0..dims)
         .map(|a| p.origin[a].abs().max(p.max[a].abs()))
         .fold(1e-300, f64::max);
     if p.tile_size < magnitude * 1e-9 {
-        return Err(Error::Usage(format!(
-            "--tile-size {} is too small for coordinates of magnitude {magnitude:e} (below f64's useful resolution there)",
-            p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "tile_size",
+            num(p.tile_size),
+            format!("at least 1e-9 times the coordinates' magnitude {magnitude:e} (f64's useful resolution there)"),
         )));
     }
     let mut tiles = 1f64;
@@ -36,17 +42,21 @@ pub(super) fn check_grid(p: &Params) -> Result<()> {
         let n = ((p.max[a] - p.origin[a]) / p.tile_size).floor() + 1.0;
         let far = p.origin[a] + (n + 2.0 + MAX_HALO_RATIO) * p.tile_size;
         if !far.is_finite() || !n.is_finite() {
-            return Err(Error::Usage(format!(
-                "--tile-size {} overflows at coordinates of magnitude {magnitude:e}",
-                p.tile_size
+            return Err(Error::Param(ParamError::new(
+                "tile_size",
+                num(p.tile_size),
+                format!("a size whose tile edges do not overflow at coordinates of magnitude {magnitude:e}"),
             )));
         }
         tiles *= n;
     }
     if tiles > MAX_TILES {
-        return Err(Error::Usage(format!(
-            "tile size {} would make {tiles:.0} tiles over the inputs' bounds (at most {MAX_TILES}); use a larger --tile-size",
-            p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "tile_size",
+            num(p.tile_size),
+            format!(
+                "a size giving at most {MAX_TILES} tiles over the inputs' bounds, not {tiles:.0}"
+            ),
         )));
     }
     Ok(())
@@ -167,8 +177,8 @@ mod tests {
 
     fn refused(p: &Params, what: &str) {
         match check_grid(p) {
-            Err(Error::Usage(m)) => assert!(m.contains(what), "{m}"),
-            other => panic!("expected a usage error about {what}, got {other:?}"),
+            Err(Error::Param(e)) => assert!(e.to_string().contains(what), "{e}"),
+            other => panic!("expected a parameter error about {what}, got {other:?}"),
         }
     }
 
@@ -191,7 +201,7 @@ mod tests {
         // 2049 × 2049 tiles > 2^22.
         refused(
             &params(Mode::Xy, 1.0, 0.0, [2048.0, 2048.0, 0.0]),
-            "would make",
+            "tiles over the inputs' bounds",
         );
         // The same span is fine in xy when only z is long.
         check_grid(&params(Mode::Xy, 1.0, 0.0, [10.0, 10.0, 1e6])).unwrap();
@@ -201,6 +211,6 @@ mod tests {
     fn a_tile_size_below_f64_resolution_is_refused() {
         let mut p = params(Mode::Xy, 1e-5, 0.0, [1e6 + 1.0, 1e6 + 1.0, 0.0]);
         p.origin = [1e6, 1e6, 0.0];
-        refused(&p, "too small");
+        refused(&p, "useful resolution");
     }
 }

@@ -5,6 +5,7 @@ use super::grid::Grid;
 use super::manifest::Journal;
 use super::{assemble, bin, format, ValidTileParams, MAX_THREADS};
 use crate::error::{Error, Result};
+use crate::params::ParamError;
 
 /// Splits the memory budget (see ARCHITECTURE.md, "Tiling memory"):
 /// - reader: three chunks in flight (decoding, queued, binning), ~100 bytes a point with
@@ -33,9 +34,10 @@ pub(super) fn plan_memory(
         .checked_sub(reader + assembly + table + slack)
         .filter(|p| *p >= 8 << 20)
         .ok_or_else(|| {
-            Error::Usage(format!(
-                "--memory-budget {} MiB is too small for {est_tiles} tiles; give more memory or a larger --tile-size",
-                budget >> 20
+            Error::Param(ParamError::new(
+                "memory_budget",
+                format!("{}MiB", budget >> 20),
+                format!("room for {est_tiles} tiles: give more memory or a larger tile size"),
             ))
         })?;
     let rb = format::record_bytes(journal.params.normals) as u64;
@@ -123,8 +125,11 @@ mod tests {
         let j = test_journal(Mode::Xy, 1.0, 0.5, [399.0, 99.0, 0.0], false);
         assert_eq!(estimate_tiles(&j, &grid(&j)), 40_000);
         match plan_memory(&options(64 << 20, 1), &j, &grid(&j)) {
-            Err(Error::Usage(m)) => assert!(m.contains("40000 tiles"), "{m}"),
-            other => panic!("expected a usage error, got {other:?}"),
+            Err(Error::Param(e)) => {
+                assert_eq!(e.key, "memory_budget");
+                assert!(e.to_string().contains("40000 tiles"), "{e}");
+            }
+            other => panic!("expected a parameter error, got {other:?}"),
         }
     }
 

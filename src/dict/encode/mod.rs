@@ -14,6 +14,7 @@ use super::output;
 use super::signals::{self, Cursor, SignalSet};
 use crate::error::{Error, Result};
 use crate::io::{AtomicFile, OutputFolder};
+use crate::params::ParamError;
 use crate::progress::{Observer, Phase};
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt16Builder};
 use arrow_array::{ArrayRef, Float32Array, RecordBatch, StringArray, UInt64Array};
@@ -127,16 +128,21 @@ pub fn encode(
         (Some(s), _) => s,
         (None, Some(t)) => t.params.sparsity,
         (None, None) => {
-            return Err(Error::Usage(format!(
-                "{} has no train.json; give --sparsity",
-                model.display()
+            return Err(Error::Param(ParamError::new(
+                "sparsity",
+                "none",
+                format!(
+                    "a value: {} has no train.json to take it from",
+                    model.display()
+                ),
             )))
         }
     };
     if s == 0 || s > k.min(n) {
-        return Err(Error::Usage(format!(
-            "--sparsity {s}: must be between 1 and min(atoms, dimension) = {}",
-            k.min(n)
+        return Err(Error::Param(ParamError::new(
+            "sparsity",
+            s,
+            format!("an integer from 1 to min(atoms, dimension) = {}", k.min(n)),
         )));
     }
     if k > u16::MAX as usize + 1 {

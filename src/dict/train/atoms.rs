@@ -70,9 +70,12 @@ pub(super) fn initial_atoms(
         }
     }
     if j < k {
-        return Err(Error::Usage(format!(
-            "only {j} of the {train_rows} training signals are non-zero, too few to \
-             initialise {k} atoms; lower --atoms"
+        return Err(Error::Param(crate::params::ParamError::new(
+            "atoms",
+            k,
+            format!(
+                "at most the {j} non-zero training signals (of {train_rows}), which initialise the atoms"
+            ),
         )));
     }
     Ok(d)

@@ -111,10 +111,13 @@ pub fn train(
     let held = smallest_rows(&set, params.seed ^ 0x68656c64, h, &[]);
     let train_rows = set.total_rows - held.len() as u64;
     if train_rows < k as u64 {
-        return Err(Error::Usage(format!(
-            "{} training rows (after {} held out) cannot initialise {k} atoms; lower --atoms",
-            train_rows,
-            held.len()
+        return Err(Error::Param(ParamError::new(
+            "atoms",
+            k,
+            format!(
+                "at most the {train_rows} training rows (after {} held out), which initialise the atoms",
+                held.len()
+            ),
         )));
     }
     let reservoir = k.clamp(16, 512);

@@ -5,6 +5,7 @@ use super::params::{Algorithm, DEFAULT_BATCH};
 use crate::dict::omp::{self, Codes};
 use crate::dict::signals;
 use crate::error::{Error, Result};
+use crate::params::ParamError;
 
 /// The memory plan: what the trainer holds, in bytes.
 #[derive(Debug, Clone)]
@@ -104,7 +105,7 @@ pub(super) fn plan_memory(
             return Err(refusal(
                 &plan,
                 budget,
-                "batch K-SVD holds every signal; use --algorithm online or raise --memory-budget",
+                "batch K-SVD holds every signal: use the online algorithm or a larger budget",
             ));
         }
         return Ok(plan);
@@ -142,7 +143,7 @@ pub(super) fn plan_memory(
         return Err(refusal(
             &plan,
             budget,
-            "lower --batch-size or --atoms, or raise --memory-budget",
+            "use a smaller batch size or fewer atoms, or a larger budget",
         ));
     }
     // Whole training set in memory when it fits beside everything else: later epochs then
@@ -164,11 +165,14 @@ fn refusal(plan: &MemoryPlan, budget: u64, hint: &str) -> Error {
         .iter()
         .map(|(w, b)| format!("{w} {}", mib(*b)))
         .collect();
-    Error::Usage(format!(
-        "--memory-budget {} cannot hold the trainer: it needs {} ({}); {hint}",
+    Error::Param(ParamError::new(
+        "memory_budget",
         mib(budget),
-        mib(plan.total()),
-        items.join(", ")
+        format!(
+            "room for the trainer: it needs {} ({}); {hint}",
+            mib(plan.total()),
+            items.join(", ")
+        ),
     ))
 }
 
@@ -249,9 +253,9 @@ mod tests {
     fn a_budget_too_small_is_refused_with_every_item() {
         let e = plan(1, 1_000_000, Algorithm::Online, None, 4 * MIB, true).unwrap_err();
         let msg = e.to_string();
-        assert!(matches!(e, Error::Usage(_)), "{e:?}");
+        assert!(matches!(e, Error::Param(_)), "{e:?}");
         assert!(
-            msg.contains("--memory-budget 4.0 MiB cannot hold the trainer")
+            msg.contains("memory_budget = 4.0 MiB: expected room for the trainer")
                 && msg.contains("Gram matrix G")
                 && msg.contains("mini-batch (64 signals and codes)"),
             "{msg}"
@@ -277,6 +281,6 @@ mod tests {
         assert_eq!(p.batch, 10_000);
         assert!(p.items.iter().any(|(w, _)| w == "training signals"));
         let e = plan(1, 10_000_000, Algorithm::Batch, None, 512 * MIB, true).unwrap_err();
-        assert!(e.to_string().contains("use --algorithm online"), "{e}");
+        assert!(e.to_string().contains("use the online algorithm"), "{e}");
     }
 }
