@@ -5,10 +5,11 @@
 use super::grid::{auto_tile_size, Mode};
 use super::inputs::Input;
 use super::manifest::{Fingerprint, Normalize, Params};
-use super::{Pass, Progress, TileOptions, MAX_HALO_RATIO, MAX_TILES};
+use super::{ValidTileParams, MAX_HALO_RATIO, MAX_TILES};
 use crate::error::{Error, Result};
+use crate::params::{num, ParamError};
 use crate::points::{open_with, Bounds, PointChunk, ReadOptions};
-use indicatif::ProgressBar;
+use crate::progress::{Observer, Phase};
 use std::path::Path;
 
 /// Refuses grids that would explode: a halo many times the tile size (each point copied
@@ -17,18 +18,23 @@ use std::path::Path;
 pub(super) fn check_grid(p: &Params) -> Result<()> {
     let dims = p.mode.dims();
     if p.halo > MAX_HALO_RATIO * p.tile_size {
-        return Err(Error::Usage(format!(
-            "--halo {} is more than {MAX_HALO_RATIO} times the tile size {}: every point would be copied into hundreds of tiles; use a larger --tile-size",
-            p.halo, p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "halo",
+            num(p.halo),
+            format!(
+                "at most {MAX_HALO_RATIO} times the tile size {} (else every point is copied into hundreds of tiles): use a larger tile size",
+                p.tile_size
+            ),
         )));
     }
     let magnitude = (0..dims)
         .map(|a| p.origin[a].abs().max(p.max[a].abs()))
         .fold(1e-300, f64::max);
     if p.tile_size < magnitude * 1e-9 {
-        return Err(Error::Usage(format!(
-            "--tile-size {} is too small for coordinates of magnitude {magnitude:e} (below f64's useful resolution there)",
-            p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "tile_size",
+            num(p.tile_size),
+            format!("at least 1e-9 times the coordinates' magnitude {magnitude:e} (f64's useful resolution there)"),
         )));
     }
     let mut tiles = 1f64;
@@ -36,29 +42,34 @@ pub(super) fn check_grid(p: &Params) -> Result<()> {
         let n = ((p.max[a] - p.origin[a]) / p.tile_size).floor() + 1.0;
         let far = p.origin[a] + (n + 2.0 + MAX_HALO_RATIO) * p.tile_size;
         if !far.is_finite() || !n.is_finite() {
-            return Err(Error::Usage(format!(
-                "--tile-size {} overflows at coordinates of magnitude {magnitude:e}",
-                p.tile_size
+            return Err(Error::Param(ParamError::new(
+                "tile_size",
+                num(p.tile_size),
+                format!("a size whose tile edges do not overflow at coordinates of magnitude {magnitude:e}"),
             )));
         }
         tiles *= n;
     }
     if tiles > MAX_TILES {
-        return Err(Error::Usage(format!(
-            "tile size {} would make {tiles:.0} tiles over the inputs' bounds (at most {MAX_TILES}); use a larger --tile-size",
-            p.tile_size
+        return Err(Error::Param(ParamError::new(
+            "tile_size",
+            num(p.tile_size),
+            format!(
+                "a size giving at most {MAX_TILES} tiles over the inputs' bounds, not {tiles:.0}"
+            ),
         )));
     }
     Ok(())
 }
 
-/// Pass 1: the bounds, then the grid parameters.
+/// Pass 1: the bounds, then the grid parameters. Points read for bounds are reported as
+/// [`Phase::TileBounds`] (only when some input needs reading).
 pub(super) fn plan_grid(
-    opts: &TileOptions,
+    params: &ValidTileParams,
     mode: Mode,
     crs: Option<String>,
     inputs: &[Input],
-    progress: &Progress,
+    observer: &dyn Observer,
 ) -> Result<Params> {
     let usable = |b: &Option<Bounds>| {
         b.as_ref().is_some_and(|b| {
@@ -69,11 +80,10 @@ pub(super) fn plan_grid(
         .iter()
         .filter(|i| !usable(&i.bounds) && i.points > 0)
         .fold(0u64, |a, i| a.saturating_add(i.points));
-    let bar = if to_read > 0 {
-        progress.bar(to_read, Pass::Bounds)
-    } else {
-        ProgressBar::hidden()
-    };
+    if to_read > 0 {
+        observer.begin(Phase::TileBounds, to_read);
+        observer.position(Phase::TileBounds, 0);
+    }
     let mut all = Bounds::empty();
     for i in inputs {
         if i.points == 0 {
@@ -81,7 +91,7 @@ pub(super) fn plan_grid(
         }
         let b = match (usable(&i.bounds), i.bounds) {
             (true, Some(b)) => b,
-            _ => read_bounds(&i.path, &bar)?,
+            _ => read_bounds(&i.path, observer)?,
         };
         if !b.is_empty() {
             for a in 0..3 {
@@ -90,14 +100,16 @@ pub(super) fn plan_grid(
             }
         }
     }
-    bar.finish_and_clear();
+    if to_read > 0 {
+        observer.end(Phase::TileBounds);
+    }
     if all.is_empty() {
         all = Bounds {
             min: [0.0; 3],
             max: [0.0; 3],
         };
     }
-    let normalize = opts.normalize.then(|| {
+    let normalize = params.normalize.is_unit().then(|| {
         let longest = (0..3).map(|a| all.max[a] - all.min[a]).fold(0.0, f64::max);
         Normalize {
             scale: if longest > 0.0 { 2.0 / longest } else { 1.0 },
@@ -109,14 +121,14 @@ pub(super) fn plan_grid(
         None => (all.min, all.max),
     };
     let points = inputs.iter().fold(0u64, |a, i| a.saturating_add(i.points));
-    let tile_size = opts
+    let tile_size = params
         .tile_size
-        .unwrap_or_else(|| auto_tile_size(mode, points, min, max, opts.halo));
+        .unwrap_or_else(|| auto_tile_size(mode, points, min, max, params.halo));
     Ok(Params {
         mode,
         tile_size,
-        tile_size_auto: opts.tile_size.is_none(),
-        halo: opts.halo,
+        tile_size_auto: params.tile_size.is_none(),
+        halo: params.halo,
         origin: min,
         max,
         normalize,
@@ -135,7 +147,7 @@ pub(super) fn plan_grid(
     })
 }
 
-fn read_bounds(path: &Path, bar: &ProgressBar) -> Result<Bounds> {
+fn read_bounds(path: &Path, observer: &dyn Observer) -> Result<Bounds> {
     let mut reader = open_with(
         path,
         &ReadOptions {
@@ -148,7 +160,7 @@ fn read_bounds(path: &Path, bar: &ProgressBar) -> Result<Bounds> {
     let mut last = 0;
     while reader.read_chunk(&mut chunk)? > 0 {
         b.grow(&chunk);
-        bar.inc(reader.points_read() - last);
+        observer.advance(Phase::TileBounds, reader.points_read() - last);
         last = reader.points_read();
     }
     Ok(b)
@@ -165,8 +177,8 @@ mod tests {
 
     fn refused(p: &Params, what: &str) {
         match check_grid(p) {
-            Err(Error::Usage(m)) => assert!(m.contains(what), "{m}"),
-            other => panic!("expected a usage error about {what}, got {other:?}"),
+            Err(Error::Param(e)) => assert!(e.to_string().contains(what), "{e}"),
+            other => panic!("expected a parameter error about {what}, got {other:?}"),
         }
     }
 
@@ -189,7 +201,7 @@ mod tests {
         // 2049 × 2049 tiles > 2^22.
         refused(
             &params(Mode::Xy, 1.0, 0.0, [2048.0, 2048.0, 0.0]),
-            "would make",
+            "tiles over the inputs' bounds",
         );
         // The same span is fine in xy when only z is long.
         check_grid(&params(Mode::Xy, 1.0, 0.0, [10.0, 10.0, 1e6])).unwrap();
@@ -199,6 +211,6 @@ mod tests {
     fn a_tile_size_below_f64_resolution_is_refused() {
         let mut p = params(Mode::Xy, 1e-5, 0.0, [1e6 + 1.0, 1e6 + 1.0, 0.0]);
         p.origin = [1e6, 1e6, 0.0];
-        refused(&p, "too small");
+        refused(&p, "useful resolution");
     }
 }

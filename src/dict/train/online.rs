@@ -5,7 +5,6 @@
 
 use super::atoms::replace_atoms;
 use super::ctx::{heldout_rmse, rmse, Cadence, Ctx};
-use super::options::Progress;
 use super::source::Source;
 use super::state::State;
 use super::sweep::update_atoms;
@@ -15,6 +14,7 @@ use crate::dict::record::Metric;
 use crate::dict::signals::Cursor;
 use crate::dict::simd::{self, multiversion};
 use crate::error::Result;
+use crate::progress::Phase;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -95,7 +95,6 @@ pub(super) fn run_online(
     held_x: &[f32],
     train_rows: u64,
     timings: &mut output::Timings,
-    progress: &mut dyn FnMut(Progress),
 ) -> Result<()> {
     let (k, n, s) = (ctx.k, ctx.n, ctx.s);
     let batch = ctx.params.batch_size;
@@ -109,6 +108,8 @@ pub(super) fn run_online(
     };
     let step_cap = ctx.params.iterations.unwrap_or(u64::MAX);
     let w = convergence_window(k, batch, train_rows);
+    // Progress counts the signals of the current epoch.
+    ctx.observer.begin(Phase::Train, train_rows);
     while !st.done {
         let t0 = Instant::now();
         let got = src.fill(n, &mut st.cursor, &mut st.ordinal, batch, &mut buf)?;
@@ -127,6 +128,8 @@ pub(super) fn run_online(
             src.rewind();
             if st.epoch >= ctx.params.epochs {
                 st.done = true;
+            } else {
+                ctx.observer.begin(Phase::Train, train_rows);
             }
             ctx.checkpoint(st, timings)?;
             continue;
@@ -170,12 +173,7 @@ pub(super) fn run_online(
             max_coherence: dict.max_coherence().0 as f64,
         });
         timings.insert(st.step, got as f64 / t0.elapsed().as_secs_f64().max(1e-9));
-        progress(Progress {
-            seen: st.ordinal,
-            total: train_rows,
-            rmse: batch_rmse,
-            epoch: st.epoch,
-        });
+        ctx.progress(st.ordinal, train_rows, st.epoch, batch_rmse);
         let stop = st.step >= step_cap || converged(&st.metrics, w, ctx.params.tolerance);
         if stop || st.step.is_multiple_of(4 * w) {
             let e = heldout_rmse(ctx, &dict, held_x, &mut held_codes);
@@ -223,6 +221,53 @@ fn converged(metrics: &[Metric], w: u64, tol: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Metrics whose batch RMSE at step i (0-based) is `rmse(i)`.
+    fn metrics(steps: usize, rmse: impl Fn(usize) -> f64) -> Vec<Metric> {
+        (0..steps)
+            .map(|i| Metric {
+                step: i as u64 + 1,
+                epoch: 0,
+                seen: 0,
+                batch_rmse: rmse(i),
+                heldout_rmse: f64::NAN,
+                replaced: 0,
+                max_coherence: 0.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_window_is_64_k_signals_within_one_step_and_one_epoch() {
+        // 64·50 = 3200 signals = 32 batches of 100; an epoch of 10,000 rows is 100 steps.
+        assert_eq!(convergence_window(50, 100, 10_000), 32);
+        // Rounded up: 3200 / 1024 → 4 steps.
+        assert_eq!(convergence_window(50, 1024, 1_000_000), 4);
+        // Never longer than an epoch (10 steps here), never shorter than one step.
+        assert_eq!(convergence_window(1000, 100, 1_000), 10);
+        assert_eq!(convergence_window(1, 1024, 1_000_000), 1);
+        assert_eq!(convergence_window(8, 64, 0), 1);
+    }
+
+    #[test]
+    fn convergence_is_judged_at_window_ends_after_eight_windows() {
+        let w = 4u64;
+        let flat = metrics(64, |_| 1.0);
+        // Flat from the start, but not before 8 windows, and only at a window's end.
+        assert!(!converged(&flat[..28], w, 0.01));
+        assert!(converged(&flat[..32], w, 0.01));
+        assert!(!converged(&flat[..33], w, 0.01));
+        assert!(converged(&flat[..36], w, 0.01));
+        // Tolerance 0: never.
+        assert!(!converged(&flat, w, 0.0));
+        // Improving by 2% a window: converged under a 5% tolerance, not under 1%.
+        let falling = metrics(32, |i| 0.98f64.powi((i / 4) as i32));
+        assert!(converged(&falling, w, 0.05));
+        assert!(!converged(&falling, w, 0.01));
+        // Getting worse always counts as converged.
+        let rising = metrics(32, |i| 1.0 + i as f64);
+        assert!(converged(&rising, w, 0.01));
+    }
 
     #[test]
     fn forgetting_keeps_a_growing_memory() {
