@@ -335,6 +335,10 @@ fn patch_args_rows(tiles: &Path, out: &Path, rows: &str) -> Vec<String> {
         "1.2",
         "--grid",
         "8",
+        // One point per m²: a ball of R = 1.2 holds about 4.5 points, and these tests are
+        // about bytes, not shapes.
+        "--min-points",
+        "3",
         "--shard-rows",
         rows,
         "--quiet",

@@ -286,7 +286,10 @@ mod tests {
             }
         }
         let banded = g.form(&cd, &cd);
-        assert!((banded - direct).abs() < 2e-2 * direct, "{banded} vs {direct}");
+        assert!(
+            (banded - direct).abs() < 2e-2 * direct,
+            "{banded} vs {direct}"
+        );
     }
 
     #[test]
@@ -313,7 +316,10 @@ mod tests {
                 }
             });
             for q in 0..3 {
-                assert!((an[q] - fd[q]).abs() < 1e-3 * (1.0 + an[q].abs()), "{q}: {an:?} vs {fd:?}");
+                assert!(
+                    (an[q] - fd[q]).abs() < 1e-3 * (1.0 + an[q].abs()),
+                    "{q}: {an:?} vs {fd:?}"
+                );
             }
         }
     }
@@ -323,7 +329,9 @@ mod tests {
         // Twice the nodes change the energy of a random surface by far less than the
         // weights' tolerance.
         let b = Basis::new(10, 2.0 / 9.0);
-        let c: Vec<f64> = (0..b.len()).map(|i| ((i * 5) % 7) as f64 * 0.3 - 1.0).collect();
+        let c: Vec<f64> = (0..b.len())
+            .map(|i| ((i * 5) % 7) as f64 * 0.3 - 1.0)
+            .collect();
         let coarse = b.thin_plate().form(&c, &c);
         let mut fine = 0.0;
         let m = 2 * QUADRATURE_PER_STEP * 9;

@@ -98,6 +98,9 @@ pub struct TileResult {
     pub patches: u64,
     /// Core seeds not written: their support has fewer than `min_points` points.
     pub few_points: u64,
+    /// How many core seeds had each support size (sizes above
+    /// [`SUPPORT_SIZES_CAP`](super::manifest::SUPPORT_SIZES_CAP) count as the cap).
+    pub support_sizes: std::collections::BTreeMap<u32, u64>,
     /// Core points whose k-neighbourhood reaches past the halo (its normal may be wrong).
     pub normals_at_halo_edge: u64,
     /// Points no seed lies within R of.
@@ -207,7 +210,7 @@ pub fn process(
     let row_bytes = p.grid * p.grid * 4 + 128;
     let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
     for batch in core_seeds.chunks(per_batch) {
-        let rows: Vec<Option<Vec<Row>>> = batch
+        let rows: Vec<(usize, Option<Vec<Row>>)> = batch
             .par_iter()
             .map_init(
                 || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
@@ -217,24 +220,35 @@ pub fn process(
                         Support::Ball => ball(&tree, &points[seeds[s]], r2, &sources),
                     };
                     if support.len() < p.min_points {
-                        return None;
+                        return (support.len(), None);
                     }
-                    Some(patch(
-                        fitter,
-                        &points,
-                        &normals,
-                        &members[s],
-                        &support,
-                        seeds[s],
-                        sources[seeds[s]],
-                        key,
-                        p,
-                    ))
+                    (
+                        support.len(),
+                        Some(patch(
+                            fitter,
+                            &points,
+                            &normals,
+                            &members[s],
+                            &support,
+                            seeds[s],
+                            sources[seeds[s]],
+                            key,
+                            p,
+                        )),
+                    )
                 },
             )
             .collect();
-        result.few_points += rows.iter().filter(|r| r.is_none()).count() as u64;
-        let rows: Vec<Row> = rows.into_iter().flatten().flatten().collect();
+        let mut kept = Vec::with_capacity(rows.len() * p.rotations);
+        for (size, r) in rows {
+            let size = (size as u32).min(super::manifest::SUPPORT_SIZES_CAP);
+            *result.support_sizes.entry(size).or_insert(0) += 1;
+            match r {
+                Some(r) => kept.extend(r),
+                None => result.few_points += 1,
+            }
+        }
+        let rows = kept;
         result.rows += rows.len() as u64;
         emit(rows)?;
     }
@@ -244,18 +258,13 @@ pub fn process(
 
 /// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that
 /// the fit's sums, and so its bits, do not depend on the tiling.
-fn ball(
-    tree: &ImmutableKdTree<f64, 3>,
-    centre: &[f64; 3],
-    r2: f64,
-    sources: &[u64],
-) -> Vec<u32> {
+fn ball(tree: &ImmutableKdTree<f64, 3>, centre: &[f64; 3], r2: f64, sources: &[u64]) -> Vec<u32> {
     let mut found: Vec<u32> = tree
         .query(centre)
         .within::<SquaredEuclidean<f64>>(r2)
         .execute()
         .iter()
-        .map(|n| n.item as u32)
+        .map(|n| n.item)
         .collect();
     found.sort_by_key(|&i| sources[i as usize]);
     found

@@ -240,14 +240,20 @@ fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
         for j in i + 1..=last {
             a[i * bw + (j - i)] /= d;
         }
-        // The trailing rows k in (i, last]: A[k][j] −= U[i][k]·U[i][j].
+        // The trailing rows k in (i, last]: A[k][j] −= U[i][k]·U[i][j]. Row i's band and
+        // row k's are disjoint slices, so the update is a plain vectorisable AXPY.
+        let (head, tail) = a.split_at_mut((i + 1) * bw);
+        let ui = &head[i * bw..];
         for k in i + 1..=last {
-            let uik = a[i * bw + (k - i)];
+            let uik = ui[k - i];
             if uik == 0.0 {
                 continue;
             }
-            for j in k..=last {
-                a[k * bw + (j - k)] -= uik * a[i * bw + (j - i)];
+            let src = &ui[k - i..=last - i];
+            let off = (k - i - 1) * bw;
+            let dst = &mut tail[off..off + src.len()];
+            for (d, &u) in dst.iter_mut().zip(src) {
+                *d -= uik * u;
             }
         }
     }
@@ -374,7 +380,12 @@ mod tests {
         let r = 1.5;
         let sigma = 0.01 * r;
         let prior = Arc::new(Prior::new(16, 2.0 / 15.0));
-        let mut f = Fitter::new(prior.clone(), r, 1e-3, super::super::params::DEFAULT_SMOOTHNESS);
+        let mut f = Fitter::new(
+            prior.clone(),
+            r,
+            1e-3,
+            super::super::params::DEFAULT_SMOOTHNESS,
+        );
         let mut s = 11u64;
         let mut next = || {
             s = crate::hash::lcg(s);
@@ -387,7 +398,8 @@ mod tests {
                 continue;
             }
             // Box–Muller.
-            let z = (-2.0 * next().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * next()).cos();
+            let z =
+                (-2.0 * next().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * next()).cos();
             uv.push([u * r, v * r]);
             h.push(sigma * z);
         }

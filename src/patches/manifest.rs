@@ -105,6 +105,11 @@ pub struct Totals {
     /// Patches not written, by reason: support below `min_points`.
     #[serde(default)]
     pub few_points: u64,
+    /// How many patches (written or not) had each support size, sizes above
+    /// [`SUPPORT_SIZES_CAP`] counted as the cap: what the median support and the suggested
+    /// radius come from.
+    #[serde(default)]
+    pub support_sizes: std::collections::BTreeMap<u32, u64>,
     /// Rows (written patches × rotations).
     pub rows: u64,
     /// Tile points processed (core and halo).
@@ -113,6 +118,24 @@ pub struct Totals {
     pub normals_at_halo_edge: u64,
     /// Points with no seed within R.
     pub unassigned: u64,
+}
+
+/// Support sizes above this count as this in [`Totals::support_sizes`].
+pub const SUPPORT_SIZES_CAP: u32 = 4096;
+
+impl Totals {
+    /// The median support size over every patch (the lower median), if any.
+    pub fn median_support(&self) -> Option<u32> {
+        let n: u64 = self.support_sizes.values().sum();
+        let mut seen = 0;
+        for (&size, &count) in &self.support_sizes {
+            seen += count;
+            if 2 * seen >= n {
+                return Some(size);
+            }
+        }
+        None
+    }
 }
 
 /// `DIR/_manifest.json`.

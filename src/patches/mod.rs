@@ -278,6 +278,9 @@ pub fn run(
                 totals.tiles = index + 1;
                 totals.patches += r.patches;
                 totals.few_points += r.few_points;
+                for (&size, &count) in &r.support_sizes {
+                    *totals.support_sizes.entry(size).or_insert(0) += count;
+                }
                 totals.rows += r.rows;
                 totals.points += r.points;
                 totals.normals_at_halo_edge += r.normals_at_halo_edge;
@@ -366,9 +369,40 @@ pub fn run(
     let m: PatchManifest = read_json(&folder.join(MANIFEST))?;
     timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
     observer.end(Phase::Patches);
+    if let Some(w) = sparse_support_warning(&m.totals, params) {
+        observer.warn(&w);
+    }
     let mut s = summary(out, &m, started, resumed);
     s.timing = timing;
     Ok(s)
+}
+
+/// The median support a suggested radius aims at, as a multiple of `min_points`.
+pub const SUGGESTED_SUPPORT: u32 = 4;
+
+/// A warning when the median patch's support is under twice `min_points`: such patches
+/// describe little of the surface, and many are skipped. The suggested radius scales R so
+/// that the median support would be [`SUGGESTED_SUPPORT`] × `min_points`, since on a
+/// surface the points within R grow as R².
+fn sparse_support_warning(t: &Totals, p: &ValidPatchParams) -> Option<String> {
+    let median = t.median_support()?;
+    let min = p.min_points as u32;
+    if median >= 2 * min {
+        return None;
+    }
+    let target = f64::from(SUGGESTED_SUPPORT * min);
+    let r = p.radius * (target / f64::from(median.max(1))).sqrt();
+    // Two significant digits: a radius to type, not a false precision.
+    let exp = r.log10().floor() as i32 - 1;
+    let suggested = (r / 10f64.powi(exp)).ceil() * 10f64.powi(exp);
+    let decimals = (-exp).max(0) as usize;
+    let suggested = format!("{suggested:.decimals$}");
+    Some(format!(
+        "the median patch is fitted from {median} points, under twice the minimum of {min} \
+         ({} of {} patches had fewer and were skipped); a radius of about {} would give a \
+         median of about {} points (the radius is {} now)",
+        t.few_points, t.patches, suggested, target, p.radius
+    ))
 }
 
 fn summary(out: &Path, m: &PatchManifest, started: Instant, resumed: bool) -> PatchSummary {
