@@ -6,6 +6,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+pub mod scans;
+pub mod stages;
+
 /// The `patchdict` binary under test.
 pub const BIN: &str = env!("CARGO_BIN_EXE_patchdict");
 
