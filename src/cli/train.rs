@@ -59,7 +59,8 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         }
         eprintln!(
             "{} atoms of dimension {} (s = {}) in {}: {} steps, {:.2} passes, {} signals coded, \
-             RMSE {:.5} (held-out {:.5}), {:.1} s, {:.0} signals/s",
+             RMSE {:.5} (held-out {:.5}), held-out surface error {:.3} (PCA-{} {:.3}, plane 1), \
+             {:.1} s, {:.0} signals/s",
             s.atoms,
             s.dim,
             s.sparsity,
@@ -69,6 +70,9 @@ pub(crate) fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
             s.signals_seen,
             s.rmse,
             s.heldout_rmse,
+            s.heldout_surface_error,
+            s.sparsity,
+            s.pca_surface_error,
             s.seconds,
             s.signals_per_sec
         );

@@ -8,6 +8,7 @@ pub mod output;
 mod record;
 pub mod signals;
 pub mod simd;
+pub mod surface;
 pub mod train;
 
 /// A rayon pool of `threads` workers (0: one per core) for the coding loops.

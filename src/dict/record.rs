@@ -37,6 +37,13 @@ pub struct TrainSummary {
     pub rmse: f64,
     /// The last held-out RMSE (NaN without a held-out set).
     pub heldout_rmse: f64,
+    /// The held-out rows' relative surface error ‖Φ(x − x̂)‖/‖Φx‖ of the final s-atom codes
+    /// over the patch disc (the plane alone scores 1); NaN when the inputs do not say their
+    /// basis (`patchdict.grid`, `patchdict.rbf_width`, `patchdict.radius`).
+    pub heldout_surface_error: f64,
+    /// The same for PCA with s components fitted on the training rows about the origin
+    /// (NaN when the rows were streamed, or longer than `train::MAX_BASELINE_DIM`).
+    pub pca_surface_error: f64,
     /// The step this run resumed from, if it did.
     pub resumed_from: Option<u64>,
     /// True when the model was already complete and nothing was done.

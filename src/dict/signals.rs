@@ -70,6 +70,9 @@ pub struct SignalSet {
     pub column: String,
     /// `patchdict.grid` from the file metadata, when every file has the same one.
     pub grid: Option<usize>,
+    /// The RBF width in units of R (`patchdict.rbf_width / patchdict.radius`), when every
+    /// file has the same one: with `grid`, the basis that renders a signal as a surface.
+    pub width: Option<f64>,
     /// Sum of the files' rows.
     pub total_rows: u64,
 }
@@ -153,8 +156,14 @@ impl SignalSet {
         let mut files = Vec::with_capacity(paths.len());
         let mut dim: Option<(usize, PathBuf)> = None;
         let mut grid: Option<Option<usize>> = None;
+        let mut width: Option<Option<f64>> = None;
         for path in paths {
-            let (f, fixed, g) = open_file(&path, column)?;
+            let (f, fixed, g, w) = open_file(&path, column)?;
+            width = Some(match width {
+                None => w,
+                Some(prev) if prev.map(f64::to_bits) == w.map(f64::to_bits) => w,
+                Some(_) => None,
+            });
             if let Some(n) = fixed {
                 match &dim {
                     Some((d, first)) if *d != n => {
@@ -193,6 +202,7 @@ impl SignalSet {
             dim,
             column: column.to_string(),
             grid: grid.flatten().filter(|g| g * g == dim),
+            width: width.flatten(),
             total_rows,
         })
     }
@@ -215,7 +225,11 @@ impl SignalSet {
     }
 }
 
-fn open_file(path: &Path, column: &str) -> Result<(SignalFile, Option<usize>, Option<usize>)> {
+/// A file, its fixed signal length (when the column is a fixed-size list), and its
+/// `patchdict.grid` and RBF width in units of R from the metadata.
+type Opened = (SignalFile, Option<usize>, Option<usize>, Option<f64>);
+
+fn open_file(path: &Path, column: &str) -> Result<Opened> {
     let mut file = File::open(path).map_err(|e| Error::io(path, "cannot open", e))?;
     let bytes = file
         .metadata()
@@ -266,12 +280,20 @@ fn open_file(path: &Path, column: &str) -> Result<(SignalFile, Option<usize>, Op
             "row groups do not add up to the file's row count",
         ));
     }
-    let grid = md
-        .file_metadata()
-        .key_value_metadata()
-        .and_then(|kv| kv.iter().find(|k| k.key == "patchdict.grid"))
-        .and_then(|k| k.value.as_deref())
-        .and_then(|v| v.parse::<usize>().ok());
+    let key = |name: &str| -> Option<String> {
+        md.file_metadata()
+            .key_value_metadata()
+            .and_then(|kv| kv.iter().find(|k| k.key == name))
+            .and_then(|k| k.value.clone())
+    };
+    let grid = key("patchdict.grid").and_then(|v| v.parse::<usize>().ok());
+    let width = match (
+        key("patchdict.rbf_width").and_then(|v| v.parse::<f64>().ok()),
+        key("patchdict.radius").and_then(|v| v.parse::<f64>().ok()),
+    ) {
+        (Some(w), Some(r)) if w > 0.0 && r > 0.0 && (w / r).is_finite() => Some(w / r),
+        _ => None,
+    };
     // A cheap identity for resume checks: the footer changes whenever the data does.
     let tail = bytes.min(64 << 10);
     file.seek(SeekFrom::Start(bytes - tail))
@@ -299,6 +321,7 @@ fn open_file(path: &Path, column: &str) -> Result<(SignalFile, Option<usize>, Op
         },
         fixed,
         grid,
+        width,
     ))
 }
 
@@ -309,6 +332,7 @@ fn first_list_length(f: &SignalFile, column: &str) -> Result<usize> {
         dim: 0,
         column: column.to_string(),
         grid: None,
+        width: None,
         total_rows: f.rows,
     };
     let mut s = set.stream(Cursor::default(), false);

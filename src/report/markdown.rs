@@ -58,6 +58,46 @@ pub(super) fn render(
         "last held-out RMSE",
         held_last.map_or("–".into(), |r| format!("{:.6}", r.heldout_rmse)),
     );
+    // Surface-space errors on the held-out rows (train.json's summary): the code's, PCA's
+    // with as many components, and the plane's (1 by definition).
+    let summary_f64 = |key: &str| {
+        m.train
+            .as_ref()
+            .and_then(|t| t.summary.as_ref())
+            .and_then(|s| s.get(key))
+            .and_then(serde_json::Value::as_f64)
+    };
+    let (ours, pca) = (
+        summary_f64("heldout_surface_error"),
+        summary_f64("pca_surface_error"),
+    );
+    if let Some(t) = &m.train {
+        let s = t.params.sparsity;
+        row(
+            "held-out surface error ‖Φ(x − x̂)‖ / ‖Φx‖",
+            ours.map_or("–".into(), |e| format!("{e:.4}")),
+        );
+        row(
+            &format!("the same for PCA-{s} / the plane alone"),
+            format!("{} / 1", pca.map_or("–".into(), |e| format!("{e:.4}"))),
+        );
+        if let (Some(o), Some(p)) = (ours, pca) {
+            row(
+                "dictionary vs PCA",
+                if o < p {
+                    format!(
+                        "beats PCA-{s}: {:.0}% less surface error",
+                        100.0 * (1.0 - o / p)
+                    )
+                } else {
+                    format!(
+                        "does not beat PCA-{s}: {:.0}% more surface error",
+                        100.0 * (o / p - 1.0)
+                    )
+                },
+            );
+        }
+    }
     row(
         "top 4 singular values",
         sv.iter()

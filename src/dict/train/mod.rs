@@ -56,8 +56,10 @@ pub use plan::MemoryPlan;
 pub use state::read_checkpoint_for_fuzzing;
 
 use super::checkpoint;
+use super::omp::Codes;
 use super::output;
 use super::signals::SignalSet;
+use super::surface::{Moments, SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
 use crate::io::OutputFolder;
 use crate::params::ParamError;
@@ -204,6 +206,16 @@ pub fn train(
         metrics: &metrics_log,
         observer,
     };
+    // The PCA baseline's second moments, from the rows in memory (a streamed run has none
+    // to spare a pass for: its baseline is left out).
+    let moments = match (set.grid, set.width) {
+        (Some(_), Some(_)) if in_memory && n <= MAX_BASELINE_DIM => {
+            let mut m = Moments::new(n);
+            m.add(&data);
+            Some(m)
+        }
+        _ => None,
+    };
     let result = match params.algorithm {
         Algorithm::Online => {
             let mut src = if in_memory {
@@ -230,6 +242,7 @@ pub fn train(
         .lock()
         .map_err(|_| Error::Internal("metrics log poisoned".into()))?
         .append(&st.metrics, &timings, true)?;
+    let surface = surface_errors(&set, &st, &held_x, moments.as_ref(), k, n, s, &pool);
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
@@ -250,6 +263,8 @@ pub fn train(
             .rev()
             .find(|m| !m.heldout_rmse.is_nan())
             .map_or(f64::NAN, |m| m.heldout_rmse),
+        heldout_surface_error: surface.0,
+        pca_surface_error: surface.1,
         resumed_from,
         already_complete: coded == 0 && resumed_from.is_some(),
         seconds,
@@ -259,4 +274,55 @@ pub fn train(
     };
     output::write_train_json(out, &recorded, true, Some(&summary))?;
     Ok(summary)
+}
+
+/// The most signal length for which `train` computes the PCA baseline (its n×n second
+/// moments, 8 MiB at n = 1024, sit outside the memory plan).
+pub const MAX_BASELINE_DIM: usize = 1024;
+
+/// The held-out rows' relative surface error `‖Φ(x − x̂)‖/‖Φx‖` for the final dictionary's
+/// s-atom codes and for PCA with s components (NaN where the inputs do not say their basis,
+/// or, for PCA, where the training rows were streamed).
+#[allow(clippy::too_many_arguments)]
+fn surface_errors(
+    set: &SignalSet,
+    st: &State,
+    held_x: &[f32],
+    moments: Option<&Moments>,
+    k: usize,
+    n: usize,
+    s: usize,
+    pool: &rayon::ThreadPool,
+) -> (f64, f64) {
+    let Some(norm) = set
+        .grid
+        .zip(set.width)
+        .and_then(|(g, w)| SurfaceNorm::new(g, w))
+    else {
+        return (f64::NAN, f64::NAN);
+    };
+    if held_x.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let dict = st.dictionary(n, k);
+    let mut codes = Codes::default();
+    pool.install(|| crate::dict::omp::encode(&dict, held_x, s, &mut codes));
+    let mut xhat = vec![0.0f64; held_x.len()];
+    for (i, row) in xhat.chunks_exact_mut(n).enumerate() {
+        let (atoms, values) = codes.get(i);
+        for (&a, &v) in atoms.iter().zip(values) {
+            let atom = &st.d[a as usize * n..(a as usize + 1) * n];
+            for (o, &d) in row.iter_mut().zip(atom) {
+                *o += f64::from(v) * d;
+            }
+        }
+    }
+    let mut ours = SurfaceError::default();
+    norm.add(held_x, &xhat, &mut ours);
+    let pca = moments.map_or(f64::NAN, |m| {
+        let mut e = SurfaceError::default();
+        norm.add(held_x, &m.pca(s).reconstruct(held_x), &mut e);
+        e.relative()
+    });
+    (ours.relative(), pca)
 }

@@ -1,0 +1,185 @@
+//! Codes judged as surfaces (the signals issue): a signal is the height field
+//! `Σ c_ij φ_ij` over the patch's unit disc, so the error of a code is the L² norm of the
+//! surface it misses, relative to the surface's own: `‖Φ(x − x̂)‖ / ‖Φx‖`, with the Gram
+//! matrix of the RBF basis over the disc ([`crate::patches::basis::Basis::gram`]). The
+//! plane alone (x̂ = 0) scores 1; a coefficient RMSE has no such scale.
+//!
+//! The baseline a dictionary must beat is PCA with as many components as the code has
+//! atoms, fitted on the training rows about the origin (the plane): [`Pca`].
+
+use crate::patches::basis::{Banded, Basis};
+
+/// The Gram matrix of one basis over the unit disc.
+#[derive(Debug, Clone)]
+pub struct SurfaceNorm {
+    gram: Banded,
+}
+
+/// Sums of squared surface norms over rows, to divide at the end.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SurfaceError {
+    /// Σ ‖Φ(x − x̂)‖².
+    pub missed: f64,
+    /// Σ ‖Φx‖².
+    pub total: f64,
+}
+
+impl SurfaceError {
+    /// `sqrt(missed / total)`: 0 for exact codes, 1 for the plane alone; NaN for no rows.
+    pub fn relative(&self) -> f64 {
+        if self.total > 0.0 {
+            (self.missed / self.total).sqrt()
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+impl SurfaceNorm {
+    /// For a `grid`×`grid` basis of width `width` in units of R; `None` when the grid is
+    /// not one the patch stage can write.
+    pub fn new(grid: usize, width: f64) -> Option<SurfaceNorm> {
+        if !(2..=crate::patches::params::MAX_GRID).contains(&grid)
+            || !width.is_finite()
+            || width <= 0.0
+        {
+            return None;
+        }
+        Some(SurfaceNorm {
+            gram: Basis::new(grid, width).gram(),
+        })
+    }
+
+    /// Adds the rows `x` (row-major, `n` = G² each) and their reconstructions `xhat`.
+    pub fn add(&self, x: &[f32], xhat: &[f64], acc: &mut SurfaceError) {
+        let n = self.gram.n;
+        let mut e = vec![0.0; n];
+        let mut xd = vec![0.0; n];
+        for (xr, hr) in x.chunks_exact(n).zip(xhat.chunks_exact(n)) {
+            for i in 0..n {
+                xd[i] = f64::from(xr[i]);
+                e[i] = xd[i] - hr[i];
+            }
+            acc.missed += self.gram.form(&e, &e);
+            acc.total += self.gram.form(&xd, &xd);
+        }
+    }
+}
+
+/// The top `s` principal directions of the training rows about the origin.
+#[derive(Debug, Clone)]
+pub struct Pca {
+    n: usize,
+    /// `s` unit vectors of length n, row-major.
+    components: Vec<f64>,
+}
+
+/// Streams the second-moment matrix Σ xxᵀ of rows, for [`Pca`].
+#[derive(Debug, Clone)]
+pub struct Moments {
+    n: usize,
+    m: Vec<f64>,
+}
+
+impl Moments {
+    /// An empty sum for rows of length `n`.
+    pub fn new(n: usize) -> Moments {
+        Moments {
+            n,
+            m: vec![0.0; n * n],
+        }
+    }
+
+    /// Adds the rows of `x` (row-major).
+    pub fn add(&mut self, x: &[f32]) {
+        let n = self.n;
+        for r in x.chunks_exact(n) {
+            for i in 0..n {
+                let a = f64::from(r[i]);
+                if a == 0.0 {
+                    continue;
+                }
+                let row = &mut self.m[i * n..(i + 1) * n];
+                for (j, v) in row.iter_mut().enumerate().skip(i) {
+                    *v += a * f64::from(r[j]);
+                }
+            }
+        }
+    }
+
+    /// The top `s` eigenvectors of the sum.
+    pub fn pca(&self, s: usize) -> Pca {
+        let n = self.n;
+        let full = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+            if j >= i {
+                self.m[i * n + j]
+            } else {
+                self.m[j * n + i]
+            }
+        });
+        let eig = nalgebra::SymmetricEigen::new(full);
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let mut components = Vec::with_capacity(s * n);
+        for &k in order.iter().take(s) {
+            components.extend(eig.eigenvectors.column(k).iter().copied());
+        }
+        Pca { n, components }
+    }
+}
+
+impl Pca {
+    /// The projections of the rows of `x` onto the components.
+    pub fn reconstruct(&self, x: &[f32]) -> Vec<f64> {
+        let n = self.n;
+        let mut out = vec![0.0; x.len()];
+        for (xr, or) in x.chunks_exact(n).zip(out.chunks_exact_mut(n)) {
+            for c in self.components.chunks_exact(n) {
+                let dot: f64 = c.iter().zip(xr).map(|(a, &b)| a * f64::from(b)).sum();
+                for (o, a) in or.iter_mut().zip(c) {
+                    *o += dot * a;
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_codes_score_zero_and_the_plane_one() {
+        let norm = SurfaceNorm::new(8, 2.0 / 7.0).unwrap();
+        let x: Vec<f32> = (0..128).map(|i| ((i * 3) % 5) as f32 - 2.0).collect();
+        let exact: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        let mut a = SurfaceError::default();
+        norm.add(&x, &exact, &mut a);
+        assert!(a.relative() < 1e-12);
+        let mut b = SurfaceError::default();
+        norm.add(&x, &vec![0.0; 128], &mut b);
+        assert!((b.relative() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn pca_recovers_a_low_rank_set() {
+        // Rows in the span of two directions: two components reconstruct them exactly.
+        let n = 16;
+        let (u, v): (Vec<f32>, Vec<f32>) = (0..n).map(|i| (i as f32, (i * i % 7) as f32)).unzip();
+        let mut x = Vec::new();
+        for k in 0..50 {
+            let (a, b) = ((k % 7) as f32 - 3.0, (k % 5) as f32 - 2.0);
+            x.extend((0..n).map(|i| a * u[i] + b * v[i]));
+        }
+        let mut m = Moments::new(n);
+        m.add(&x);
+        let r = m.pca(2).reconstruct(&x);
+        for (a, b) in x.iter().zip(&r) {
+            assert!(
+                (f64::from(*a) - b).abs() < 1e-6 * (1.0 + b.abs()),
+                "{a} vs {b}"
+            );
+        }
+    }
+}
