@@ -169,7 +169,9 @@ enum Command {
         with a colour bar), singular_values.png (top 4 highlighted), principal_atoms.png (the\n\
         right singular vectors of the 4 largest), convergence.png (batch and held-out RMSE)\n\
         and report.md, which embeds them with a table of the figures. G comes from the\n\
-        model's metadata, else from a square dimension; other atoms are drawn as profiles.\n\n\
+        model's metadata, else from a square dimension; other atoms are drawn as profiles.\n\
+        When the model records its basis (W/R), atoms are drawn as the surfaces they stand\n\
+        for over the patch's disc, seen from above; --coefficients draws the grids.\n\n\
         Examples:\n  \
         patchdict report model\n  \
         patchdict report model --out model-report"
@@ -183,6 +185,8 @@ enum Command {
         /// Print a JSON summary on stdout.
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        params: patchdict::report::ReportParams,
     },
 }
 
@@ -236,8 +240,13 @@ fn run(cli: Cli) -> Result<()> {
             force,
             json,
         } => run_pipeline(config, work, from, force, json, cli.quiet),
-        Command::Report { model, out, json } => {
-            let s = patchdict::report::report(&model, out.as_deref())?;
+        Command::Report {
+            model,
+            out,
+            json,
+            params,
+        } => {
+            let s = patchdict::report::report(&model, out.as_deref(), &params)?;
             if json {
                 print_json(&s)?;
             } else if !cli.quiet {

@@ -159,7 +159,7 @@ pub fn write_model(
     usage: &[u64],
     k: usize,
     n: usize,
-    grid: Option<usize>,
+    (grid, width): (Option<usize>, Option<f64>),
 ) -> Result<()> {
     let atoms: Vec<f32> = d.iter().map(|&v| v as f32).collect();
     write_atomic(&dir.join("dictionary.npy"), &npy_bytes(k, n, &atoms))?;
@@ -202,6 +202,13 @@ pub fn write_model(
     ];
     if let Some(g) = grid {
         kv.push(KeyValue::new("patchdict.grid".to_string(), g.to_string()));
+        // W/R of the signals' basis: with G, what renders an atom as a surface.
+        if let Some(w) = width {
+            kv.push(KeyValue::new(
+                "patchdict.rbf_width_r".to_string(),
+                w.to_string(),
+            ));
+        }
     }
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))

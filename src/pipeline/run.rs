@@ -296,7 +296,11 @@ pub fn run(
         let t = Instant::now();
         let rep = rdir.join("report");
         say(format!("{} report → {}", step(), rep.display()));
-        let s = context(crate::report::report(&model, Some(&rep)), name, "report")?;
+        let s = context(
+            crate::report::report(&model, Some(&rep), &Default::default()),
+            name,
+            "report",
+        )?;
         stages.push(StageReport {
             run: name.to_string(),
             stage: "report".into(),

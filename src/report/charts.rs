@@ -4,29 +4,109 @@
 use super::canvas::{draw_err, text_style, viridis, Canvas};
 use super::model::{MetricRow, Model};
 use crate::error::Result;
+use crate::patches::basis::Basis;
 use plotters::prelude::*;
 use std::path::Path;
 
 /// Most atoms drawn in `atoms.png`.
 const MAX_DRAWN: usize = 1024;
 
-/// Draws one n-vector: a G×G heat map (row j, column i ↔ index j·G + i, v up) on the
-/// symmetric scale ±`scale`, or a profile when `grid` is None.
+/// How a signal is drawn.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Look<'a> {
+    /// The surface the coefficients stand for, over the patch's unit disc (nothing outside
+    /// it), seen from above: what a geometer reads.
+    Surface(&'a Basis),
+    /// The G×G coefficient grid itself (row j, column i ↔ index j·G + i, v up).
+    Coefficients(usize),
+    /// One curve: atoms that are not square grids.
+    Profile,
+}
+
+impl Look<'_> {
+    /// The look for `m`: surfaces when the model says its basis, unless `coefficients`.
+    pub(super) fn of(m: &Model, coefficients: bool) -> Look<'_> {
+        match (&m.basis, m.grid) {
+            (Some(b), _) if !coefficients => Look::Surface(b),
+            (_, Some(g)) => Look::Coefficients(g),
+            _ => Look::Profile,
+        }
+    }
+
+    /// What the title says the pictures are.
+    pub(super) fn describe(&self, n: usize) -> String {
+        match self {
+            Look::Surface(b) => format!("{g}×{g} RBF surfaces over the disc", g = b.grid()),
+            Look::Coefficients(g) => format!("{g}×{g} coefficients"),
+            Look::Profile => format!("profiles of {n}"),
+        }
+    }
+
+    /// The picture of `v`: `res`×`res` values (row 0 at v = −1), NaN where nothing is
+    /// drawn; `None` for profiles.
+    fn image(&self, v: &[f32], size: usize) -> Option<(usize, Vec<f64>)> {
+        match self {
+            Look::Surface(b) => {
+                let res = size.clamp(8, 64);
+                Some((res, b.render(v, res)))
+            }
+            Look::Coefficients(_) if v.is_empty() => None,
+            Look::Coefficients(g) => Some((*g, v.iter().map(|&x| f64::from(x)).collect())),
+            Look::Profile => None,
+        }
+    }
+
+    /// Whether each picture gets its own colour scale: surfaces do, since the shape is what
+    /// a reader compares (atoms are unit vectors, and a shared scale lets one rim spike
+    /// wash out every bowl); coefficient grids share one, as before.
+    pub(super) fn own_scale(&self) -> bool {
+        matches!(self, Look::Surface(_))
+    }
+
+    /// The largest magnitude drawn over `vs`: the symmetric colour scale they share.
+    pub(super) fn scale<'v>(&self, vs: impl Iterator<Item = &'v [f32]>, size: usize) -> f64 {
+        let mut m = 1e-12f64;
+        for v in vs {
+            match self.image(v, size) {
+                Some((_, img)) => {
+                    m = img
+                        .iter()
+                        .filter(|x| x.is_finite())
+                        .fold(m, |m, x| m.max(x.abs()))
+                }
+                None => m = v.iter().fold(m, |m, &x| m.max(f64::from(x).abs())),
+            }
+        }
+        m
+    }
+}
+
+/// Draws one n-vector in `look` on the symmetric scale ±`scale`.
 fn draw_signal<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     x0: i32,
     y0: i32,
     size: i32,
     v: &[f32],
-    grid: Option<usize>,
+    look: &Look,
     scale: f64,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    match grid {
-        Some(g) => {
+    match look.image(v, size as usize) {
+        Some((g, img)) => {
             let cell = size as f64 / g as f64;
+            if matches!(look, Look::Surface(_)) {
+                area.draw(&Rectangle::new(
+                    [(x0, y0), (x0 + size, y0 + size)],
+                    RGBColor(250, 250, 250).filled(),
+                ))?;
+            }
             for j in 0..g {
                 for i in 0..g {
-                    let t = 0.5 + v[j * g + i] as f64 / (2.0 * scale);
+                    let value = img[j * g + i];
+                    if !value.is_finite() {
+                        continue;
+                    }
+                    let t = 0.5 + value / (2.0 * scale);
                     let (px, py) = (
                         x0 + (i as f64 * cell) as i32,
                         y0 + ((g - 1 - j) as f64 * cell) as i32,
@@ -88,19 +168,18 @@ fn colour_bar<DB: DrawingBackend>(
 
 /// `atoms.png`: the (at most 1,024) most used atoms of `m`, most used first, on one
 /// symmetric scale with a colour bar.
-pub(super) fn atoms(path: &Path, m: &Model) -> Result<()> {
-    let (k, n, grid, usage) = (m.k, m.n, m.grid, &m.usage);
+pub(super) fn atoms(path: &Path, m: &Model, look: &Look) -> Result<()> {
+    let (k, n, usage) = (m.k, m.n, &m.usage);
     // Atoms by usage (descending), ties by index.
     let mut order: Vec<usize> = (0..k).collect();
     order.sort_by(|&a, &b| usage[b].cmp(&usage[a]).then(a.cmp(&b)));
     // The mosaic shows at most the 1,024 most used atoms (its size grows with them).
     order.truncate(MAX_DRAWN);
-    let scale = m.d.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12) as f64;
-
     let shown = order.len();
     let cols = (shown as f64).sqrt().ceil() as usize;
     let rows = shown.div_ceil(cols);
     let cell = if shown <= 64 { 72 } else { 44 };
+    let shared = look.scale(order.iter().map(|&j| m.atom(j)), cell);
     let gap = 4;
     let (left, top) = (16, 44);
     let w = (left + cols * (cell + gap) + 90) as u32;
@@ -115,7 +194,11 @@ pub(super) fn atoms(path: &Path, m: &Model) -> Result<()> {
             } else {
                 String::new()
             },
-            grid.map_or(format!("profiles of {n}"), |g| format!("{g}×{g}")),
+            if look.own_scale() {
+                format!("{}, each on its own scale", look.describe(n))
+            } else {
+                look.describe(n)
+            },
             usage.iter().max().copied().unwrap_or(0),
             usage.iter().min().copied().unwrap_or(0)
         );
@@ -125,7 +208,12 @@ pub(super) fn atoms(path: &Path, m: &Model) -> Result<()> {
             let (r, q) = (p / cols, p % cols);
             let x0 = (left + q * (cell + gap)) as i32;
             let y0 = (top + r * (cell + gap)) as i32;
-            draw_signal(&area, x0, y0, cell as i32, m.atom(j), grid, scale)
+            let scale = if look.own_scale() {
+                look.scale(std::iter::once(m.atom(j)), cell)
+            } else {
+                shared
+            };
+            draw_signal(&area, x0, y0, cell as i32, m.atom(j), look, scale)
                 .map_err(|e| draw_err(path, e))?;
         }
         colour_bar(
@@ -133,7 +221,7 @@ pub(super) fn atoms(path: &Path, m: &Model) -> Result<()> {
             (left + cols * (cell + gap) + 12) as i32,
             top as i32,
             (rows * (cell + gap)).min(300) as i32,
-            scale,
+            if look.own_scale() { 1.0 } else { shared },
         )
         .map_err(|e| draw_err(path, e))?;
     }
@@ -182,27 +270,32 @@ pub(super) fn principal_atoms(
     path: &Path,
     sv: &[(f64, usize)],
     right: &[Vec<f32>],
-    grid: Option<usize>,
+    look: &Look,
 ) -> Result<()> {
     let pcell: i32 = 150;
     let mut c = Canvas::new((16 + 4 * (pcell + 16) + 90) as u32, (pcell + 80) as u32);
     {
         let area = c.area();
         area.draw(&Text::new(
-            "Right singular vectors of the 4 largest singular values",
+            if look.own_scale() {
+                "Right singular vectors of the 4 largest singular values, each on its own scale"
+            } else {
+                "Right singular vectors of the 4 largest singular values"
+            },
             (16, 10),
             text_style(16),
         ))
         .map_err(|e| draw_err(path, e))?;
-        let mut pscale = 1e-12f64;
-        let mut vecs = Vec::new();
-        for (&(s, _), v) in sv.iter().zip(right) {
-            pscale = pscale.max(v.iter().fold(0f32, |m, x| m.max(x.abs())) as f64);
-            vecs.push((s, v));
-        }
+        let vecs: Vec<(f64, &Vec<f32>)> = sv.iter().zip(right).map(|(&(s, _), v)| (s, v)).collect();
+        let pscale = look.scale(vecs.iter().map(|(_, v)| v.as_slice()), pcell as usize);
         for (i, (s, v)) in vecs.iter().enumerate() {
             let x0 = 16 + i as i32 * (pcell + 16);
-            draw_signal(&area, x0, 40, pcell, v, grid, pscale).map_err(|e| draw_err(path, e))?;
+            let scale = if look.own_scale() {
+                look.scale(std::iter::once(v.as_slice()), pcell as usize)
+            } else {
+                pscale
+            };
+            draw_signal(&area, x0, 40, pcell, v, look, scale).map_err(|e| draw_err(path, e))?;
             area.draw(&Text::new(
                 format!("σ{} = {s:.3}", i + 1),
                 (x0, 40 + pcell + 8),
@@ -210,7 +303,8 @@ pub(super) fn principal_atoms(
             ))
             .map_err(|e| draw_err(path, e))?;
         }
-        colour_bar(&area, 16 + 4 * (pcell + 16) + 4, 40, pcell, pscale)
+        let bar = if look.own_scale() { 1.0 } else { pscale };
+        colour_bar(&area, 16 + 4 * (pcell + 16) + 4, 40, pcell, bar)
             .map_err(|e| draw_err(path, e))?;
     }
     c.save(path)
@@ -304,7 +398,16 @@ mod tests {
         {
             let area = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
             // G = 2 in 4 pixels: each cell 2×2; v = [-1, 1, 0.5, 0] on the scale ±1.
-            draw_signal(&area, 0, 0, 4, &[-1.0, 1.0, 0.5, 0.0], Some(2), 1.0).unwrap();
+            draw_signal(
+                &area,
+                0,
+                0,
+                4,
+                &[-1.0, 1.0, 0.5, 0.0],
+                &Look::Coefficients(2),
+                1.0,
+            )
+            .unwrap();
         }
         let px = |x: u32, y: u32| {
             let o = ((y * w + x) * 3) as usize;
@@ -327,10 +430,11 @@ mod tests {
             d: (0..12).map(|i| i as f32 - 6.0).collect(),
             usage: vec![1, 5, 2],
             grid: Some(2),
+            basis: None,
             train: None,
         };
         let path = dir.path().join("atoms.png");
-        atoms(&path, &m).unwrap();
+        atoms(&path, &m, &Look::of(&m, false)).unwrap();
         let r = png::Decoder::new(std::fs::File::open(&path).unwrap())
             .read_info()
             .unwrap();

@@ -143,6 +143,7 @@ mod tests {
             d: vec![1.0, 0.0, 0.6, 0.8],
             usage: vec![3, 0],
             grid: None,
+            basis: None,
             train: None,
         };
         let metrics = [
@@ -183,6 +184,7 @@ mod tests {
             d: vec![0.5; 4],
             usage: vec![1],
             grid: Some(2),
+            basis: None,
             train: None,
         };
         let md = render(Path::new("m"), &m, &[], &[]);

@@ -1,7 +1,8 @@
 //! `patchdict report MODEL_DIR`: what was learned, as pictures (§III of the paper).
 //!
-//! - `atoms.png`: every atom as a G×G height-field heat map, most used first, on one
-//!   symmetric viridis-like scale with a colour bar (the paper's Fig. 4);
+//! - `atoms.png`: every atom as the height field it stands for, rendered over the patch's
+//!   unit disc and seen from above (`--coefficients`: its G×G coefficient grid), most used
+//!   first, on one symmetric viridis-like scale with a colour bar (the paper's Fig. 4);
 //! - `singular_values.png`: the dictionary's largest singular values, the top 4 highlighted
 //!   (Fig. 6 and 7);
 //! - `principal_atoms.png`: the right singular vectors of those 4 (Fig. 6 and 7);
@@ -55,8 +56,20 @@ const REPORT_FILES: &[&str] = &[
     "report.md",
 ];
 
+/// How `report` draws.
+#[derive(
+    Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::Args,
+)]
+#[serde(default)]
+pub struct ReportParams {
+    /// Draw atoms as their G×G coefficient grids instead of the surfaces they stand for
+    /// over the patch's disc.
+    #[arg(long)]
+    pub coefficients: bool,
+}
+
 /// Writes the report of `model` into `out` (default: the model folder).
-pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
+pub fn report(model: &Path, out: Option<&Path>, params: &ReportParams) -> Result<ReportSummary> {
     canvas::font_once()?;
     let m = model::Model::load(model)?;
     let out = out.unwrap_or(model).to_path_buf();
@@ -67,7 +80,8 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
     let metrics = model::read_metrics(model)?;
 
     let mut files = Vec::new();
-    charts::atoms(&out.join("atoms.png"), &m)?;
+    let look = charts::Look::of(&m, params.coefficients);
+    charts::atoms(&out.join("atoms.png"), &m, &look)?;
     files.push("atoms.png".to_string());
 
     // Singular values and right singular vectors of D (K × n).
@@ -76,7 +90,7 @@ pub fn report(model: &Path, out: Option<&Path>) -> Result<ReportSummary> {
     charts::singular_values(&out.join("singular_values.png"), &sv[..top_n])?;
     files.push("singular_values.png".to_string());
 
-    charts::principal_atoms(&out.join("principal_atoms.png"), &sv, &right, m.grid)?;
+    charts::principal_atoms(&out.join("principal_atoms.png"), &sv, &right, &look)?;
     files.push("principal_atoms.png".to_string());
 
     charts::convergence(&out.join("convergence.png"), &metrics, m.is_batch())?;

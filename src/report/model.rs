@@ -22,6 +22,9 @@ pub(super) struct Model {
     pub(super) usage: Vec<u64>,
     /// G when the atoms are drawn as G×G heat maps; None: as profiles.
     pub(super) grid: Option<usize>,
+    /// The basis of the signals (`patchdict.rbf_width_r` with G), when the dictionary says
+    /// it: atoms are then drawn as the surfaces they stand for, over the patch's disc.
+    pub(super) basis: Option<crate::patches::basis::Basis>,
     /// `train.json`, when the folder has one.
     pub(super) train: Option<TrainJson>,
 }
@@ -55,7 +58,7 @@ impl Model {
                 "the dictionary holds NaN or infinite values",
             ));
         }
-        let (usage, grid_meta) = read_parquet_side(model, k)?;
+        let (usage, grid_meta, width) = read_parquet_side(model, k)?;
         // Optional, but a train.json that is there must be sound.
         let train = if model.join("train.json").exists() {
             Some(read_train_json(model)?)
@@ -63,6 +66,12 @@ impl Model {
             None
         };
         let grid = heat_map_grid(grid_meta, train.as_ref().and_then(|t| t.params.grid), n);
+        let basis = match (grid, width) {
+            (Some(g), Some(w)) if (2..=crate::patches::params::MAX_GRID).contains(&g) => {
+                Some(crate::patches::basis::Basis::new(g, w))
+            }
+            _ => None,
+        };
         Ok(Model {
             npy,
             k,
@@ -70,6 +79,7 @@ impl Model {
             d,
             usage,
             grid,
+            basis,
             train,
         })
     }
@@ -100,22 +110,27 @@ fn heat_map_grid(meta: Option<usize>, train: Option<usize>, n: usize) -> Option<
 
 /// Usage per atom and `patchdict.grid` from `dictionary.parquet` (usage all 1 when the file
 /// is absent, as for a dictionary written by other tools).
-fn read_parquet_side(model: &Path, k: usize) -> Result<(Vec<u64>, Option<usize>)> {
+fn read_parquet_side(model: &Path, k: usize) -> Result<(Vec<u64>, Option<usize>, Option<f64>)> {
     let path = model.join("dictionary.parquet");
     if !path.exists() {
-        return Ok((vec![1; k], None));
+        return Ok((vec![1; k], None, None));
     }
     let f = std::fs::File::open(&path).map_err(|e| Error::io(&path, "cannot open", e))?;
     let bad = |what: String| Error::malformed(&path, Location::File, what);
     let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
         .map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
-    let grid = builder
-        .metadata()
-        .file_metadata()
-        .key_value_metadata()
-        .and_then(|kv| kv.iter().find(|x| x.key == "patchdict.grid"))
-        .and_then(|x| x.value.as_deref())
-        .and_then(|v| v.parse::<usize>().ok());
+    let key = |name: &str| {
+        builder
+            .metadata()
+            .file_metadata()
+            .key_value_metadata()
+            .and_then(|kv| kv.iter().find(|x| x.key == name))
+            .and_then(|x| x.value.clone())
+    };
+    let grid = key("patchdict.grid").and_then(|v| v.parse::<usize>().ok());
+    let width = key("patchdict.rbf_width_r")
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|w| w.is_finite() && *w > 0.0);
     let reader = builder
         .build()
         .map_err(|e| bad(format!("cannot read: {e}")))?;
@@ -134,7 +149,7 @@ fn read_parquet_side(model: &Path, k: usize) -> Result<(Vec<u64>, Option<usize>)
             usage.len()
         )));
     }
-    Ok((usage, grid))
+    Ok((usage, grid, width))
 }
 
 /// One row of `metrics.csv` (an empty RMSE reads as NaN).

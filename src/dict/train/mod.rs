@@ -237,7 +237,15 @@ pub fn train(
     result?;
     observer.end(Phase::Train);
     let last = st.metrics.last().copied();
-    output::write_model(out, &recorded, &st.d, &st.usage_last, k, n, set.grid)?;
+    output::write_model(
+        out,
+        &recorded,
+        &st.d,
+        &st.usage_last,
+        k,
+        n,
+        (set.grid, set.width),
+    )?;
     metrics_log
         .lock()
         .map_err(|_| Error::Internal("metrics log poisoned".into()))?
