@@ -6,8 +6,9 @@ Runs three workloads with one binary and prints one line per output file,
 
 - `demo`: `patchdict run` (the built-in demo config);
 - `scales`: `patchdict run configs/paper-scales.toml`;
-- `autzen`: `tile → patches → train → encode → report` on `autzen_trim.laz`, as the
-  README's tour does.
+- `autzen`: `tile → patches → train → encode → report` on `autzen_trim.laz`, the stages
+  of the README's tour at R = 5 (the tour itself now uses R = 10; this workload keeps
+  R = 5, where many patches fall under `--min-points`, so that path is pinned too).
 
 What is not an output, or varies from run to run by design, is normalised before hashing
 (the same things the kill harness in `tests/crash.rs` leaves out):

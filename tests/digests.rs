@@ -1,5 +1,5 @@
 //! Byte identity of every output across refactors: `benches/digests.py` runs the demo,
-//! `configs/paper-scales.toml` and the README's tour on `autzen_trim.laz` with this build's
+//! `configs/paper-scales.toml` and the README tour's stages on `autzen_trim.laz` with this build's
 //! binary, and its digests (timings and input mtimes normalised, see the script) must equal
 //! `benches/digests.expected`. A change that is meant to change outputs regenerates that
 //! file in the same commit and says why:

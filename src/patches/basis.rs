@@ -124,48 +124,47 @@ impl Basis {
         lo..=hi
     }
 
-    /// Calls `f(centre index, φ)` for every centre within 2w of `(u, v)`, in ascending
-    /// index order.
+    /// Calls `f(centre index, du, dv, r²)` for every centre within 2w of `(u, v)`, in
+    /// ascending index order (`du = u − centre`).
     #[inline]
-    pub fn each(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64)) {
+    fn each_near(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64, f64, f64)) {
         let cut = 4.0 * self.w * self.w;
-        let inv = 1.0 / (self.w * self.w);
         for j in self.span(v) {
             let dv = v - self.centre(j);
             for i in self.span(u) {
                 let du = u - self.centre(i);
                 let r2 = du * du + dv * dv;
                 if r2 <= cut {
-                    f(j * self.g + i, (-r2 * inv).exp());
+                    f(j * self.g + i, du, dv, r2);
                 }
             }
         }
     }
 
+    /// Calls `f(centre index, φ)` for every centre within 2w of `(u, v)`, in ascending
+    /// index order.
+    #[inline]
+    pub fn each(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64)) {
+        let inv = 1.0 / (self.w * self.w);
+        self.each_near(u, v, |i, _, _, r2| f(i, (-r2 * inv).exp()));
+    }
+
     /// Calls `f(centre index, [φ_uu, φ_uv, φ_vv])` for every centre within 2w of `(u, v)`.
     fn each_second(&self, u: f64, v: f64, mut f: impl FnMut(usize, [f64; 3])) {
-        let cut = 4.0 * self.w * self.w;
         let inv = 1.0 / (self.w * self.w);
-        for j in self.span(v) {
-            let dv = v - self.centre(j);
-            for i in self.span(u) {
-                let du = u - self.centre(i);
-                let r2 = du * du + dv * dv;
-                if r2 <= cut {
-                    let p = (-r2 * inv).exp();
-                    // ∂²/∂u² exp(−(u²+v²)/w²) = (4u²/w⁴ − 2/w²)·φ, and so on.
-                    let a = 4.0 * inv * inv;
-                    f(
-                        j * self.g + i,
-                        [
-                            (a * du * du - 2.0 * inv) * p,
-                            a * du * dv * p,
-                            (a * dv * dv - 2.0 * inv) * p,
-                        ],
-                    );
-                }
-            }
-        }
+        // ∂²/∂u² exp(−(u²+v²)/w²) = (4u²/w⁴ − 2/w²)·φ, and so on.
+        let a = 4.0 * inv * inv;
+        self.each_near(u, v, |i, du, dv, r2| {
+            let p = (-r2 * inv).exp();
+            f(
+                i,
+                [
+                    (a * du * du - 2.0 * inv) * p,
+                    a * du * dv * p,
+                    (a * dv * dv - 2.0 * inv) * p,
+                ],
+            );
+        });
     }
 
     /// The surface of `c` at `(u, v)`.

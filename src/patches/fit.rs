@@ -281,6 +281,29 @@ fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
 mod tests {
     use super::*;
 
+    /// Solves `(a + ΦᵀΦ)x = Φᵀh` densely, with `f`'s truncated kernel: the reference the
+    /// banded solves are checked against.
+    fn dense_solve(
+        f: &Fitter,
+        uv: &[[f64; 2]],
+        h: &[f64],
+        mut a: nalgebra::DMatrix<f64>,
+    ) -> nalgebra::DVector<f64> {
+        let n = a.nrows();
+        let mut b = nalgebra::DVector::<f64>::zeros(n);
+        for (p, &hv) in uv.iter().zip(h) {
+            let mut row = vec![0.0; n];
+            f.each(p[0], p[1], |c, phi| row[c] = phi);
+            for i in 0..n {
+                b[i] += row[i] * hv;
+                for j in 0..n {
+                    a[(i, j)] += row[i] * row[j];
+                }
+            }
+        }
+        a.cholesky().unwrap().solve(&b)
+    }
+
     #[test]
     fn banded_solve_matches_dense() {
         let (g, r, w, l) = (6, 1.0, 0.4, 1e-3);
@@ -300,19 +323,8 @@ mod tests {
         let fit = f.fit(&uv, &h);
         // Dense reference with the same truncated kernel.
         let n = g * g;
-        let mut a = nalgebra::DMatrix::<f64>::identity(n, n) * l;
-        let mut b = nalgebra::DVector::<f64>::zeros(n);
-        for (p, &hv) in uv.iter().zip(&h) {
-            let mut row = vec![0.0; n];
-            f.each(p[0], p[1], |c, phi| row[c] = phi);
-            for i in 0..n {
-                b[i] += row[i] * hv;
-                for j in 0..n {
-                    a[(i, j)] += row[i] * row[j];
-                }
-            }
-        }
-        let x = a.cholesky().unwrap().solve(&b);
+        let a = nalgebra::DMatrix::<f64>::identity(n, n) * l;
+        let x = dense_solve(&f, &uv, &h, a);
         for i in 0..n {
             assert!(
                 (x[i] as f32 - fit.coeffs[i]).abs() < 1e-4,
@@ -355,18 +367,7 @@ mod tests {
                 }
             }
         }
-        let mut b = nalgebra::DVector::<f64>::zeros(n);
-        for (p, &hv) in uv.iter().zip(&h) {
-            let mut row = vec![0.0; n];
-            f.each(p[0], p[1], |c, phi| row[c] = phi);
-            for i in 0..n {
-                b[i] += row[i] * hv;
-                for j in 0..n {
-                    a[(i, j)] += row[i] * row[j];
-                }
-            }
-        }
-        let x = a.cholesky().unwrap().solve(&b);
+        let x = dense_solve(&f, &uv, &h, a);
         for i in 0..n {
             assert!((x[i] as f32 - fit.coeffs[i]).abs() < 1e-4, "{i}");
         }
