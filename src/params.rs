@@ -69,6 +69,15 @@ pub fn positive(key: &'static str, value: f64) -> Result<f64, ParamError> {
     }
 }
 
+/// Checks that `value` is a finite number at least zero.
+pub fn non_negative(key: &'static str, value: f64) -> Result<f64, ParamError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(value)
+    } else {
+        Err(ParamError::new(key, num(value), "a finite number ≥ 0"))
+    }
+}
+
 /// Checks that `value` lies in `lo..=hi`.
 pub fn within<T: PartialOrd + fmt::Display + Copy>(
     key: &'static str,

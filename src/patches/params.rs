@@ -3,7 +3,7 @@
 //! [`PatchParams::check`] turns it into the [`ValidPatchParams`] that the stage runs on and
 //! that `_manifest.json` records.
 
-use crate::params::{at_least, positive, within, ByteSize, ParamError};
+use crate::params::{at_least, non_negative, positive, within, ByteSize, ParamError};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -305,13 +305,7 @@ impl PatchParams {
         let knn = at_least("knn", self.knn, MIN_KNN)?;
         let lambda = positive("lambda", self.lambda)?;
         let min_points = at_least("min_points", self.min_points, 1)?;
-        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            return Err(ParamError::new(
-                "smoothness",
-                self.smoothness,
-                "a finite number ≥ 0",
-            ));
-        }
+        non_negative("smoothness", self.smoothness)?;
         at_least("shard_rows", self.shard_rows, 1)?;
         let s = positive("seed_spacing", self.spacing())?;
         let w = positive(

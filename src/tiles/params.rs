@@ -8,7 +8,7 @@
 //! are neither recorded nor compared.
 
 use super::grid::Mode;
-use crate::params::{at_least, positive, within, ByteSize, ParamError};
+use crate::params::{at_least, non_negative, positive, within, ByteSize, ParamError};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -144,9 +144,7 @@ pub struct ValidTileParams {
 impl TileParams {
     /// Validates every parameter and resolves the thread count (`None`: every core).
     pub fn check(&self) -> Result<ValidTileParams, ParamError> {
-        if !(self.halo >= 0.0 && self.halo.is_finite()) {
-            return Err(ParamError::new("halo", self.halo, "a finite number ≥ 0"));
-        }
+        non_negative("halo", self.halo)?;
         let tile_size = match self.tile_size {
             Some(s) => Some(positive("tile_size", s)?),
             None => None,

@@ -9,7 +9,7 @@
 use crate::dict::omp::MAX_ATOMS;
 use crate::dict::record::{InputId, Params};
 use crate::dict::signals::SignalSet;
-use crate::params::{at_least, threads_or_all, within, ByteSize, ParamError};
+use crate::params::{at_least, non_negative, threads_or_all, within, ByteSize, ParamError};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -206,14 +206,6 @@ pub struct ValidTrainParams {
 }
 
 /// Checks that `value` is a finite number of at least zero.
-fn non_negative(key: &'static str, value: f64) -> Result<f64, ParamError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(value)
-    } else {
-        Err(ParamError::new(key, value, "a finite number ≥ 0"))
-    }
-}
-
 impl TrainParams {
     /// Validates every parameter that can be judged without the data, and resolves the
     /// defaults that depend on others (batch iterations, the checkpoint interval).
