@@ -215,9 +215,13 @@ pub fn process(
             .map_init(
                 || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
                 |fitter, &s| {
-                    let support = match p.support {
-                        Support::Cell => members[s].clone(),
-                        Support::Ball => ball(&tree, &points[seeds[s]], r2, &sources),
+                    let found;
+                    let support: &[u32] = match p.support {
+                        Support::Cell => &members[s],
+                        Support::Ball => {
+                            found = ball(&tree, &points[seeds[s]], r2, &sources);
+                            &found
+                        }
                     };
                     if support.len() < p.min_points {
                         return (support.len(), None);
@@ -229,7 +233,7 @@ pub fn process(
                             &points,
                             &normals,
                             &members[s],
-                            &support,
+                            support,
                             seeds[s],
                             sources[seeds[s]],
                             key,

@@ -63,8 +63,18 @@ impl Look<'_> {
         matches!(self, Look::Surface(_))
     }
 
-    /// The largest magnitude drawn over `vs`: the symmetric colour scale they share.
-    pub(super) fn scale<'v>(&self, vs: impl Iterator<Item = &'v [f32]>, size: usize) -> f64 {
+    /// The colour scale pictures of `vs` share: `None` when each gets its own
+    /// ([`Look::own_scale`]), else the largest magnitude drawn over them.
+    pub(super) fn shared_scale<'v>(
+        &self,
+        vs: impl Iterator<Item = &'v [f32]>,
+        size: usize,
+    ) -> Option<f64> {
+        (!self.own_scale()).then(|| self.scale(vs, size))
+    }
+
+    /// The largest magnitude drawn over `vs`.
+    fn scale<'v>(&self, vs: impl Iterator<Item = &'v [f32]>, size: usize) -> f64 {
         let mut m = 1e-12f64;
         for v in vs {
             match self.image(v, size) {
@@ -79,9 +89,17 @@ impl Look<'_> {
         }
         m
     }
+
+    /// The largest magnitude in a rendered picture.
+    fn image_scale(img: &[f64]) -> f64 {
+        img.iter()
+            .filter(|x| x.is_finite())
+            .fold(1e-12, |m, x| m.max(x.abs()))
+    }
 }
 
-/// Draws one n-vector in `look` on the symmetric scale ±`scale`.
+/// Draws one n-vector in `look` on the symmetric scale ±`scale` (`None`: its own, the
+/// largest magnitude in its picture).
 fn draw_signal<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     x0: i32,
@@ -89,10 +107,11 @@ fn draw_signal<DB: DrawingBackend>(
     size: i32,
     v: &[f32],
     look: &Look,
-    scale: f64,
+    scale: Option<f64>,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     match look.image(v, size as usize) {
         Some((g, img)) => {
+            let scale = scale.unwrap_or_else(|| Look::image_scale(&img));
             let cell = size as f64 / g as f64;
             if matches!(look, Look::Surface(_)) {
                 area.draw(&Rectangle::new(
@@ -120,6 +139,7 @@ fn draw_signal<DB: DrawingBackend>(
             }
         }
         None => {
+            let scale = scale.unwrap_or_else(|| look.scale(std::iter::once(v), size as usize));
             area.draw(&Rectangle::new(
                 [(x0, y0), (x0 + size, y0 + size)],
                 RGBColor(245, 245, 245).filled(),
@@ -179,7 +199,7 @@ pub(super) fn atoms(path: &Path, m: &Model, look: &Look) -> Result<()> {
     let cols = (shown as f64).sqrt().ceil() as usize;
     let rows = shown.div_ceil(cols);
     let cell = if shown <= 64 { 72 } else { 44 };
-    let shared = look.scale(order.iter().map(|&j| m.atom(j)), cell);
+    let shared = look.shared_scale(order.iter().map(|&j| m.atom(j)), cell);
     let gap = 4;
     let (left, top) = (16, 44);
     let w = (left + cols * (cell + gap) + 90) as u32;
@@ -208,12 +228,7 @@ pub(super) fn atoms(path: &Path, m: &Model, look: &Look) -> Result<()> {
             let (r, q) = (p / cols, p % cols);
             let x0 = (left + q * (cell + gap)) as i32;
             let y0 = (top + r * (cell + gap)) as i32;
-            let scale = if look.own_scale() {
-                look.scale(std::iter::once(m.atom(j)), cell)
-            } else {
-                shared
-            };
-            draw_signal(&area, x0, y0, cell as i32, m.atom(j), look, scale)
+            draw_signal(&area, x0, y0, cell as i32, m.atom(j), look, shared)
                 .map_err(|e| draw_err(path, e))?;
         }
         colour_bar(
@@ -221,7 +236,7 @@ pub(super) fn atoms(path: &Path, m: &Model, look: &Look) -> Result<()> {
             (left + cols * (cell + gap) + 12) as i32,
             top as i32,
             (rows * (cell + gap)).min(300) as i32,
-            if look.own_scale() { 1.0 } else { shared },
+            shared.unwrap_or(1.0),
         )
         .map_err(|e| draw_err(path, e))?;
     }
@@ -287,15 +302,10 @@ pub(super) fn principal_atoms(
         ))
         .map_err(|e| draw_err(path, e))?;
         let vecs: Vec<(f64, &Vec<f32>)> = sv.iter().zip(right).map(|(&(s, _), v)| (s, v)).collect();
-        let pscale = look.scale(vecs.iter().map(|(_, v)| v.as_slice()), pcell as usize);
+        let pscale = look.shared_scale(vecs.iter().map(|(_, v)| v.as_slice()), pcell as usize);
         for (i, (s, v)) in vecs.iter().enumerate() {
             let x0 = 16 + i as i32 * (pcell + 16);
-            let scale = if look.own_scale() {
-                look.scale(std::iter::once(v.as_slice()), pcell as usize)
-            } else {
-                pscale
-            };
-            draw_signal(&area, x0, 40, pcell, v, look, scale).map_err(|e| draw_err(path, e))?;
+            draw_signal(&area, x0, 40, pcell, v, look, pscale).map_err(|e| draw_err(path, e))?;
             area.draw(&Text::new(
                 format!("σ{} = {s:.3}", i + 1),
                 (x0, 40 + pcell + 8),
@@ -303,7 +313,7 @@ pub(super) fn principal_atoms(
             ))
             .map_err(|e| draw_err(path, e))?;
         }
-        let bar = if look.own_scale() { 1.0 } else { pscale };
+        let bar = pscale.unwrap_or(1.0);
         colour_bar(&area, 16 + 4 * (pcell + 16) + 4, 40, pcell, bar)
             .map_err(|e| draw_err(path, e))?;
     }
@@ -405,7 +415,7 @@ mod tests {
                 4,
                 &[-1.0, 1.0, 0.5, 0.0],
                 &Look::Coefficients(2),
-                1.0,
+                Some(1.0),
             )
             .unwrap();
         }
