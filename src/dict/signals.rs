@@ -86,6 +86,16 @@ pub struct Cursor {
     pub row: u64,
 }
 
+/// The metadata value the files agree on, after one more file says `this`: `seen` is `None`
+/// before the first file, else the value so far (`Some(None)` once two files disagree).
+fn agree<T: PartialEq>(seen: Option<Option<T>>, this: Option<T>) -> Option<T> {
+    match seen {
+        None => this,
+        Some(prev) if prev == this => this,
+        Some(_) => None,
+    }
+}
+
 fn bad(path: &Path, what: impl Into<String>) -> Error {
     Error::malformed(path, Location::File, what)
 }
@@ -159,11 +169,7 @@ impl SignalSet {
         let mut width: Option<Option<f64>> = None;
         for path in paths {
             let (f, fixed, g, w) = open_file(&path, column)?;
-            width = Some(match width {
-                None => w,
-                Some(prev) if prev.map(f64::to_bits) == w.map(f64::to_bits) => w,
-                Some(_) => None,
-            });
+            width = Some(agree(width, w));
             if let Some(n) = fixed {
                 match &dim {
                     Some((d, first)) if *d != n => {
@@ -179,11 +185,7 @@ impl SignalSet {
                     _ => {}
                 }
             }
-            grid = Some(match grid {
-                None => g,
-                Some(prev) if prev == g => g,
-                Some(_) => None,
-            });
+            grid = Some(agree(grid, g));
             files.push(f);
         }
         let dim = match dim {

@@ -44,8 +44,6 @@ pub struct Params {
     pub normals: NormalSource,
     /// Orientation of PCA normals.
     pub orient: Orient,
-    /// Grid size G.
-    pub grid: usize,
     /// The basis (W in units of R) and its thin-plate prior, computed once per run.
     pub prior: Arc<Prior>,
     /// Which points each fit uses.
@@ -207,7 +205,7 @@ pub fn process(
     let mut core_seeds: Vec<usize> = (0..seeds.len()).filter(|&s| seeds[s] < core).collect();
     core_seeds.sort_by_key(|&s| sources[seeds[s]]);
     result.patches = core_seeds.len() as u64;
-    let row_bytes = p.grid * p.grid * 4 + 128;
+    let row_bytes = p.prior.basis().len() * 4 + 128;
     let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
     for batch in core_seeds.chunks(per_batch) {
         let rows: Vec<(usize, Option<Vec<Row>>)> = batch

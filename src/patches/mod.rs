@@ -189,7 +189,6 @@ pub fn run(
             OrientChoice::Up => Orient::Up,
             OrientChoice::Viewpoint(v) => Orient::Viewpoint(v),
         },
-        grid: params.grid,
         prior: Arc::new(fit::Prior::new(
             params.grid,
             params.rbf_width / params.radius,
