@@ -305,11 +305,14 @@ fn run_pipeline(
         }
         for r in &s.results {
             eprintln!(
-                "  run {}: {} patch rows, RMSE {:.5}, held-out {:.5}; report: {}",
+                "  run {}: {} patch rows, RMSE {:.5}, held-out {:.5}, held-out surface error \
+                 {:.3} (PCA {:.3}, plane 1); report: {}",
                 r.run,
                 r.rows,
                 r.rmse,
                 r.heldout_rmse,
+                r.heldout_surface_error,
+                r.pca_surface_error,
                 r.report.display()
             );
         }

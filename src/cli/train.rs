@@ -89,13 +89,14 @@ pub(crate) fn run_encode(a: EncodeArgs, quiet: bool) -> Result<()> {
         print_json(&s)?;
     } else if !quiet {
         eprintln!(
-            "{} rows coded (s = {}) into {} shard(s) in {}: RMSE {:.5}, {:.1} s, {:.0} rows/s \
-             ({:.0}/s coding alone)",
+            "{} rows coded (s = {}) into {} shard(s) in {}: RMSE {:.5}, surface error {:.3} \
+             (plane 1), {:.1} s, {:.0} rows/s ({:.0}/s coding alone)",
             s.rows,
             s.sparsity,
             s.shards.len(),
             a.out.display(),
             s.rmse,
+            s.surface_error,
             s.seconds,
             s.signals_per_sec,
             s.coding_signals_per_sec

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"PDCKPT\0\n";
 /// Format version; bump on any payload change.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 /// Checkpoints kept.
 pub const KEEP: usize = 2;
 

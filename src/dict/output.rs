@@ -231,7 +231,7 @@ fn fmt_f(v: f64) -> String {
 }
 
 const METRICS_HEADER: &str =
-    "step,epoch,signals_seen,batch_rmse,heldout_rmse,atoms_replaced,max_coherence,signals_per_s\n";
+    "step,epoch,signals_seen,batch_rmse,heldout_rmse,heldout_surface_error,atoms_replaced,max_coherence,signals_per_s\n";
 
 fn metric_rows(metrics: &[Metric], timings: &Timings) -> String {
     let mut s = String::new();
@@ -241,12 +241,13 @@ fn metric_rows(metrics: &[Metric], timings: &Timings) -> String {
             .map(|v| format!("{v:.0}"))
             .unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{}\n",
             m.step,
             m.epoch,
             m.seen,
             fmt_f(m.batch_rmse),
             fmt_f(m.heldout_rmse),
+            fmt_f(m.heldout_surface_error),
             m.replaced,
             fmt_f(m.max_coherence),
             t
@@ -306,11 +307,19 @@ pub fn read_timings(dir: &Path, upto: u64) -> Timings {
     let Ok(text) = std::fs::read_to_string(dir.join("metrics.csv")) else {
         return t;
     };
-    for line in text.lines().skip(1) {
+    let mut lines = text.lines();
+    // Found by name: the column's place moved when metrics gained a column.
+    let Some(col) = lines
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "signals_per_s"))
+    else {
+        return t;
+    };
+    for line in lines {
         let f: Vec<&str> = line.split(',').collect();
         if let (Some(step), Some(rate)) = (
             f.first().and_then(|v| v.parse::<u64>().ok()),
-            f.get(7).and_then(|v| v.parse::<f64>().ok()),
+            f.get(col).and_then(|v| v.parse::<f64>().ok()),
         ) {
             if step <= upto {
                 t.insert(step, rate);

@@ -123,6 +123,9 @@ pub struct Metric {
     pub batch_rmse: f64,
     /// Held-out RMSE after the update, NaN when not evaluated.
     pub heldout_rmse: f64,
+    /// The held-out rows' relative surface error `‖Φ(x − x̂)‖/‖Φx‖` when `heldout_rmse`
+    /// was evaluated (NaN otherwise, or when the inputs do not say their basis).
+    pub heldout_surface_error: f64,
     /// Atoms replaced at this step.
     pub replaced: u64,
     /// Largest |⟨d_i, d_j⟩|, i ≠ j, after the step.

@@ -7,7 +7,13 @@
 //! The baseline a dictionary must beat is PCA with as many components as the code has
 //! atoms, fitted on the training rows about the origin (the plane): [`Pca`].
 
+use crate::dict::omp::Codes;
 use crate::patches::basis::{Banded, Basis};
+use rayon::prelude::*;
+
+/// Rows per parallel chunk of [`SurfaceNorm::add_codes`]: fixed, so that the chunks' sums,
+/// added in order, are the same bits for any thread count.
+const CHUNK_ROWS: usize = 256;
 
 /// The Gram matrix of one basis over the unit disc.
 #[derive(Debug, Clone)]
@@ -56,13 +62,47 @@ impl SurfaceNorm {
         let mut e = vec![0.0; n];
         let mut xd = vec![0.0; n];
         for (xr, hr) in x.chunks_exact(n).zip(xhat.chunks_exact(n)) {
-            for i in 0..n {
-                xd[i] = f64::from(xr[i]);
-                e[i] = xd[i] - hr[i];
-            }
-            acc.missed += self.gram.form(&e, &e);
-            acc.total += self.gram.form(&xd, &xd);
+            self.row(xr, hr, &mut xd, &mut e, acc);
         }
+    }
+
+    /// Adds the rows `x` and their codes (row i of `x` is code i) over the K×n `atoms`, in
+    /// parallel on the current rayon pool; the sums do not depend on its size.
+    pub fn add_codes(&self, atoms: &[f32], x: &[f32], codes: &Codes, acc: &mut SurfaceError) {
+        let n = self.gram.n;
+        let parts: Vec<SurfaceError> = x
+            .par_chunks(CHUNK_ROWS * n)
+            .enumerate()
+            .map(|(c, xs)| {
+                let mut part = SurfaceError::default();
+                let (mut xd, mut e, mut hr) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                for (r, xr) in xs.chunks_exact(n).enumerate() {
+                    hr.iter_mut().for_each(|v| *v = 0.0);
+                    let (ids, values) = codes.get(c * CHUNK_ROWS + r);
+                    for (&a, &v) in ids.iter().zip(values) {
+                        let atom = &atoms[a as usize * n..(a as usize + 1) * n];
+                        for (o, &d) in hr.iter_mut().zip(atom) {
+                            *o += f64::from(v) * f64::from(d);
+                        }
+                    }
+                    self.row(xr, &hr, &mut xd, &mut e, &mut part);
+                }
+                part
+            })
+            .collect();
+        for p in parts {
+            acc.missed += p.missed;
+            acc.total += p.total;
+        }
+    }
+
+    fn row(&self, xr: &[f32], hr: &[f64], xd: &mut [f64], e: &mut [f64], acc: &mut SurfaceError) {
+        for i in 0..xr.len() {
+            xd[i] = f64::from(xr[i]);
+            e[i] = xd[i] - hr[i];
+        }
+        acc.missed += self.gram.form(e, e);
+        acc.total += self.gram.form(xd, xd);
     }
 }
 
@@ -90,20 +130,27 @@ impl Moments {
         }
     }
 
-    /// Adds the rows of `x` (row-major).
+    /// Adds the rows of `x` (row-major), in parallel on the current rayon pool over the
+    /// rows of the sum: each entry adds the rows in order, so the bits do not depend on the
+    /// pool's size.
     pub fn add(&mut self, x: &[f32]) {
         let n = self.n;
-        for r in x.chunks_exact(n) {
-            for i in 0..n {
-                let a = f64::from(r[i]);
-                if a == 0.0 {
-                    continue;
-                }
-                let row = &mut self.m[i * n..(i + 1) * n];
-                for (j, v) in row.iter_mut().enumerate().skip(i) {
-                    *v += a * f64::from(r[j]);
-                }
-            }
+        // Blocks of rows small enough to stay in cache while every entry row reads them.
+        for block in x.chunks(CHUNK_ROWS * n) {
+            self.m
+                .par_chunks_mut(n)
+                .enumerate()
+                .for_each(|(i, row)| {
+                    for r in block.chunks_exact(n) {
+                        let a = f64::from(r[i]);
+                        if a == 0.0 {
+                            continue;
+                        }
+                        for (v, &b) in row[i..].iter_mut().zip(&r[i..]) {
+                            *v += a * f64::from(b);
+                        }
+                    }
+                });
         }
     }
 

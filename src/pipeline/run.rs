@@ -52,6 +52,10 @@ pub struct RunResult {
     pub rmse: f64,
     /// Last held-out RMSE.
     pub heldout_rmse: f64,
+    /// Held-out relative surface error of the s-atom codes (1 is the plane alone).
+    pub heldout_surface_error: f64,
+    /// The same for PCA with s components, the baseline the dictionary must beat.
+    pub pca_surface_error: f64,
     /// Where `report.md` is.
     pub report: PathBuf,
 }
@@ -288,6 +292,8 @@ pub fn run(
                 rows: s.train_rows + s.holdout_rows,
                 rmse: s.rmse,
                 heldout_rmse: s.heldout_rmse,
+                heldout_surface_error: s.heldout_surface_error,
+                pca_surface_error: s.pca_surface_error,
                 report: rdir.join("report").join("report.md"),
             });
         } else {

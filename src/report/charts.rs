@@ -321,41 +321,28 @@ pub(super) fn principal_atoms(
 }
 
 /// `convergence.png`: batch and held-out RMSE of `metrics` against the iteration (`batch`)
-/// or the signals seen (online).
-pub(super) fn convergence(path: &Path, metrics: &[MetricRow], batch: bool) -> Result<()> {
-    let mut c = Canvas::new(720, 420);
+/// or the signals seen (online); below it, when the metrics have them, the held-out
+/// relative surface error against the plane alone (1) and PCA with s components
+/// (`pca`, from train.json), the baselines the codes are judged by (the signals issue).
+pub(super) fn convergence(
+    path: &Path,
+    metrics: &[MetricRow],
+    batch: bool,
+    pca: Option<(usize, f64)>,
+) -> Result<()> {
+    let surface = metrics.iter().any(|m| m.heldout_surface_error.is_finite());
+    let mut c = Canvas::new(720, if surface { 800 } else { 420 });
     {
         let area = c.area();
         let xs = |m: &MetricRow| if batch { m.step as f64 } else { m.seen as f64 };
         let xmax = metrics.iter().map(xs).fold(1.0, f64::max);
-        let ys = metrics
-            .iter()
-            .flat_map(|m| [m.batch_rmse, m.heldout_rmse])
-            .filter(|v| v.is_finite());
-        let ymax = ys.clone().fold(0.0, f64::max).max(1e-12) * 1.05;
-        let ymin = ys.fold(f64::INFINITY, f64::min).min(ymax) * 0.95;
-        let mut chart = ChartBuilder::on(&area)
-            .caption(
-                if batch {
-                    "RMSE per K-SVD iteration"
-                } else {
-                    "RMSE against signals seen"
-                },
-                text_style(16),
-            )
-            .margin(12)
-            .x_label_area_size(36)
-            .y_label_area_size(64)
-            .build_cartesian_2d(0.0..xmax, ymin.min(ymax * 0.99)..ymax)
-            .map_err(|e| draw_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc(if batch { "iteration" } else { "signals seen" })
-            .y_desc("RMSE")
-            .label_style(text_style(12))
-            .axis_desc_style(text_style(13))
-            .draw()
-            .map_err(|e| draw_err(path, e))?;
+        let x_desc = if batch { "iteration" } else { "signals seen" };
+        let (top, bottom) = if surface {
+            let (t, b) = area.split_vertically(420);
+            (t, Some(b))
+        } else {
+            (area, None)
+        };
         let train_pts: Vec<(f64, f64)> = metrics
             .iter()
             .filter(|m| m.batch_rmse.is_finite())
@@ -366,34 +353,120 @@ pub(super) fn convergence(path: &Path, metrics: &[MetricRow], batch: bool) -> Re
             .filter(|m| m.heldout_rmse.is_finite())
             .map(|m| (xs(m), m.heldout_rmse))
             .collect();
-        let c1 = viridis(0.3);
-        let c2 = viridis(0.85);
-        chart
-            .draw_series(LineSeries::new(train_pts, c1.stroke_width(2)))
-            .map_err(|e| draw_err(path, e))?
-            .label(if batch {
-                "training RMSE"
-            } else {
-                "batch RMSE (before its update)"
-            })
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c1.stroke_width(2)));
-        chart
-            .draw_series(LineSeries::new(held.clone(), c2.stroke_width(2)))
-            .map_err(|e| draw_err(path, e))?
-            .label("held-out RMSE")
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c2.stroke_width(2)));
-        chart
-            .draw_series(held.iter().map(|&p| Circle::new(p, 3, c2.filled())))
+        let lines = [
+            (
+                train_pts,
+                if batch {
+                    "training RMSE"
+                } else {
+                    "batch RMSE (before its update)"
+                },
+                viridis(0.3),
+                false,
+            ),
+            (held, "held-out RMSE", viridis(0.85), true),
+        ];
+        let caption = if batch {
+            "RMSE per K-SVD iteration (coefficient units)"
+        } else {
+            "RMSE against signals seen (coefficient units)"
+        };
+        line_panel(&top, caption, x_desc, "RMSE", xmax, &lines, &[], false)
             .map_err(|e| draw_err(path, e))?;
-        chart
-            .configure_series_labels()
-            .label_font(text_style(12))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
+        if let Some(bottom) = bottom {
+            let held: Vec<(f64, f64)> = metrics
+                .iter()
+                .filter(|m| m.heldout_surface_error.is_finite())
+                .map(|m| (xs(m), m.heldout_surface_error))
+                .collect();
+            let mut levels = vec![("plane alone".to_string(), 1.0, RGBColor(90, 90, 90))];
+            if let Some((s, p)) = pca.filter(|p| p.1.is_finite()) {
+                levels.push((format!("PCA-{s}"), p, RGBColor(200, 60, 40)));
+            }
+            let lines = [(held, "held-out codes", viridis(0.85), true)];
+            line_panel(
+                &bottom,
+                "held-out surface error of the codes, relative to the surface's own norm",
+                x_desc,
+                "relative surface error",
+                xmax,
+                &lines,
+                &levels,
+                true,
+            )
             .map_err(|e| draw_err(path, e))?;
+        }
     }
     c.save(path)
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+type Line<'a> = (Vec<(f64, f64)>, &'a str, RGBColor, bool);
+
+/// One chart of lines (`(points, label, colour, marked)`) and horizontal reference levels
+/// against a shared x range; `from_zero` starts the y axis at 0.
+#[allow(clippy::too_many_arguments)]
+fn line_panel(
+    area: &Area,
+    caption: &str,
+    x_desc: &str,
+    y_desc: &str,
+    xmax: f64,
+    lines: &[Line],
+    levels: &[(String, f64, RGBColor)],
+    from_zero: bool,
+) -> std::result::Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>> {
+    let ys = lines
+        .iter()
+        .flat_map(|l| l.0.iter().map(|p| p.1))
+        .chain(levels.iter().map(|l| l.1))
+        .filter(|v| v.is_finite());
+    let ymax = ys.clone().fold(0.0, f64::max).max(1e-12) * 1.08;
+    let ymin = if from_zero {
+        0.0
+    } else {
+        ys.fold(f64::INFINITY, f64::min).min(ymax) * 0.95
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, text_style(16))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..xmax, ymin.min(ymax * 0.99)..ymax)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(text_style(12))
+        .axis_desc_style(text_style(13))
+        .draw()?;
+    for (label, y, colour) in levels {
+        let colour = *colour;
+        chart
+            .draw_series(LineSeries::new(
+                vec![(0.0, *y), (xmax, *y)],
+                colour.stroke_width(2),
+            ))?
+            .label(format!("{label} ({y:.3})"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+    }
+    for (pts, label, colour, marked) in lines {
+        let colour = *colour;
+        chart
+            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
+            .label(*label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+        if *marked {
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .label_font(text_style(12))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -152,12 +152,14 @@ mod tests {
                 seen: 10,
                 batch_rmse: 0.5,
                 heldout_rmse: 0.4,
+                heldout_surface_error: 0.3,
             },
             MetricRow {
                 step: 2,
                 seen: 20,
                 batch_rmse: 0.25,
                 heldout_rmse: f64::NAN,
+                heldout_surface_error: f64::NAN,
             },
         ];
         let md = render(Path::new("m"), &m, &metrics, &[(2.0, 0), (1.0, 1)]);

@@ -93,7 +93,11 @@ pub fn report(model: &Path, out: Option<&Path>, params: &ReportParams) -> Result
     charts::principal_atoms(&out.join("principal_atoms.png"), &sv, &right, &look)?;
     files.push("principal_atoms.png".to_string());
 
-    charts::convergence(&out.join("convergence.png"), &metrics, m.is_batch())?;
+    let pca = m.train.as_ref().and_then(|t| {
+        let e = t.summary.as_ref()?.get("pca_surface_error")?.as_f64()?;
+        Some((t.params.sparsity, e))
+    });
+    charts::convergence(&out.join("convergence.png"), &metrics, m.is_batch(), pca)?;
     files.push("convergence.png".to_string());
 
     markdown::write(

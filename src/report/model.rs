@@ -162,6 +162,9 @@ pub(super) struct MetricRow {
     pub(super) batch_rmse: f64,
     /// Held-out RMSE, NaN on steps without one.
     pub(super) heldout_rmse: f64,
+    /// Held-out relative surface error, NaN on steps without one (and in metrics written
+    /// before the column existed).
+    pub(super) heldout_surface_error: f64,
 }
 
 /// Reads `metrics.csv` of the model folder `model`.
@@ -178,6 +181,9 @@ pub(super) fn read_metrics(model: &Path) -> Result<Vec<MetricRow>> {
             "not a patchdict metrics.csv header",
         ));
     }
+    let surface_col = header
+        .split(',')
+        .position(|c| c == "heldout_surface_error");
     for (i, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |j: usize| -> Option<f64> {
@@ -201,6 +207,7 @@ pub(super) fn read_metrics(model: &Path) -> Result<Vec<MetricRow>> {
             seen: seen as u64,
             batch_rmse: b,
             heldout_rmse: h,
+            heldout_surface_error: surface_col.and_then(num).unwrap_or(f64::NAN),
         });
     }
     Ok(out)

@@ -12,6 +12,7 @@ pub use params::{EncodeParams, ValidEncodeParams, DEFAULT_SHARD_ROWS};
 use super::omp::{self, Codes, Dictionary};
 use super::output;
 use super::signals::{self, Cursor, SignalSet};
+use super::surface::{SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
 use crate::io::{AtomicFile, OutputFolder};
 use crate::params::ParamError;
@@ -42,8 +43,11 @@ pub struct EncodeSummary {
     pub shards: Vec<String>,
     /// s used.
     pub sparsity: usize,
-    /// RMSE of the reconstructions over every row.
+    /// RMSE of the reconstructions over every row, in coefficient units.
     pub rmse: f64,
+    /// The relative surface error `‖Φ(x − x̂)‖/‖Φx‖` over every row: 0 for exact codes, 1
+    /// for the plane alone (`dict::surface`); NaN when the inputs do not say their basis.
+    pub surface_error: f64,
     /// Wall seconds.
     pub seconds: f64,
     /// Rows per second, whole process.
@@ -198,6 +202,11 @@ pub fn encode(
     let (back_tx, back_rx) = bounded::<Block>(8);
     let mut coding = 0f64;
     let mut err2 = 0f64;
+    let norm = set
+        .grid
+        .zip(set.width)
+        .and_then(|(g, w)| SurfaceNorm::new(g, w));
+    let mut surface = SurfaceError::default();
     let mut rows_done = 0u64;
     let schema = schema(with_pid);
     let shard_rows = params.shard_rows;
@@ -221,6 +230,9 @@ pub fn encode(
             let Block { signals, codes, .. } = &mut block;
             pool.install(|| omp::encode(&dict, signals, s, codes));
             coding += t.elapsed().as_secs_f64();
+            if let Some(norm) = &norm {
+                pool.install(|| norm.add_codes(&dict.atoms, signals, codes, &mut surface));
+            }
             err2 += block.codes.residual2.iter().sum::<f64>();
             rows_done += block.codes.len() as u64;
             observer.position(Phase::Encode, rows_done);
@@ -257,6 +269,7 @@ pub fn encode(
         } else {
             f64::NAN
         },
+        surface_error: surface.relative(),
         seconds,
         signals_per_sec: rows_done as f64 / seconds.max(1e-9),
         coding_signals_per_sec: rows_done as f64 / coding.max(1e-9),

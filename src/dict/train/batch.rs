@@ -2,7 +2,7 @@
 //! memory, each atom replaced by the leading singular pair of its restricted residual.
 
 use super::atoms::{set_atom, MAX_COHERENCE};
-use super::ctx::{heldout_rmse, rmse, Cadence, Ctx};
+use super::ctx::{heldout, rmse, Cadence, Ctx};
 use super::params::DEFAULT_ITERATIONS;
 use super::state::State;
 use crate::dict::omp::{self, Codes};
@@ -171,13 +171,14 @@ pub(super) fn run_batch(
         st.step += 1;
         st.epoch = st.step as u32;
         st.usage_last = usage;
-        let held = heldout_rmse(ctx, &dict, held_x, &mut held_codes);
+        let (held, held_surface) = heldout(ctx, &dict, held_x, &mut held_codes);
         st.metrics.push(Metric {
             step: st.step,
             epoch: st.epoch,
             seen: st.seen,
             batch_rmse: err,
             heldout_rmse: held,
+            heldout_surface_error: held_surface,
             replaced,
             max_coherence: dict.max_coherence().0 as f64,
         });

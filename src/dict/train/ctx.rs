@@ -9,6 +9,7 @@ use crate::dict::omp::{self, Codes, Dictionary};
 use crate::dict::output;
 use crate::dict::record::Params;
 use crate::dict::signals::SignalSet;
+use crate::dict::surface::{SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
 use crate::progress::{Observer, Phase};
 use std::path::Path;
@@ -22,13 +23,25 @@ pub(super) fn rmse(codes: &Codes, n: usize) -> f64 {
     (codes.residual2.iter().sum::<f64>() / (codes.len() * n) as f64).sqrt()
 }
 
-/// The RMSE of the held-out rows `held` coded with `dict` (NaN without any).
-pub(super) fn heldout_rmse(ctx: &Ctx, dict: &Dictionary, held: &[f32], codes: &mut Codes) -> f64 {
+/// The RMSE of the held-out rows `held` coded with `dict`, and their relative surface
+/// error (both NaN without rows; the second also without a basis to render).
+pub(super) fn heldout(
+    ctx: &Ctx,
+    dict: &Dictionary,
+    held: &[f32],
+    codes: &mut Codes,
+) -> (f64, f64) {
     if held.is_empty() {
-        return f64::NAN;
+        return (f64::NAN, f64::NAN);
     }
     ctx.pool.install(|| omp::encode(dict, held, ctx.s, codes));
-    rmse(codes, dict.n)
+    let surface = ctx.surface.map_or(f64::NAN, |norm| {
+        let mut e = SurfaceError::default();
+        ctx.pool
+            .install(|| norm.add_codes(&dict.atoms, held, codes, &mut e));
+        e.relative()
+    });
+    (rmse(codes, dict.n), surface)
 }
 
 /// What a learner needs besides the state: the checked and the recorded parameters, the
@@ -46,6 +59,8 @@ pub(super) struct Ctx<'a> {
     pub(super) window: u64,
     pub(super) pool: &'a rayon::ThreadPool,
     pub(super) metrics: &'a std::sync::Mutex<output::MetricsLog>,
+    /// The norm that judges codes as surfaces, when the inputs say their basis.
+    pub(super) surface: Option<&'a SurfaceNorm>,
     pub(super) observer: &'a dyn Observer,
 }
 

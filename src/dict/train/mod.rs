@@ -58,7 +58,7 @@ pub use state::read_checkpoint_for_fuzzing;
 use super::checkpoint;
 use super::omp::Codes;
 use super::output;
-use super::signals::SignalSet;
+use super::signals::{Cursor, SignalSet};
 use super::surface::{Moments, SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
 use crate::io::OutputFolder;
@@ -189,6 +189,10 @@ pub fn train(
         ),
     };
     let seen_at_start = st.seen;
+    let surface = set
+        .grid
+        .zip(set.width)
+        .and_then(|(g, w)| SurfaceNorm::new(g, w));
     let mut timings = output::read_timings(out, st.step);
     let metrics_log = std::sync::Mutex::new(output::MetricsLog::open(out, &st.metrics, &timings)?);
     let ctx = Ctx {
@@ -204,17 +208,18 @@ pub fn train(
         window,
         pool: &pool,
         metrics: &metrics_log,
+        surface: surface.as_ref(),
         observer,
     };
-    // The PCA baseline's second moments, from the rows in memory (a streamed run has none
-    // to spare a pass for: its baseline is left out).
-    let moments = match (set.grid, set.width) {
-        (Some(_), Some(_)) if in_memory && n <= MAX_BASELINE_DIM => {
-            let mut m = Moments::new(n);
-            m.add(&data);
-            Some(m)
-        }
-        _ => None,
+    // The PCA baseline's second moments: from the rows in memory now, or in a pass of
+    // their own after training when they are streamed.
+    let baseline = surface.is_some() && n <= MAX_BASELINE_DIM;
+    let mut moments = if baseline && in_memory {
+        let mut m = Moments::new(n);
+        pool.install(|| m.add(&data));
+        Some(m)
+    } else {
+        None
     };
     let result = match params.algorithm {
         Algorithm::Online => {
@@ -250,7 +255,10 @@ pub fn train(
         .lock()
         .map_err(|_| Error::Internal("metrics log poisoned".into()))?
         .append(&st.metrics, &timings, true)?;
-    let surface = surface_errors(&set, &st, &held_x, moments.as_ref(), k, n, s, &pool);
+    if baseline && !in_memory && !held_x.is_empty() {
+        moments = Some(stream_moments(&set, &held, n, plan.batch, &pool)?);
+    }
+    let surface = surface_errors(surface.as_ref(), &st, &held_x, moments.as_ref(), k, n, s, &pool);
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
@@ -288,12 +296,36 @@ pub fn train(
 /// moments, 8 MiB at n = 1024, sit outside the memory plan).
 pub const MAX_BASELINE_DIM: usize = 1024;
 
+/// The second moments of every training row, read in a pass of `batch` rows at a time
+/// (the memory plan's batch, so the pass fits the budget training had).
+fn stream_moments(
+    set: &SignalSet,
+    held: &[(u32, u64)],
+    n: usize,
+    batch: usize,
+    pool: &rayon::ThreadPool,
+) -> Result<Moments> {
+    let mut m = Moments::new(n);
+    let mut src = Source::Stream {
+        set,
+        held,
+        stream: None,
+        pending: None,
+    };
+    let (mut cursor, mut ordinal) = (Cursor::default(), 0u64);
+    let mut buf = Vec::with_capacity(batch.max(1) * n);
+    while src.fill(n, &mut cursor, &mut ordinal, batch.max(1), &mut buf)? > 0 {
+        pool.install(|| m.add(&buf));
+    }
+    Ok(m)
+}
+
 /// The held-out rows' relative surface error `‖Φ(x − x̂)‖/‖Φx‖` for the final dictionary's
 /// s-atom codes and for PCA with s components (NaN where the inputs do not say their basis,
-/// or, for PCA, where the training rows were streamed).
+/// or, for PCA, where the signals are longer than [`MAX_BASELINE_DIM`]).
 #[allow(clippy::too_many_arguments)]
 fn surface_errors(
-    set: &SignalSet,
+    norm: Option<&SurfaceNorm>,
     st: &State,
     held_x: &[f32],
     moments: Option<&Moments>,
@@ -302,11 +334,7 @@ fn surface_errors(
     s: usize,
     pool: &rayon::ThreadPool,
 ) -> (f64, f64) {
-    let Some(norm) = set
-        .grid
-        .zip(set.width)
-        .and_then(|(g, w)| SurfaceNorm::new(g, w))
-    else {
+    let Some(norm) = norm else {
         return (f64::NAN, f64::NAN);
     };
     if held_x.is_empty() {
@@ -315,18 +343,8 @@ fn surface_errors(
     let dict = st.dictionary(n, k);
     let mut codes = Codes::default();
     pool.install(|| crate::dict::omp::encode(&dict, held_x, s, &mut codes));
-    let mut xhat = vec![0.0f64; held_x.len()];
-    for (i, row) in xhat.chunks_exact_mut(n).enumerate() {
-        let (atoms, values) = codes.get(i);
-        for (&a, &v) in atoms.iter().zip(values) {
-            let atom = &st.d[a as usize * n..(a as usize + 1) * n];
-            for (o, &d) in row.iter_mut().zip(atom) {
-                *o += f64::from(v) * d;
-            }
-        }
-    }
     let mut ours = SurfaceError::default();
-    norm.add(held_x, &xhat, &mut ours);
+    pool.install(|| norm.add_codes(&dict.atoms, held_x, &codes, &mut ours));
     let pca = moments.map_or(f64::NAN, |m| {
         let mut e = SurfaceError::default();
         norm.add(held_x, &m.pca(s).reconstruct(held_x), &mut e);

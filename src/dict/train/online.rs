@@ -4,7 +4,7 @@
 //! rule ([`convergence_window`], [`converged`]) decides when to stop.
 
 use super::atoms::replace_atoms;
-use super::ctx::{heldout_rmse, rmse, Cadence, Ctx};
+use super::ctx::{heldout, rmse, Cadence, Ctx};
 use super::source::Source;
 use super::state::State;
 use super::sweep::update_atoms;
@@ -115,10 +115,11 @@ pub(super) fn run_online(
         let got = src.fill(n, &mut st.cursor, &mut st.ordinal, batch, &mut buf)?;
         if got == 0 {
             // End of an epoch: held-out error, rewind.
-            let e = heldout_rmse(ctx, &dict, held_x, &mut held_codes);
+            let (e, se) = heldout(ctx, &dict, held_x, &mut held_codes);
             if let Some(m) = st.metrics.last_mut() {
                 if !e.is_nan() {
                     m.heldout_rmse = e;
+                    m.heldout_surface_error = se;
                 }
             }
             st.usage_last = std::mem::replace(&mut st.usage_epoch, vec![0; k]);
@@ -169,6 +170,7 @@ pub(super) fn run_online(
             seen: st.seen,
             batch_rmse,
             heldout_rmse: f64::NAN,
+            heldout_surface_error: f64::NAN,
             replaced,
             max_coherence: dict.max_coherence().0 as f64,
         });
@@ -176,9 +178,10 @@ pub(super) fn run_online(
         ctx.progress(st.ordinal, train_rows, st.epoch, batch_rmse);
         let stop = st.step >= step_cap || converged(&st.metrics, w, ctx.params.tolerance);
         if stop || st.step.is_multiple_of(4 * w) {
-            let e = heldout_rmse(ctx, &dict, held_x, &mut held_codes);
+            let (e, se) = heldout(ctx, &dict, held_x, &mut held_codes);
             if let Some(m) = st.metrics.last_mut() {
                 m.heldout_rmse = e;
+                m.heldout_surface_error = se;
             }
         }
         if stop {
@@ -231,6 +234,7 @@ mod tests {
                 seen: 0,
                 batch_rmse: rmse(i),
                 heldout_rmse: f64::NAN,
+                heldout_surface_error: f64::NAN,
                 replaced: 0,
                 max_coherence: 0.0,
             })

@@ -100,6 +100,7 @@ impl State {
             w.u64(m.seen);
             w.f64(m.batch_rmse);
             w.f64(m.heldout_rmse);
+            w.f64(m.heldout_surface_error);
             w.u64(m.replaced);
             w.f64(m.max_coherence);
         }
@@ -157,6 +158,7 @@ impl State {
                 seen: r.u64()?,
                 batch_rmse: r.f64()?,
                 heldout_rmse: r.f64()?,
+                heldout_surface_error: r.f64()?,
                 replaced: r.u64()?,
                 max_coherence: r.f64()?,
             });
@@ -222,6 +224,7 @@ mod tests {
                 seen: 10,
                 batch_rmse: 0.1,
                 heldout_rmse: f64::NAN,
+                heldout_surface_error: f64::NAN,
                 replaced: 0,
                 max_coherence: 0.3,
             }],
