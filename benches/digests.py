@@ -51,7 +51,8 @@ def scrub(v):
     if isinstance(v, dict):
         return {
             # Tile manifests record inputs by resolved path: keep only the file name.
-            k: os.path.basename(x) if k == "path" and isinstance(x, str) else scrub(x)
+            # So do patch manifests their tiles folder.
+            k: os.path.basename(x) if k in ("path", "tiles_dir") and isinstance(x, str) else scrub(x)
             for k, x in v.items()
             if k not in TIMING_KEYS | VOLATILE_KEYS
         }

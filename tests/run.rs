@@ -39,7 +39,34 @@ fn demo_runs_with_no_arguments_and_writes_every_report_file() {
         (16 + 8 * 76 + 90, 44 + 8 * 76 + 16)
     );
     assert_eq!(png_ok(&rep.join("singular_values.png")), (720, 420));
-    assert_eq!(png_ok(&rep.join("convergence.png")), (720, 420));
+    // RMSE above, the held-out surface error against the plane and PCA-s below.
+    assert_eq!(png_ok(&rep.join("convergence.png")), (720, 800));
+    // 8 sample patches, 2 to a row of three 150-px panels and a colour bar.
+    assert_eq!(
+        png_ok(&rep.join("patches.png")),
+        (16 + 2 * (3 * 162 + 84), 64 + 4 * 190)
+    );
+    // The report finds each sample's support again in the tiles: the ball within R of the
+    // seed holds exactly the points the row says it was fitted from.
+    let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .arg("report")
+        .arg(dir.path().join("patchdict-demo/demo/model"))
+        .arg("--out")
+        .arg(dir.path().join("again"))
+        .arg("--json")
+        .output()
+        .expect("report");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rj: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let samples = rj["samples"].as_array().expect("samples");
+    assert_eq!(samples.len(), 8, "{rj}");
+    for s in samples {
+        assert_eq!(s["points_found"], s["support_points"], "{s}");
+        assert!(s["code_error"].as_f64().expect("error") < 1.5, "{s}");
+    }
+    assert!(std::fs::read_to_string(rep.join("report.md"))
+        .expect("md")
+        .contains("(patches.png)"));
     assert_eq!(
         png_ok(&rep.join("principal_atoms.png")),
         (16 + 4 * 166 + 90, 230)

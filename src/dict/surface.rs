@@ -137,20 +137,17 @@ impl Moments {
         let n = self.n;
         // Blocks of rows small enough to stay in cache while every entry row reads them.
         for block in x.chunks(CHUNK_ROWS * n) {
-            self.m
-                .par_chunks_mut(n)
-                .enumerate()
-                .for_each(|(i, row)| {
-                    for r in block.chunks_exact(n) {
-                        let a = f64::from(r[i]);
-                        if a == 0.0 {
-                            continue;
-                        }
-                        for (v, &b) in row[i..].iter_mut().zip(&r[i..]) {
-                            *v += a * f64::from(b);
-                        }
+            self.m.par_chunks_mut(n).enumerate().for_each(|(i, row)| {
+                for r in block.chunks_exact(n) {
+                    let a = f64::from(r[i]);
+                    if a == 0.0 {
+                        continue;
                     }
-                });
+                    for (v, &b) in row[i..].iter_mut().zip(&r[i..]) {
+                        *v += a * f64::from(b);
+                    }
+                }
+            });
         }
     }
 

@@ -151,6 +151,11 @@ pub struct PatchManifest {
     pub totals: Totals,
     /// Every tile is in a closed shard.
     pub complete: bool,
+    /// The tiles folder, resolved, where the last run found it: where the report finds a
+    /// sample patch's support points (`patches.png`). Informational, so not a parameter:
+    /// a moved tiles folder with the same manifest resumes.
+    #[serde(default)]
+    pub tiles_dir: String,
 }
 
 /// `part-NNNNN.parquet`.
@@ -194,12 +199,13 @@ pub fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn empty(params: RunParams) -> PatchManifest {
+pub(super) fn empty(params: RunParams, tiles_dir: String) -> PatchManifest {
     PatchManifest {
         version: 1,
         params,
         shards: Vec::new(),
         totals: Totals::default(),
         complete: false,
+        tiles_dir,
     }
 }

@@ -132,12 +132,17 @@ pub fn run(
     // The stage protocol (lock, a killed run's temporaries, the sealed manifest and its
     // parameters): `io::folder`.
     let folder = OutputFolder::open(out, &[])?;
+    let tiles_dir = std::fs::canonicalize(tiles)
+        .unwrap_or_else(|_| tiles.to_path_buf())
+        .display()
+        .to_string();
     let mut m = match folder.read::<PatchManifest>(MANIFEST)? {
-        Some(m) => {
+        Some(mut m) => {
             same_params(out, "patches", &m.params, &recorded)?;
+            m.tiles_dir = tiles_dir.clone();
             m
         }
-        None => manifest::empty(recorded.clone()),
+        None => manifest::empty(recorded.clone(), tiles_dir.clone()),
     };
     let resumed = !m.shards.is_empty() && !m.complete;
     // Anything not listed (a shard a killed run was writing, a temporary) goes.
@@ -361,7 +366,7 @@ pub fn run(
     });
     result?;
     if tm.tiles.is_empty() {
-        let mut m = manifest::empty(recorded);
+        let mut m = manifest::empty(recorded, tiles_dir);
         m.complete = true;
         folder.write(MANIFEST, &m)?;
     }

@@ -100,7 +100,7 @@ impl Look<'_> {
 
 /// Draws one n-vector in `look` on the symmetric scale ±`scale` (`None`: its own, the
 /// largest magnitude in its picture).
-fn draw_signal<DB: DrawingBackend>(
+pub(super) fn draw_signal<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     x0: i32,
     y0: i32,
@@ -161,7 +161,7 @@ fn draw_signal<DB: DrawingBackend>(
 }
 
 /// A vertical colour bar `h` pixels high at (`x`, `y`), labelled +`scale`, 0 and −`scale`.
-fn colour_bar<DB: DrawingBackend>(
+pub(super) fn colour_bar<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     x: i32,
     y: i32,
@@ -415,7 +415,10 @@ fn line_panel(
     lines: &[Line],
     levels: &[(String, f64, RGBColor)],
     from_zero: bool,
-) -> std::result::Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>> {
+) -> std::result::Result<
+    (),
+    DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>,
+> {
     let ys = lines
         .iter()
         .flat_map(|l| l.0.iter().map(|p| p.1))
@@ -448,14 +451,18 @@ fn line_panel(
                 colour.stroke_width(2),
             ))?
             .label(format!("{label} ({y:.3})"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
     }
     for (pts, label, colour, marked) in lines {
         let colour = *colour;
         chart
             .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
             .label(*label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
         if *marked {
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
         }

@@ -14,6 +14,7 @@ pub(super) fn render(
     m: &Model,
     metrics: &[MetricRow],
     sv: &[(f64, usize)],
+    samples: bool,
 ) -> String {
     let (k, n) = (m.k, m.n);
     let last = metrics.last();
@@ -117,6 +118,18 @@ pub(super) fn render(
     md.push_str("\n## Singular values (Fig. 6, 7)\n\n![singular values](singular_values.png)\n");
     md.push_str("\n## Principal atoms (Fig. 6, 7)\n\n![principal atoms](principal_atoms.png)\n");
     md.push_str("\n## Convergence (Fig. 3)\n\n![convergence](convergence.png)\n");
+    if samples {
+        md.push_str(
+            "\n## Sample patches\n\nEach row: the support points in the patch's local frame \
+             (seen along the normal, coloured by height), the surface fitted to them, and the \
+             surface of its code, on one height scale.\n\n![sample patches](patches.png)\n",
+        );
+    } else if m.basis.is_some() && m.train.is_some() {
+        md.push_str(
+            "\n## Sample patches\n\nNot drawn: the training shards that train.json names \
+             were not found from here.\n",
+        );
+    }
     md
 }
 
@@ -162,7 +175,7 @@ mod tests {
                 heldout_surface_error: f64::NAN,
             },
         ];
-        let md = render(Path::new("m"), &m, &metrics, &[(2.0, 0), (1.0, 1)]);
+        let md = render(Path::new("m"), &m, &metrics, &[(2.0, 0), (1.0, 1)], false);
         let want = "# Dictionary report: m\n\n| figure | value |\n|---|---|\n\
                     | atoms K × dimension n | 2 × 2 |\n\
                     | grid | none (profiles) |\n\
@@ -189,7 +202,7 @@ mod tests {
             basis: None,
             train: None,
         };
-        let md = render(Path::new("m"), &m, &[], &[]);
+        let md = render(Path::new("m"), &m, &[], &[], false);
         assert!(md.contains("| grid | 2 × 2 |\n"), "{md}");
         assert!(
             md.contains("| steps | 0 |\n| signals coded | 0 |\n"),

@@ -8,6 +8,8 @@
 //! - `principal_atoms.png`: the right singular vectors of those 4 (Fig. 6 and 7);
 //! - `convergence.png`: batch and held-out RMSE against iteration (batch) or signals seen
 //!   (online) (Fig. 3);
+//! - `patches.png`: sample patches, each as its support points in the local frame, the
+//!   surface fitted to them and the surface of its s-atom code (`samples`);
 //! - `report.md`, which embeds them beside a table of the figures.
 //!
 //! Text is drawn with DejaVu Sans compiled into the binary, so no system font is needed.
@@ -23,6 +25,8 @@ mod canvas;
 mod charts;
 mod markdown;
 mod model;
+mod samples;
+pub use samples::SampleSummary;
 mod spectrum;
 
 pub use canvas::viridis;
@@ -45,6 +49,8 @@ pub struct ReportSummary {
     pub grid: Option<usize>,
     /// The largest singular values (up to 32).
     pub singular_values: Vec<f64>,
+    /// The sample patches of `patches.png` (empty when it was not drawn).
+    pub samples: Vec<samples::SampleSummary>,
 }
 
 /// What `report` writes.
@@ -53,6 +59,7 @@ const REPORT_FILES: &[&str] = &[
     "singular_values.png",
     "principal_atoms.png",
     "convergence.png",
+    "patches.png",
     "report.md",
 ];
 
@@ -66,6 +73,10 @@ pub struct ReportParams {
     /// over the patch's disc.
     #[arg(long)]
     pub coefficients: bool,
+    /// The tiles folder the training patches were cut from, for the support points of
+    /// `patches.png`. Default: the one the patch stage recorded in its `_manifest.json`.
+    #[arg(long)]
+    pub tiles: Option<PathBuf>,
 }
 
 /// Writes the report of `model` into `out` (default: the model folder).
@@ -100,9 +111,15 @@ pub fn report(model: &Path, out: Option<&Path>, params: &ReportParams) -> Result
     charts::convergence(&out.join("convergence.png"), &metrics, m.is_batch(), pca)?;
     files.push("convergence.png".to_string());
 
+    let samples = samples::pick(&m, model, params.tiles.as_deref())?;
+    if let (Some(samples), Some(basis), Some(t)) = (&samples, &m.basis, &m.train) {
+        samples::draw(&out.join("patches.png"), samples, basis, t.params.sparsity)?;
+        files.push("patches.png".to_string());
+    }
+
     markdown::write(
         &out.join("report.md"),
-        &markdown::render(model, &m, &metrics, &sv),
+        &markdown::render(model, &m, &metrics, &sv, samples.is_some()),
     )?;
     files.push("report.md".to_string());
     Ok(ReportSummary {
@@ -112,5 +129,10 @@ pub fn report(model: &Path, out: Option<&Path>, params: &ReportParams) -> Result
         dim: m.n,
         grid: m.grid,
         singular_values: sv.iter().take(top_n).map(|s| s.0).collect(),
+        samples: samples
+            .iter()
+            .flatten()
+            .map(samples::Sample::summary)
+            .collect(),
     })
 }

@@ -181,9 +181,7 @@ pub(super) fn read_metrics(model: &Path) -> Result<Vec<MetricRow>> {
             "not a patchdict metrics.csv header",
         ));
     }
-    let surface_col = header
-        .split(',')
-        .position(|c| c == "heldout_surface_error");
+    let surface_col = header.split(',').position(|c| c == "heldout_surface_error");
     for (i, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |j: usize| -> Option<f64> {

@@ -25,12 +25,7 @@ pub(super) fn rmse(codes: &Codes, n: usize) -> f64 {
 
 /// The RMSE of the held-out rows `held` coded with `dict`, and their relative surface
 /// error (both NaN without rows; the second also without a basis to render).
-pub(super) fn heldout(
-    ctx: &Ctx,
-    dict: &Dictionary,
-    held: &[f32],
-    codes: &mut Codes,
-) -> (f64, f64) {
+pub(super) fn heldout(ctx: &Ctx, dict: &Dictionary, held: &[f32], codes: &mut Codes) -> (f64, f64) {
     if held.is_empty() {
         return (f64::NAN, f64::NAN);
     }

@@ -258,7 +258,16 @@ pub fn train(
     if baseline && !in_memory && !held_x.is_empty() {
         moments = Some(stream_moments(&set, &held, n, plan.batch, &pool)?);
     }
-    let surface = surface_errors(surface.as_ref(), &st, &held_x, moments.as_ref(), k, n, s, &pool);
+    let surface = surface_errors(
+        surface.as_ref(),
+        &st,
+        &held_x,
+        moments.as_ref(),
+        k,
+        n,
+        s,
+        &pool,
+    );
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
