@@ -11,8 +11,9 @@ defines it. Nothing here trusts patchdict's own metrics.
 Workloads (each optional, all by default):
   scales  configs/paper-scales.toml: sphere and bumpy sphere at r = 0.3 / 0.5 / 0.7.
           Patch counts, median coverage, median correlation of a patch's surface with
-          u^2 + v^2 (a sphere cap is a paraboloid to second order), and the correlation of
-          the dictionary's top right singular vector, rendered, with u^2 + v^2.
+          -(u^2 + v^2) (a sphere cap seen from outside is that paraboloid to second order),
+          and the correlation of the dictionary's top right singular vector, rendered, with
+          it (in absolute value: a singular vector's sign is arbitrary).
   demo    `patchdict run` (the demo terrain): on the held-out rows that train.json names,
           the relative surface error |Phi(x - x^)| / |Phi x| of s-atom codes (encode),
           of PCA with s components fitted on the training rows, and of the plane alone
@@ -79,7 +80,7 @@ def run(cmd):
 
 def scales(args):
     work = os.path.join(args.work, "scales")
-    run([args.patchdict, "run", "configs/paper-scales.toml", "--work", work, "--quiet"])
+    run([args.patchdict, "run", args.scales_config, "--work", work, "--quiet"])
     out = {}
     for name in sorted(os.listdir(work)):
         pdir = glob.glob(os.path.join(work, name, "patches-*"))
@@ -90,7 +91,9 @@ def scales(args):
         r = float(meta["patchdict.radius"])
         w = float(meta["patchdict.rbf_width"]) / r
         phi, u, v = basis_matrix(g, w)
-        bowl = u * u + v * v
+        # Seen from outside (outward normals) a sphere cap falls away from its tangent
+        # plane: -(u^2 + v^2) R / 2 to second order.
+        bowl = -(u * u + v * v)
         surf = cols["coeffs"].astype(np.float64) @ phi.T
         cors = [corr(s, bowl) for s in surf]
         d = np.load(os.path.join(work, name, "model", "dictionary.npy")).astype(np.float64)
@@ -207,6 +210,8 @@ def main():
     ap.add_argument("--patchdict", default="target/release/patchdict")
     ap.add_argument("--work", default="target/signals")
     ap.add_argument("--demo-config", help="a config for the demo workload instead of the built-in demo")
+    ap.add_argument("--scales-config", default="configs/paper-scales.toml",
+                    help="a config for the scales workload (its runs named sphere-*/bumpy-*)")
     ap.add_argument("workloads", nargs="*", default=["scales", "demo"])
     args = ap.parse_args()
     args.patchdict = os.path.abspath(args.patchdict)

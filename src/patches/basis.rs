@@ -176,6 +176,11 @@ impl Basis {
 
     /// The midpoint-rule nodes `(u, v)` inside the unit disc and their common weight.
     pub fn disc_nodes(&self) -> (Vec<[f64; 2]>, f64) {
+        self.nodes(false)
+    }
+
+    /// The midpoint-rule nodes over `[−1, 1]²` (`square`) or inside the unit disc.
+    fn nodes(&self, square: bool) -> (Vec<[f64; 2]>, f64) {
         let m = QUADRATURE_PER_STEP * (self.g - 1);
         let h = 2.0 / m as f64;
         let mut nodes = Vec::new();
@@ -183,7 +188,7 @@ impl Basis {
             let v = -1.0 + (j as f64 + 0.5) * h;
             for i in 0..m {
                 let u = -1.0 + (i as f64 + 0.5) * h;
-                if u * u + v * v <= 1.0 {
+                if square || u * u + v * v <= 1.0 {
                     nodes.push([u, v]);
                 }
             }
@@ -193,13 +198,14 @@ impl Basis {
 
     fn accumulate(
         &self,
+        square: bool,
         mut add: impl FnMut(&Basis, f64, f64, &mut Vec<(usize, [f64; 4])>),
         weights: [f64; 4],
     ) -> Banded {
         let n = self.len();
         let bw = self.band + 1;
         let mut a = vec![0.0; n * bw];
-        let (nodes, weight) = self.disc_nodes();
+        let (nodes, weight) = self.nodes(square);
         let mut terms = Vec::with_capacity(64);
         for [u, v] in nodes {
             terms.clear();
@@ -222,10 +228,12 @@ impl Basis {
         }
     }
 
-    /// The thin-plate energy over the unit disc, `cᵀTc = ∫ f_uu² + 2f_uv² + f_vv²`: the
-    /// fit's smoothness prior. Planes (and so a patch whose plane is its frame) cost 0.
+    /// The thin-plate energy over `[−1, 1]²`, the square the centres span, `cᵀTc = ∫ f_uu² +
+    /// 2f_uv² + f_vv²`: the fit's smoothness prior ([`crate::patches::fit::Fitter`] says why
+    /// the square and not the disc). Planes (and so a patch whose plane is its frame) cost 0.
     pub fn thin_plate(&self) -> Banded {
         self.accumulate(
+            true,
             |b, u, v, t| b.each_second(u, v, |i, d| t.push((i, [d[0], d[1], d[2], 0.0]))),
             [1.0, 2.0, 1.0, 0.0],
         )
@@ -236,6 +244,7 @@ impl Basis {
     pub fn gram(&self) -> Banded {
         // Store φ in the first slot, zeros elsewhere, so one accumulator serves both.
         self.accumulate(
+            false,
             |b, u, v, t| b.each(u, v, |i, p| t.push((i, [p, 0.0, 0.0, 0.0]))),
             [1.0, 0.0, 0.0, 0.0],
         )
@@ -325,8 +334,8 @@ mod tests {
 
     #[test]
     fn the_quadrature_has_converged() {
-        // Twice the nodes change the energy of a random surface by far less than the
-        // weights' tolerance.
+        // Twice the nodes change the energy of a random surface (over the square, where the
+        // prior takes it) by far less than the weights' tolerance.
         let b = Basis::new(10, 2.0 / 9.0);
         let c: Vec<f64> = (0..b.len())
             .map(|i| ((i * 5) % 7) as f64 * 0.3 - 1.0)
@@ -339,15 +348,13 @@ mod tests {
             let v = -1.0 + (j as f64 + 0.5) * h;
             for i in 0..m {
                 let u = -1.0 + (i as f64 + 0.5) * h;
-                if u * u + v * v <= 1.0 {
-                    let mut d = [0.0; 3];
-                    b.each_second(u, v, |k, p| {
-                        for q in 0..3 {
-                            d[q] += c[k] * p[q];
-                        }
-                    });
-                    fine += (d[0] * d[0] + 2.0 * d[1] * d[1] + d[2] * d[2]) * h * h;
-                }
+                let mut d = [0.0; 3];
+                b.each_second(u, v, |k, p| {
+                    for q in 0..3 {
+                        d[q] += c[k] * p[q];
+                    }
+                });
+                fine += (d[0] * d[0] + 2.0 * d[1] * d[1] + d[2] * d[2]) * h * h;
             }
         }
         assert!((coarse - fine).abs() < 1e-2 * fine, "{coarse} vs {fine}");

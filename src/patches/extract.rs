@@ -299,6 +299,15 @@ fn patch(
         f(normals[seed]).normalize()
     };
     let (t1, t2) = tangents(&n);
+    // The plane's offset along n: the support's mean height, which is the least-squares
+    // plane of that orientation. Through the seed instead, the seed's own noise shifts the
+    // whole height field and pins its centre, and dictionaries learn that offset and its
+    // dimple rather than the surface's shape.
+    let offset = support
+        .iter()
+        .map(|&m| (Vector3::from(points[m as usize]) - c).dot(&n))
+        .sum::<f64>()
+        / support.len().max(1) as f64;
     let mut rows = Vec::with_capacity(p.rotations);
     let mut uv = Vec::with_capacity(support.len());
     let mut h = Vec::with_capacity(support.len());
@@ -312,7 +321,7 @@ fn patch(
         for &m in support {
             let d = Vector3::from(points[m as usize]) - c;
             uv.push([d.dot(&a), d.dot(&b)]);
-            h.push(d.dot(&n));
+            h.push(d.dot(&n) - offset);
         }
         let fit = fitter.fit(&uv, &h);
         let mut hasher = twox_hash::XxHash64::with_seed(0x7061_7463_6864_6963);

@@ -27,7 +27,7 @@ pub struct Fit {
 }
 
 /// What every fit of a run shares, computed once: the basis in units of R and its
-/// thin-plate energy over the disc.
+/// thin-plate energy over the square the centres span.
 #[derive(Debug, Clone)]
 pub struct Prior {
     basis: Basis,
@@ -53,15 +53,17 @@ impl Prior {
 /// The fit minimises, in units of R (u, v divided by R; heights kept in input units),
 ///
 /// ```text
-/// Σ_p (f(u_p, v_p) − h_p)²  +  μ·∫_disc (f_uu² + 2f_uv² + f_vv²)  +  λ‖c‖²,   μ = κ·N/π,
+/// Σ_p (f(u_p, v_p) − h_p)²  +  μ·∫_[−1,1]² (f_uu² + 2f_uv² + f_vv²)  +  λ‖c‖²,   μ = κ·N/π,
 /// ```
 ///
 /// with N the support's points. The data term is N/π times the mean squared misfit per
 /// unit of disc area, so κ weighs the thin-plate energy against that mean whatever N and
-/// R: the rule is scale-free, and one κ serves sparse aerial scans and dense objects. A
-/// plane through the seed along the frame has zero heights, hence zero coefficients. λ is a
-/// small ridge for the thin-plate energy's null space (the affine surfaces) where no point
-/// constrains it, e.g. the grid's corners outside the disc.
+/// R: the rule is scale-free. The energy is taken over the whole square of centres, not
+/// only the disc the signal is judged on: centres beyond the rim are constrained by a few
+/// rim points at most, and with the energy counted only inside the disc they were free to
+/// take up a rim point's noise as a spike (the spiky atoms of the signals issue). A plane
+/// along the frame has zero heights, hence zero coefficients. λ is a small ridge for the
+/// thin-plate energy's null space (the affine surfaces) where no point constrains it.
 #[derive(Debug, Clone)]
 pub struct Fitter {
     prior: Arc<Prior>,

@@ -24,11 +24,12 @@ pub const MIN_KNN: usize = 3;
 /// The default ridge λ of the RBF fit.
 pub const DEFAULT_LAMBDA: f64 = 1e-3;
 /// The default thin-plate weight κ of the RBF fit (see [`super::fit::Fitter`]): μ = κ·N/π
-/// in units of R. Measured with `benches/signals.py` (G = 16, W = Δ): a sphere cap's
-/// surface correlates with its paraboloid 0.954 at κ = 0 (ridge only: oscillations where
-/// points are sparse), 0.991 at 1e-5, 0.986 at 4e-5, 0.978 at 1e-4 and 0.91 at 1e-3 (bowls
-/// flatten); on the demo terrain 4-atom codes leave a relative surface error of 0.28 at
-/// 2e-5, 0.25 at 4e-5 and 0.22 at 1e-4. 4e-5 keeps both within the bounds.
+/// in units of R. Measured with `benches/signals.py` (G = 16, W = Δ, the energy over the
+/// square of centres, heights from the support's mean plane): the median sphere cap's
+/// surface correlates with its paraboloid 0.987–0.991 over r = 0.3 / 0.5 / 0.7 at 4e-5,
+/// 0.956–0.963 at 4e-4 and 0.940–0.949 at 1e-3 (the energy flattens bowls). Clean surfaces
+/// want little smoothing; noisy aerial scans more (`configs/demo.toml` uses 1e-3 for its
+/// 4 cm ranging noise). 4e-5 is the default because it keeps bowls.
 pub const DEFAULT_SMOOTHNESS: f64 = 4e-5;
 /// The default fewest support points a written patch has: a quadric (6 parameters) with
 /// margin, and one point per grid row at G = 16.
