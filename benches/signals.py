@@ -20,6 +20,8 @@ Workloads (each optional, all by default):
           (1 by definition); the atoms' spikiness (median share of an atom's energy in its
           4 largest coefficients).
   autzen  autzen_trim.laz with the README tour's parameters: support sizes.
+  ablation  scales and demo again for ball/cell support x smoothness/ridge only (not run
+          by default): the table in EXPERIMENTS.md.
 
 Prints one JSON object.
 """
@@ -203,6 +205,63 @@ def demo(args):
         "median_support": float(np.median(cols.get("support_points", cols["point_count"]))),
         "median_coverage": float(np.median(cols["coverage"])),
     }
+
+
+ABLATION = [
+    # (label, support, smoothness: None keeps the config's own)
+    ("ball, smoothness (the default)", "ball", None),
+    ("ball, ridge only", "ball", 0.0),
+    ("cell, smoothness", "cell", None),
+    ("cell, ridge only", "cell", 0.0),
+]
+
+
+def with_patch_keys(text, support, smoothness):
+    """The config `text` with `support` (and `smoothness`, unless None) set in every run."""
+    out = []
+    for line in text.splitlines():
+        if smoothness is not None and line.startswith("smoothness ="):
+            continue
+        out.append(line)
+        if line.startswith("radius ="):
+            out.append(f'support = "{support}"')
+            if smoothness is not None:
+                out.append(f"smoothness = {smoothness!r}")
+    return "\n".join(out) + "\n"
+
+
+def ablation(args):
+    """Each ABLATION variant of the scales and demo configs, measured as above."""
+    base_scales = open(args.scales_config).read()
+    base_demo = open(args.demo_config or "configs/demo.toml").read()
+    root = args.work
+    out = []
+    for label, support, smoothness in ABLATION:
+        tag = f"{support}-{'ridge' if smoothness == 0.0 else 'smooth'}"
+        work = os.path.join(root, "ablation", tag)
+        os.makedirs(work, exist_ok=True)
+        paths = {}
+        for name, text in (("scales", base_scales), ("demo", base_demo)):
+            paths[name] = os.path.join(work, f"{name}.toml")
+            with open(paths[name], "w") as f:
+                f.write(with_patch_keys(text, support, smoothness))
+        sub = argparse.Namespace(**vars(args))
+        sub.work, sub.scales_config, sub.demo_config = work, paths["scales"], paths["demo"]
+        sc, de = scales(sub), demo(sub)
+        spheres = [v for k, v in sorted(sc.items()) if k.startswith("sphere")]
+        out.append({
+            "variant": label,
+            "sphere_median_corr_bowl": [round(v["median_corr_bowl"], 3) for v in spheres],
+            "sphere_top_singular_vector_corr_bowl": [
+                round(v["top_singular_vector_corr_bowl"], 3) for v in spheres
+            ],
+            "sphere_median_coverage": [round(v["median_coverage"], 3) for v in spheres],
+            "demo_dictionary_rel_surface_error": round(de["dictionary_rel_surface_error"], 3),
+            "demo_pca_rel_surface_error": round(de["pca_rel_surface_error"], 3),
+            "demo_atom_spikiness": round(de["atom_spikiness"], 3),
+            "demo_median_coverage": round(de["median_coverage"], 3),
+        })
+    return out
 
 
 def main():
