@@ -25,7 +25,7 @@ Workloads (each optional, all by default):
 
 Prints one JSON object.
 """
-import argparse, glob, json, os, subprocess, sys
+import argparse, glob, json, os, shutil, subprocess, sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -207,6 +207,34 @@ def demo(args):
     }
 
 
+def autzen(args):
+    """The README tour's tile and patch commands on autzen_trim.laz: the support sizes."""
+    real = os.environ.get("PATCHDICT_REAL_DATA", os.path.join("..", "shared", "data", "real"))
+    las = os.path.join(real, "autzen_trim.laz")
+    if not os.path.exists(las):
+        return {"skipped": f"{las} is not there (set PATCHDICT_REAL_DATA)"}
+    work = os.path.join(args.work, "autzen")
+    shutil.rmtree(work, ignore_errors=True)
+    os.makedirs(work)
+    tiles, patches = os.path.join(work, "tiles"), os.path.join(work, "patches")
+    # As in README.md's tour.
+    run([args.patchdict, "tile", las, "--out", tiles, "--halo", "66.2", "--quiet"])
+    run([args.patchdict, "patches", tiles, "--out", patches, "--radius", "10", "--quiet"])
+    cols, meta = read_patches(patches)
+    with open(os.path.join(patches, "_manifest.json")) as f:
+        totals = json.load(f)["totals"]
+    return {
+        "radius": float(meta["patchdict.radius"]),
+        "rows": int(len(cols["support_points"])),
+        "median_support": float(np.median(cols["support_points"])),
+        "min_support": int(cols["support_points"].min()),
+        "min_points": int(meta["patchdict.min_points"]),
+        "not_written_few_points": totals.get("few_points"),
+        "median_coverage": float(np.median(cols["coverage"])),
+        "median_fit_rmse_r": float(np.median(cols["fit_rmse_r"])),
+    }
+
+
 ABLATION = [
     # (label, support, smoothness: None keeps the config's own)
     ("ball, smoothness (the default)", "ball", None),
@@ -271,7 +299,7 @@ def main():
     ap.add_argument("--demo-config", help="a config for the demo workload instead of the built-in demo")
     ap.add_argument("--scales-config", default="configs/paper-scales.toml",
                     help="a config for the scales workload (its runs named sphere-*/bumpy-*)")
-    ap.add_argument("workloads", nargs="*", default=["scales", "demo"])
+    ap.add_argument("workloads", nargs="*", default=["scales", "demo", "autzen"])
     args = ap.parse_args()
     args.patchdict = os.path.abspath(args.patchdict)
     out = {}
