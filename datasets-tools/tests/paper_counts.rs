@@ -12,7 +12,7 @@ use std::process::Command;
 
 fn patches(tiles: &Path, out: &Path, radius: f64, rotations: usize) -> u64 {
     let params = PatchParams {
-        radius,
+        radius: radius.into(),
         rotations,
         ..Default::default()
     }

@@ -99,10 +99,15 @@ enum Command {
         deterministic Poisson-disk rule of spacing S, independent of the tiling), every point\n\
         to its nearest seed within R, a local frame from the mean normal, the height field\n\
         above it, and a G×G Gaussian RBF least-squares fit whose coefficients are the signal.\n\
-        The tiles' halo must be at least 2R + 7S. Output: DIR/part-NNNNN.parquet and\n\
+        The tiles' halo must be at least 2R + 7S. --radius auto measures R from the tiles:\n\
+        the median distance from a sampled core point to its 64th nearest point (4 ×\n\
+        --min-points), so the median patch is fitted from about 64 points; it prints the R\n\
+        chosen, records it in _manifest.json, and refuses tiles whose halo is too small for\n\
+        it, naming the halo to retile with. Output: DIR/part-NNNNN.parquet and\n\
         DIR/_manifest.json; a killed run resumes when rerun.\n\n\
         Examples:\n  \
         patchdict patches sphere-tiles --out sphere-patches --radius 0.5\n  \
+        patchdict patches autzen-tiles --out autzen-patches --radius auto\n  \
         patchdict patches tiles --out patches --radius 1.0 --rotations 36 --json\n  \
         duckdb -c \"select count(*), avg(fit_rmse) from 'patches/*.parquet'\""
     )]

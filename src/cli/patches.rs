@@ -4,7 +4,7 @@ use super::bars::Bars;
 use clap::Args;
 use patchdict::error::Result;
 use patchdict::params::{threads_or_all, ByteSize};
-use patchdict::patches::{params::DEFAULT_BUDGET, run, PatchParams};
+use patchdict::patches::{auto, params::DEFAULT_BUDGET, resolve, run, PatchParams};
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -28,16 +28,14 @@ pub(crate) struct PatchArgs {
 }
 
 pub(crate) fn run_cli(a: PatchArgs, quiet: bool) -> Result<()> {
-    let params = a.params.check()?;
     let bars = Bars::new(quiet);
-    let s = run(
-        &a.tiles,
-        &a.out,
-        &params,
-        a.memory_budget,
-        threads_or_all(a.threads),
-        &bars,
-    )?;
+    let threads = threads_or_all(a.threads);
+    // `--radius auto` is measured from the tiles here, before any output is touched.
+    let params = resolve(&a.tiles, &a.params, threads, &bars)?;
+    if let (Some(how), false) = (&params.radius_auto, quiet) {
+        eprintln!("{}", auto::describe(params.radius, how));
+    }
+    let s = run(&a.tiles, &a.out, &params, a.memory_budget, threads, &bars)?;
     bars.clear();
     if a.json {
         super::print_json(&s)?;

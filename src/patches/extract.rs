@@ -129,28 +129,11 @@ pub fn process(
 ) -> Result<TileResult> {
     let n = tile.len();
     let core = tile.header().core as usize;
-    let points: Vec<[f64; 3]> = (0..n).map(|i| tile.point(i)).collect();
-    let sources: Vec<u64> = (0..n).map(|i| tile.source(i)).collect();
-    if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(Error::malformed(
-            path,
-            Location::Record {
-                what: "point",
-                index: i as u64,
-            },
-            "has a NaN or infinite coordinate (patchdict tile never writes one: the file was altered)",
-        ));
-    }
+    let (points, sources) = load(path, &tile)?;
     if n == 0 || core == 0 {
         return Ok(TileResult::default());
     }
-    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&points).map_err(|e| {
-        Error::malformed(
-            path,
-            Location::File,
-            format!("cannot index the tile's points: {e:?}"),
-        )
-    })?;
+    let tree = index(path, &points)?;
     let clock = std::time::Instant::now();
     let (normals, at_edge, estimated) =
         normals(path, &tile, &points, &sources, &tree, core, min, max, p)?;
@@ -256,6 +239,36 @@ pub fn process(
     }
     result.seconds[3] = clock.elapsed().as_secs_f64() - result.seconds[..3].iter().sum::<f64>();
     Ok(result)
+}
+
+/// A tile's points and their source indices, copied out of the map (core first), refusing
+/// a non-finite coordinate.
+pub(super) fn load(path: &Path, tile: &TileFile) -> Result<(Vec<[f64; 3]>, Vec<u64>)> {
+    let n = tile.len();
+    let points: Vec<[f64; 3]> = (0..n).map(|i| tile.point(i)).collect();
+    let sources: Vec<u64> = (0..n).map(|i| tile.source(i)).collect();
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(Error::malformed(
+            path,
+            Location::Record {
+                what: "point",
+                index: i as u64,
+            },
+            "has a NaN or infinite coordinate (patchdict tile never writes one: the file was altered)",
+        ));
+    }
+    Ok((points, sources))
+}
+
+/// The k-d tree of a tile's points.
+pub(super) fn index(path: &Path, points: &[[f64; 3]]) -> Result<ImmutableKdTree<f64, 3>> {
+    ImmutableKdTree::new_from_slice(points).map_err(|e| {
+        Error::malformed(
+            path,
+            Location::File,
+            format!("cannot index the tile's points: {e:?}"),
+        )
+    })
 }
 
 /// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that

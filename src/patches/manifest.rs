@@ -5,7 +5,8 @@ use super::params::ValidPatchParams;
 use super::shards;
 use crate::error::{Error, Location, Result};
 use crate::io::read_json;
-use crate::tiles::manifest::Manifest as TilesManifest;
+use crate::tiles::format::TileFile;
+use crate::tiles::manifest::{Manifest as TilesManifest, TileEntry};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -192,6 +193,25 @@ pub fn check_entries(path: &Path, tm: &TilesManifest) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Opens the tile of manifest entry `t` at `path` and checks its checksum, and that its
+/// header agrees with the entry.
+pub(super) fn open_tile(path: &Path, t: &TileEntry) -> Result<TileFile> {
+    let tile = TileFile::open(path)?;
+    tile.verify()?;
+    let h = tile.header();
+    if h.core != t.core || h.halo != t.halo || h.key[..t.key.len()] != t.key[..] {
+        return Err(Error::malformed(
+            path,
+            Location::File,
+            format!(
+                "the tile holds key {:?} with {} core and {} halo points, the tiles manifest says {:?}, {} and {}",
+                h.key, h.core, h.halo, t.key, t.core, t.halo
+            ),
+        ));
+    }
+    Ok(tile)
 }
 
 pub(super) fn empty(params: RunParams) -> PatchManifest {

@@ -8,6 +8,7 @@
 //! a kill deletes any shard it does not list and resumes at the first tile not covered, so
 //! it ends with the same rows (and bytes) as an uninterrupted run.
 
+pub mod auto;
 pub mod basis;
 pub mod extract;
 pub mod fit;
@@ -17,19 +18,20 @@ pub mod params;
 pub mod shards;
 
 pub use manifest::{verify_folder, PatchManifest, RunParams, ShardEntry, Totals};
-pub use params::{NormalSource, OrientChoice, PatchParams, ValidPatchParams, DEFAULT_SPACING};
+pub use params::{
+    AutoRadius, NormalSource, OrientChoice, PatchParams, Radius, ValidPatchParams, DEFAULT_SPACING,
+};
 
 use crate::error::{Error, Location, Result};
 use crate::io::{read_json, same_params, OutputFolder};
 use crate::params::ByteSize;
 use crate::progress::{Observer, Phase};
-use crate::tiles::format::TileFile;
 use crate::tiles::grid::Mode;
 use crate::tiles::manifest::Manifest as TilesManifest;
 use arrow_array::StringArray;
 use crossbeam::channel::bounded;
 use extract::{Orient, Params, TileResult};
-use manifest::{check_entries, is_shard_name, MANIFEST};
+use manifest::{check_entries, is_shard_name, open_tile, MANIFEST};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -68,6 +70,10 @@ pub struct PatchSummary {
     pub points_per_sec: f64,
     /// Continued an interrupted run.
     pub resumed: bool,
+    /// R.
+    pub radius: f64,
+    /// How `--radius auto` chose R, when it did.
+    pub radius_auto: Option<AutoRadius>,
     /// This run's time per phase (tiles of earlier runs not included).
     pub timing: Timing,
 }
@@ -89,9 +95,81 @@ pub struct Timing {
     pub fit_s: f64,
 }
 
+/// The tiles manifest of `tiles`, checked, and its bytes.
+fn tiles_manifest(tiles: &Path) -> Result<(TilesManifest, Vec<u8>)> {
+    let path = tiles.join("manifest.json");
+    if !path.exists() {
+        return Err(Error::malformed(
+            tiles,
+            Location::File,
+            "has no manifest.json: not a finished `patchdict tile` output",
+        ));
+    }
+    let tm: TilesManifest = TilesManifest::read(&path)?;
+    check_entries(&path, &tm)?;
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, "cannot read", e))?;
+    Ok((tm, bytes))
+}
+
+/// The checked parameters for the tiling in `tiles`: [`PatchParams::check`] for a radius
+/// given as a number; for `auto`, every other parameter first, then R measured from the
+/// tiles ([`auto`]) on `threads` threads (which do not change it), told to `observer`
+/// ([`Observer::info`]). A tiling whose halo is too small for that R is refused here,
+/// before any work, naming R, the halo it needs and the fix.
+pub fn resolve(
+    tiles: &Path,
+    params: &PatchParams,
+    threads: usize,
+    observer: &dyn Observer,
+) -> Result<ValidPatchParams> {
+    if params.radius != Radius::Auto {
+        return Ok(params.check()?);
+    }
+    params.check_rest()?;
+    let (tm, _) = tiles_manifest(tiles)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
+    let spacing = |r: f64| params.spacing(r);
+    let m = auto::measure(tiles, &tm, params.auto_target(), &spacing, &pool)?;
+    let v = params.check_auto(m.radius, m.how)?;
+    observer.info(&auto::describe(v.radius, &m.how));
+    check_halo(tiles, &tm, &v)?;
+    Ok(v)
+}
+
+/// Refuses a tiling whose halo is less than `params` need (unless it has one tile).
+fn check_halo(tiles: &Path, tm: &TilesManifest, params: &ValidPatchParams) -> Result<()> {
+    let required = params.required_halo();
+    if tm.tiles.len() <= 1 || tm.halo >= required {
+        return Ok(());
+    }
+    Err(Error::Usage(match &params.radius_auto {
+        None => format!(
+            "the tiles in {} have halo {} but radius {} needs at least {required} (2R + the seed rule's reach {} = 7S); retile with halo {required}",
+            tiles.display(),
+            tm.halo,
+            params.radius,
+            params.seed_reach
+        ),
+        Some(how) => format!(
+            "{}; it needs a halo of at least {required} (2R + 7S = {} + {}), but the tiles in {} have halo {}: retile with --halo {} (in `patchdict run`: halo = {} in the [[run]] table), or give --radius yourself",
+            auto::describe(params.radius, how),
+            2.0 * params.radius,
+            params.seed_reach,
+            tiles.display(),
+            tm.halo,
+            required,
+            required
+        ),
+    }))
+}
+
 /// Runs the patch stage on the tiling in `tiles`, writing shards and `_manifest.json` to
 /// `out`, within `budget` bytes on `threads` threads (neither changes the output).
-/// Progress ([`Phase::Patches`]) counts tile points processed.
+/// Progress ([`Phase::Patches`]) counts tile points processed. `params` come from
+/// [`resolve`] (or [`PatchParams::check`]).
 pub fn run(
     tiles: &Path,
     out: &Path,
@@ -101,34 +179,14 @@ pub fn run(
     observer: &dyn Observer,
 ) -> Result<PatchSummary> {
     let started = Instant::now();
-    let tiles_manifest_path = tiles.join("manifest.json");
-    if !tiles_manifest_path.exists() {
-        return Err(Error::malformed(
-            tiles,
-            Location::File,
-            "has no manifest.json: not a finished `patchdict tile` output",
-        ));
-    }
-    let tm: TilesManifest = TilesManifest::read(&tiles_manifest_path)?;
-    check_entries(&tiles_manifest_path, &tm)?;
-    let tm_bytes = std::fs::read(&tiles_manifest_path)
-        .map_err(|e| Error::io(&tiles_manifest_path, "cannot read", e))?;
+    let (tm, tm_bytes) = tiles_manifest(tiles)?;
     let recorded = RunParams {
         patch: params.clone(),
         tiles: tm.tiles.len(),
         points: tm.points,
         tiles_manifest: crate::hash::xxh64_hex(&tm_bytes),
     };
-    let required = params.required_halo();
-    if tm.tiles.len() > 1 && tm.halo < required {
-        return Err(Error::Usage(format!(
-            "the tiles in {} have halo {} but radius {} needs at least {required} (2R + the seed rule's reach {} = 7S); retile with halo {required}",
-            tiles.display(),
-            tm.halo,
-            params.radius,
-            params.seed_reach
-        )));
-    }
+    check_halo(tiles, &tm, params)?;
     // The stage protocol (lock, a killed run's temporaries, the sealed manifest and its
     // parameters): `io::folder`.
     let folder = OutputFolder::open(out, &[])?;
@@ -311,16 +369,7 @@ pub fn run(
         for (index, t) in tm.tiles.iter().enumerate().skip(start_tile) {
             let path = tiles.join(&t.file);
             let r = (|| {
-                let tile = TileFile::open(&path)?;
-                tile.verify()?;
-                let h = tile.header();
-                if h.core != t.core || h.halo != t.halo || h.key[..t.key.len()] != t.key[..] {
-                    return Err(Error::malformed(
-                        &path,
-                        Location::File,
-                        format!("the tile holds key {:?} with {} core and {} halo points, the tiles manifest says {:?}, {} and {}", h.key, h.core, h.halo, t.key, t.core, t.halo),
-                    ));
-                }
+                let tile = open_tile(&path, t)?;
                 let mut key = [0i64; 3];
                 for (a, k) in t.key.iter().enumerate() {
                     key[a] = *k;
@@ -414,6 +463,8 @@ fn summary(out: &Path, m: &PatchManifest, started: Instant, resumed: bool) -> Pa
         patches_per_sec: m.totals.patches as f64 / seconds.max(1e-9),
         points_per_sec: m.totals.points as f64 / seconds.max(1e-9),
         resumed,
+        radius: m.params.patch.radius,
+        radius_auto: m.params.patch.radius_auto,
         timing: Timing::default(),
     }
 }
@@ -426,6 +477,19 @@ fn metadata(p: &ValidPatchParams, tm: &TilesManifest) -> Vec<(String, String)> {
         ),
         ("patchdict.grid".to_string(), p.grid.to_string()),
         ("patchdict.radius".to_string(), p.radius.to_string()),
+    ];
+    // Only when auto chose R, so that the shards of a radius given as a number keep their
+    // bytes.
+    if let Some(a) = &p.radius_auto {
+        v.push((
+            "patchdict.radius_auto".to_string(),
+            format!(
+                "target={} points={} first={} seeds={}",
+                a.target, a.points, a.first, a.seeds
+            ),
+        ));
+    }
+    v.extend([
         ("patchdict.rbf_width".to_string(), p.rbf_width.to_string()),
         ("patchdict.lambda".to_string(), p.lambda.to_string()),
         ("patchdict.support".to_string(), p.support.to_string()),
@@ -439,7 +503,7 @@ fn metadata(p: &ValidPatchParams, tm: &TilesManifest) -> Vec<(String, String)> {
         ("patchdict.normals".to_string(), p.normals.to_string()),
         ("patchdict.knn".to_string(), p.knn.to_string()),
         ("patchdict.orient".to_string(), p.orient.to_string()),
-    ];
+    ]);
     if let Some(c) = &tm.crs {
         v.push(("patchdict.crs".to_string(), c.clone()));
     }

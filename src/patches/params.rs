@@ -2,6 +2,11 @@
 //! `[[run]]` tables of `patchdict run` and the library all use [`PatchParams`], and
 //! [`PatchParams::check`] turns it into the [`ValidPatchParams`] that the stage runs on and
 //! that `_manifest.json` records.
+//!
+//! `--radius auto` is the one parameter that needs the data: R is measured from the tiles'
+//! density ([`super::auto`]), so it is resolved in two steps: [`PatchParams::check_rest`]
+//! validates everything else before any work, and [`PatchParams::check_auto`] takes the
+//! measured R once the tiles are known ([`super::resolve`] does both).
 
 use crate::params::{at_least, non_negative, positive, within, ByteSize, ParamError};
 use serde::{Deserialize, Serialize};
@@ -42,6 +47,119 @@ pub const DEFAULT_SHARD_ROWS: u64 = 1_000_000;
 pub const DEFAULT_SPACING: f64 = 0.66;
 /// The default memory budget of the patch stage.
 pub const DEFAULT_BUDGET: ByteSize = ByteSize::mib(1024);
+
+/// The support the median patch holds under `--radius auto`, as a multiple of
+/// `--min-points`: the same multiple the sparse-support warning suggests a radius for
+/// ([`super::SUGGESTED_SUPPORT`]), so that `auto` picks what the warning would suggest, and a
+/// larger `--min-points` raises the target with it. 64 points at the default minimum of 16.
+pub const AUTO_SUPPORT_PER_MIN: usize = 4;
+/// Core points, then seeds, sampled to measure the density under `--radius auto`: the
+/// median of this many k-th-neighbour distances has a relative standard error of about
+/// 1/√4096 ≈ 1.6% (support, as R², about 3%).
+pub const AUTO_SAMPLES: u64 = 4096;
+
+/// Patch radius R: a number, or `auto` (chosen from the tiles' density, see
+/// [`super::auto`]). Written `2.5` or `auto` on the command line; `radius = 2.5` or
+/// `radius = "auto"` in a config.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Radius {
+    /// R such that the median patch's support holds about
+    /// [`AUTO_SUPPORT_PER_MIN`] × `min_points` points.
+    Auto,
+    /// R in the tiles' units.
+    Value(f64),
+}
+
+impl Default for Radius {
+    /// No radius: [`PatchParams::check`] asks for one.
+    fn default() -> Self {
+        Radius::Value(0.0)
+    }
+}
+
+impl From<f64> for Radius {
+    fn from(r: f64) -> Self {
+        Radius::Value(r)
+    }
+}
+
+impl FromStr for Radius {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "auto" => Ok(Radius::Auto),
+            v => v
+                .parse::<f64>()
+                .map(Radius::Value)
+                .map_err(|_| format!("{s:?}: expected a number or auto")),
+        }
+    }
+}
+
+impl fmt::Display for Radius {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Radius::Auto => f.write_str("auto"),
+            Radius::Value(r) => write!(f, "{r}"),
+        }
+    }
+}
+
+// A number stays a number in TOML and JSON (`radius = 2.5`, as before `auto` existed);
+// only `auto` is a string.
+impl Serialize for Radius {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Radius::Auto => s.serialize_str("auto"),
+            Radius::Value(r) => s.serialize_f64(*r),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Radius {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Radius;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or \"auto\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Radius, E> {
+                Ok(Radius::Value(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Radius, E> {
+                Ok(Radius::Value(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Radius, E> {
+                Ok(Radius::Value(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Radius, E> {
+                if v == "auto" {
+                    Ok(Radius::Auto)
+                } else {
+                    Err(E::custom(format!("{v:?}: expected a number or \"auto\"")))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// How `--radius auto` chose R: recorded in [`ValidPatchParams::radius_auto`] (and so in
+/// `_manifest.json`, where a resume with `auto` must find the same), and printed. See
+/// [`super::auto::measure`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AutoRadius {
+    /// The support the median patch aims at: R is the median distance from a sampled seed
+    /// to its `target`-th nearest point (the seed itself the first).
+    pub target: usize,
+    /// Core points sampled for the first estimate.
+    pub points: u64,
+    /// The first estimate R₀ (3 significant digits), whose seed spacing picked the seeds.
+    pub first: f64,
+    /// Core seeds measured (0 when the halo was too small to pick them).
+    pub seeds: u64,
+}
 
 /// Where normals come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -182,9 +300,13 @@ string_conversions!(NormalSource, OrientChoice, Support);
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 #[serde(default)]
 pub struct PatchParams {
-    /// Patch radius R, in the tiles' units (normalised ones after --normalize unit).
+    /// Patch radius R, in the tiles' units (normalised ones after --normalize unit), or
+    /// auto: R is measured from the tiles so that the median patch's support holds about
+    /// 4 × --min-points points (64 by default): the median distance from a seed to its
+    /// 64th nearest point, over up to 4096 seeds, to 3 significant digits. The tiles' halo
+    /// must then be at least 2R + 7S for that R.
     #[arg(long)]
-    pub radius: f64,
+    pub radius: Radius,
     /// RBF grid size G: each patch's signal has G×G coefficients.
     #[arg(long, default_value_t = DEFAULT_GRID)]
     pub grid: usize,
@@ -232,7 +354,7 @@ impl Default for PatchParams {
     /// The defaults, with no radius (R has none: [`PatchParams::check`] asks for one).
     fn default() -> Self {
         PatchParams {
-            radius: 0.0,
+            radius: Radius::default(),
             grid: DEFAULT_GRID,
             rotations: 1,
             seed_spacing: None,
@@ -255,6 +377,10 @@ impl Default for PatchParams {
 pub struct ValidPatchParams {
     /// R.
     pub radius: f64,
+    /// How `--radius auto` chose R; absent for a radius given as a number (so the
+    /// manifests of those runs are what they were before `auto`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_auto: Option<AutoRadius>,
     /// G.
     pub grid: usize,
     /// Rotations.
@@ -292,14 +418,52 @@ impl ValidPatchParams {
 }
 
 impl PatchParams {
-    /// The seed spacing S these parameters give: `seed_spacing`, else 0.66 R.
-    pub fn spacing(&self) -> f64 {
-        self.seed_spacing.unwrap_or(DEFAULT_SPACING * self.radius)
+    /// The seed spacing S these parameters give at radius `r`: `seed_spacing`, else 0.66 R.
+    pub fn spacing(&self, r: f64) -> f64 {
+        self.seed_spacing.unwrap_or(DEFAULT_SPACING * r)
     }
 
-    /// Validates every parameter and resolves the derived ones (S, the seed reach, W).
+    /// The support `--radius auto` aims the median patch at:
+    /// [`AUTO_SUPPORT_PER_MIN`] × `min_points`.
+    pub fn auto_target(&self) -> usize {
+        AUTO_SUPPORT_PER_MIN.saturating_mul(self.min_points)
+    }
+
+    /// Validates every parameter and resolves the derived ones (S, the seed reach, W), for
+    /// a radius given as a number. `auto` is refused here: it needs the tiles, see
+    /// [`super::resolve`] (or [`PatchParams::check_rest`] and [`PatchParams::check_auto`]).
     pub fn check(&self) -> Result<ValidPatchParams, ParamError> {
-        let r = positive("radius", self.radius)?;
+        match self.radius {
+            Radius::Value(r) => self.check_at(r, None),
+            Radius::Auto => Err(ParamError::new(
+                "radius",
+                "auto",
+                "a number here: auto is measured from the tiles (patches::resolve)",
+            )),
+        }
+    }
+
+    /// Validates every parameter but an `auto` radius's value, which only the tiles give:
+    /// what can be refused before any work. For a number it is [`PatchParams::check`].
+    pub fn check_rest(&self) -> Result<(), ParamError> {
+        match self.radius {
+            Radius::Value(r) => self.check_at(r, None).map(|_| ()),
+            // Any positive R checks the rest; the measured one is checked again.
+            Radius::Auto => self.check_at(1.0, None).map(|_| ()),
+        }
+    }
+
+    /// [`PatchParams::check`] with R measured by `--radius auto`.
+    pub fn check_auto(&self, r: f64, how: AutoRadius) -> Result<ValidPatchParams, ParamError> {
+        self.check_at(r, Some(how))
+    }
+
+    fn check_at(
+        &self,
+        r: f64,
+        radius_auto: Option<AutoRadius>,
+    ) -> Result<ValidPatchParams, ParamError> {
+        let r = positive("radius", r)?;
         let grid = within("grid", self.grid, 2, MAX_GRID)?;
         let rotations = within("rotations", self.rotations, 1, MAX_ROTATIONS)?;
         let knn = at_least("knn", self.knn, MIN_KNN)?;
@@ -307,7 +471,7 @@ impl PatchParams {
         let min_points = at_least("min_points", self.min_points, 1)?;
         non_negative("smoothness", self.smoothness)?;
         at_least("shard_rows", self.shard_rows, 1)?;
-        let s = positive("seed_spacing", self.spacing())?;
+        let s = positive("seed_spacing", self.spacing(r))?;
         let w = positive(
             "rbf_width",
             self.rbf_width.unwrap_or(2.0 * r / (grid - 1) as f64),
@@ -324,6 +488,7 @@ impl PatchParams {
         }
         Ok(ValidPatchParams {
             radius: r,
+            radius_auto,
             grid,
             rotations,
             seed_spacing: s,
@@ -347,7 +512,7 @@ mod tests {
 
     fn with_radius(r: f64) -> PatchParams {
         PatchParams {
-            radius: r,
+            radius: Radius::Value(r),
             ..Default::default()
         }
     }
@@ -428,5 +593,53 @@ mod tests {
         assert!("viewpoint:1,2".parse::<OrientChoice>().is_err());
         assert!("sideways".parse::<OrientChoice>().is_err());
         assert!("guess".parse::<NormalSource>().is_err());
+        for s in ["auto", "2.5", "10"] {
+            assert_eq!(s.parse::<Radius>().unwrap().to_string(), s);
+        }
+        assert!("big".parse::<Radius>().is_err());
+    }
+
+    #[test]
+    fn radius_is_a_number_or_auto_in_toml_and_json() {
+        #[derive(Deserialize, Serialize)]
+        struct T {
+            radius: Radius,
+        }
+        let t = |text: &str| toml::from_str::<T>(text).map(|t| t.radius);
+        assert_eq!(t("radius = 2.5").unwrap(), Radius::Value(2.5));
+        assert_eq!(t("radius = 3").unwrap(), Radius::Value(3.0));
+        assert_eq!(t("radius = \"auto\"").unwrap(), Radius::Auto);
+        assert!(t("radius = \"big\"").is_err());
+        let json = |r| serde_json::to_string(&T { radius: r }).unwrap();
+        assert_eq!(json(Radius::Value(2.5)), r#"{"radius":2.5}"#);
+        assert_eq!(json(Radius::Auto), r#"{"radius":"auto"}"#);
+    }
+
+    #[test]
+    fn auto_checks_the_rest_first_and_records_how() {
+        let auto = PatchParams {
+            radius: Radius::Auto,
+            ..Default::default()
+        };
+        assert_eq!(auto.check().unwrap_err().key, "radius");
+        assert!(auto.check_rest().is_ok());
+        let bad = PatchParams {
+            grid: 1,
+            ..auto.clone()
+        };
+        assert_eq!(bad.check_rest().unwrap_err().key, "grid");
+        assert_eq!(auto.auto_target(), 64);
+        let how = AutoRadius {
+            target: 64,
+            points: 10,
+            first: 1.9,
+            seeds: 5,
+        };
+        let v = auto.check_auto(2.0, how).unwrap();
+        assert_eq!((v.radius, v.radius_auto), (2.0, Some(how)));
+        assert!((v.seed_spacing - 1.32).abs() < 1e-12);
+        // A number's manifest has no radius_auto member at all.
+        let plain = serde_json::to_value(with_radius(2.0).check().unwrap()).unwrap();
+        assert!(plain.get("radius_auto").is_none());
     }
 }

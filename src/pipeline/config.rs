@@ -9,8 +9,8 @@
 
 use crate::dict::train::{TrainParams, ValidTrainParams};
 use crate::error::{Error, Result};
-use crate::params::{keys_of, ByteSize, ParamError};
-use crate::patches::{PatchParams, ValidPatchParams};
+use crate::params::{keys_of, non_negative, ByteSize, ParamError};
+use crate::patches::{PatchParams, Radius};
 use crate::tiles::grid::Mode;
 use crate::tiles::{Normalization, TileParams};
 use serde::de::DeserializeOwned;
@@ -106,6 +106,11 @@ pub struct RunHead {
     /// Optional: one radius per dataset (in `datasets` order) instead of `radius`, for the
     /// paper's mixing experiment (§III.C: the 0.5 and 0.7 sets of one model in one run).
     pub radii: Option<Vec<f64>>,
+    /// Optional: the tiles' halo. Default 2R + 7S, the least the patch stage accepts;
+    /// required with `radius = "auto"`, since the tiles are cut before R is measured from
+    /// them (the patch stage then refuses a halo too small for the R it measured, naming
+    /// the halo to set).
+    pub halo: Option<f64>,
     /// Memory budget of every stage, e.g. "512MiB" (default: each stage's own). Taken
     /// before the stages' keys, so it is also the training budget.
     pub memory_budget: Option<ByteSize>,
@@ -129,14 +134,47 @@ impl Run {
         &self.head.name
     }
 
-    /// The checked patch parameters for the `i`-th dataset of the run (its own radius
-    /// under `radii`).
-    pub fn patch_for(&self, i: usize) -> std::result::Result<ValidPatchParams, ParamError> {
+    /// The patch parameters for the `i`-th dataset of the run (its own radius under
+    /// `radii`); an `auto` radius is resolved from its tiles by
+    /// [`patches::resolve`](crate::patches::resolve).
+    pub fn patch_params(&self, i: usize) -> PatchParams {
         let mut p = self.patch.clone();
         if let Some(r) = self.head.radii.as_ref().and_then(|v| v.get(i)) {
-            p.radius = *r;
+            p.radius = Radius::Value(*r);
         }
-        p.check()
+        p
+    }
+
+    /// The halo to tile the `i`-th dataset with: `halo` when given, else what its patch
+    /// parameters need (2R + 7S, with a hair of slack for rounding). An error for an `auto`
+    /// radius without `halo`, or a `halo` below what a radius given as a number needs.
+    pub fn halo_for(&self, i: usize) -> std::result::Result<f64, ParamError> {
+        let p = self.patch_params(i);
+        let need = match p.radius {
+            Radius::Auto => None,
+            Radius::Value(_) => Some(p.check()?.required_halo()),
+        };
+        match (self.head.halo, need) {
+            (Some(h), need) => {
+                let h = non_negative("halo", h)?;
+                match need {
+                    Some(need) if h < need => Err(ParamError::new(
+                        "halo",
+                        h,
+                        format!("at least 2R + 7S = {need} for radius {}", p.radius),
+                    )),
+                    _ => Ok(h),
+                }
+            }
+            (None, Some(need)) => Ok(need * (1.0 + 1e-9)),
+            (None, None) => Err(ParamError::new(
+                "halo",
+                "none",
+                "a number with radius = \"auto\": the tiles are cut before R is measured \
+                 from them, so give their halo (at least 2R + 7S ≈ 6.62 R for the R you \
+                 expect; patches names the halo to set if it is too small)",
+            )),
+        }
     }
 
     /// The checked training parameters, with the run's memory budget when it has one.
@@ -298,7 +336,10 @@ impl Config {
                 }
             }
             for i in 0..h.datasets.len() {
-                r.patch_for(i).map_err(|e| param(origin, &at, e))?;
+                r.patch_params(i)
+                    .check_rest()
+                    .map_err(|e| param(origin, &at, e))?;
+                r.halo_for(i).map_err(|e| param(origin, &at, e))?;
             }
             r.train_params().map_err(|e| param(origin, &at, e))?;
         }

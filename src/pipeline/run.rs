@@ -183,10 +183,11 @@ pub fn run(
         let threads = threads_or_all(None);
         let mut patch_dirs = Vec::new();
         for (di, dname) in r.head.datasets.iter().enumerate() {
-            let patch = r.patch_for(di)?;
+            // Checked by `Config::check` already; an `auto` radius is measured from the
+            // tiles below, once they exist.
+            let patch = r.patch_params(di);
             let radius = patch.radius;
-            // The patch stage's requirement, with a hair of slack for rounding.
-            let halo = patch.required_halo() * (1.0 + 1e-9);
+            let halo = r.halo_for(di)?;
             let Some(d) = config.datasets.iter().find(|x| &x.name == dname) else {
                 return Err(Error::Usage(format!("no dataset named {dname:?}")));
             };
@@ -234,14 +235,16 @@ pub fn run(
                 let t = Instant::now();
                 say(format!("{} patches {dname} → {}", step(), pdir.display()));
                 let s = context(
-                    crate::patches::run(
-                        &tiles,
-                        &pdir,
-                        &patch,
-                        budget.unwrap_or(PATCH_BUDGET),
-                        threads,
-                        observer,
-                    ),
+                    crate::patches::resolve(&tiles, &patch, threads, observer).and_then(|p| {
+                        crate::patches::run(
+                            &tiles,
+                            &pdir,
+                            &p,
+                            budget.unwrap_or(PATCH_BUDGET),
+                            threads,
+                            observer,
+                        )
+                    }),
                     name,
                     "patches",
                 )?;
