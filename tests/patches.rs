@@ -634,3 +634,122 @@ fn bad_inputs_give_clear_errors() {
     std::fs::write(&m, patchdict::io::seal(&text).unwrap()).unwrap();
     fails(&args, "entries");
 }
+
+/// The lower median of a summary's `totals.support_sizes` histogram.
+fn median_support(totals: &serde_json::Value) -> u64 {
+    let sizes: BTreeMap<u64, u64> = totals["support_sizes"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.parse().unwrap(), v.as_u64().unwrap()))
+        .collect();
+    let n: u64 = sizes.values().sum();
+    let mut seen = 0;
+    for (size, count) in sizes {
+        seen += count;
+        if 2 * seen >= n {
+            return size;
+        }
+    }
+    panic!("no patches")
+}
+
+#[test]
+fn radius_auto_aims_the_median_support_at_its_target_records_it_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    // 400 points a unit², tilted: the disc that holds 64 points has R = √(64/400π) ≈ 0.226
+    // (in the plane; 2% less in 3D at this slope), so the halo needs 2R + 7S ≈ 1.5.
+    let ply = dir.path().join("plane.ply");
+    write_ply(&ply, &plane(8.0, 0.05, 0.2, 0.0), None);
+    let tile = |name: &str, halo: &str| {
+        let t = dir.path().join(name);
+        ok(&[
+            "tile",
+            s(&ply),
+            "--out",
+            s(&t),
+            "--halo",
+            halo,
+            "--tile-size",
+            "4",
+            "--quiet",
+        ]);
+        t
+    };
+    let tiles = tile("t", "1.8");
+    let out = dir.path().join("p");
+    let args = [
+        "patches",
+        s(&tiles),
+        "--out",
+        s(&out),
+        "--radius",
+        "auto",
+        "--json",
+    ];
+    let summary: serde_json::Value = serde_json::from_str(&ok(&args)).unwrap();
+    let r = summary["radius"].as_f64().unwrap();
+    let want = (64.0 / (400.0 * std::f64::consts::PI)).sqrt();
+    assert!((r / want - 1.0).abs() < 0.1, "R = {r}, want about {want}");
+    assert_eq!(summary["radius_auto"]["target"], 64);
+    assert!(summary["radius_auto"]["seeds"].as_u64().unwrap() > 500);
+    let median = median_support(&summary["totals"]);
+    assert!((48..=80).contains(&median), "median support {median}");
+    // The manifest records the resolved R and how it was chosen.
+    let text = std::fs::read_to_string(out.join("_manifest.json")).unwrap();
+    let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(m["params"]["radius"].as_f64(), Some(r));
+    assert_eq!(m["params"]["radius_auto"], summary["radius_auto"]);
+    // A rerun with auto measures the same R and accepts the folder; the same R typed as a
+    // number is another parameter set (radius_auto differs), so it is refused.
+    let again: serde_json::Value = serde_json::from_str(&ok(&args)).unwrap();
+    assert_eq!(again["radius"], summary["radius"]);
+    assert_eq!(again["totals"], summary["totals"]);
+    let typed = r.to_string();
+    common::fails(
+        &["patches", s(&tiles), "--out", s(&out), "--radius", &typed],
+        2,
+        "radius_auto",
+    );
+    // The same R and bytes from one tile: the measurement does not depend on the tiling.
+    let one = dir.path().join("t1");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&one),
+        "--halo",
+        "1.8",
+        "--tile-size",
+        "100",
+        "--quiet",
+    ]);
+    let out1 = dir.path().join("p1");
+    let single: serde_json::Value = serde_json::from_str(&ok(&[
+        "patches",
+        s(&one),
+        "--out",
+        s(&out1),
+        "--radius",
+        "auto",
+        "--threads",
+        "1",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(single["radius"], summary["radius"]);
+    assert_eq!(single["radius_auto"], summary["radius_auto"]);
+    // Too small a halo for the R measured: refused before any output, with the numbers.
+    let thin = tile("thin", "0.5");
+    let out2 = dir.path().join("p2");
+    let err = common::fails(
+        &["patches", s(&thin), "--out", s(&out2), "--radius", "auto"],
+        2,
+        "radius auto: R = ",
+    );
+    assert!(err.contains("retile with --halo"), "{err}");
+    assert!(
+        !out2.exists(),
+        "an output folder was made before the refusal"
+    );
+}

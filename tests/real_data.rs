@@ -434,3 +434,46 @@ fn every_sound_real_file_gives_patches() {
         );
     }
 }
+
+/// `--radius auto` on `autzen_trim.laz`, tiled as the README's tour tiles it (halo 66.2):
+/// issue 14 asks for a median support of at least 50 points. Measured: R = 9.73, median
+/// support 62 (target 64).
+#[test]
+fn radius_auto_on_autzen_gives_a_median_support_of_at_least_50() {
+    let Some(dir) = data_dir() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let (tiles, out) = (tmp.path().join("t"), tmp.path().join("p"));
+    let laz = dir.join("autzen_trim.laz");
+    let t = common::s(&tiles);
+    common::ok(&["tile", common::s(&laz), "--out", t, "--halo", "66.2", "-q"]);
+    let json = common::ok(&[
+        "patches",
+        t,
+        "--out",
+        common::s(&out),
+        "--radius",
+        "auto",
+        "--json",
+    ]);
+    let s: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let sizes = s["totals"]["support_sizes"].as_object().unwrap();
+    let mut sizes: Vec<(u64, u64)> = sizes
+        .iter()
+        .map(|(k, v)| (k.parse().unwrap(), v.as_u64().unwrap()))
+        .collect();
+    sizes.sort_unstable();
+    let n: u64 = sizes.iter().map(|x| x.1).sum();
+    let mut seen = 0;
+    let median = sizes
+        .iter()
+        .find(|x| {
+            seen += x.1;
+            2 * seen >= n
+        })
+        .unwrap()
+        .0;
+    let r = s["radius"].as_f64().unwrap();
+    eprintln!("autzen_trim.laz, --radius auto: R = {r}, median support {median}");
+    assert!(median >= 50, "R = {r}: median support {median}");
+    assert!(r > 0.0 && 2.0 * r + 7.0 * 0.66 * r <= 66.2, "R = {r}");
+}

@@ -115,7 +115,7 @@ fn killed_run_reruns_to_the_same_dictionary() {
 #[test]
 fn invalid_configs_name_the_key() {
     let dir = tempfile::tempdir().expect("tmp");
-    let cases: [(&str, &str); 8] = [
+    let cases: [(&str, &str); 10] = [
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"..\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "name: must be"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"missing.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "missing.las does not exist"),
         ("[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1\natoms = 8\nsparsity = 2\nbogus = 3\n", "bogus"),
@@ -124,6 +124,8 @@ fn invalid_configs_name_the_key() {
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 9\n", "sparsity"),
         ("[[dataset]]\nname = \"x\"\ngenerate = { kind = \"cube\", points = 10 }\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\natoms = 8\nsparsity = 2\n", "generate.kind"),
         ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = \"big\"\natoms = 8\nsparsity = 2\n", "radius"),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = \"auto\"\natoms = 8\nsparsity = 2\n", "halo = none: expected a number with radius = \"auto\""),
+        ("[[dataset]]\nname = \"x\"\ninputs = [\"a.las\"]\n[[run]]\nname = \"a\"\ndatasets = [\"x\"]\nradius = 1.0\nhalo = 2.0\natoms = 8\nsparsity = 2\n", "halo = 2: expected at least 2R + 7S"),
     ];
     for (i, (text, want)) in cases.iter().enumerate() {
         let p = dir.path().join(format!("c{i}.toml"));

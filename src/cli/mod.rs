@@ -143,7 +143,8 @@ enum Command {
         mode, normalize, tile_size) and [[run]] tables (datasets = [...], radius, grid,\n\
         rotations, seed_spacing, normals, knn, atoms, sparsity, algorithm, epochs, iterations,\n\
         batch_size, memory_budget, seed, and any other train option with _ for -); see\n\
-        configs/*.toml. The halo is 2R + 7S. Stages that are complete with the same\n\
+        configs/*.toml. The halo is 2R + 7S, or the run's halo key, which radius = \"auto\"\n\
+        needs (R is measured from the tiles). Stages that are complete with the same\n\
         parameters are skipped; a killed run continues when rerun.\n\
         After changing a run's parameters, rerun with --force (or delete its folder).\n\n\
         Examples:\n  \

@@ -230,6 +230,12 @@ fn check_finite(radius: f64, target: usize) -> Result<()> {
 
 /// The line that tells the user the chosen radius.
 pub fn describe(radius: f64, how: &AutoRadius) -> String {
+    if how.seeds == 0 {
+        return format!(
+            "radius auto: R = {radius} (first estimate: median distance to the {}th nearest point over {} sampled core points)",
+            how.target, how.points
+        );
+    }
     format!(
         "radius auto: R = {radius} (median distance to the {}th nearest point over {} seeds, \
          picked at the spacing of a first R = {} from {} sampled core points)",
