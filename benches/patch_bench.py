@@ -14,6 +14,11 @@ with the halo the radius needs (2R + 7·0.66R, rounded up), then R times, interl
     stage (patches/s, tile points/s), with peak RSS (wait4 ru_maxrss, mapped pages count).
 Prints JSON lines with medians and the ratio normals/s ÷ Open3D's.
 
+With --baseline BIN, each run also times BIN's `patches` (another patchdict build, e.g.
+the commit before a change) on the same tiles with the same arguments, interleaved with
+ours, whole process against whole process; the last line gives the ratio of the median
+wall times. Both binaries should come from the same cargo profile (--patchdict picks ours).
+
 With --anchor-data the file is instead the anchor script's own synthetic terrain
 (`anchor_io.py DIR N`: N points uniformly random over 1 km², in random order), written
 once under WORK/anchor-terrain; Open3D then takes its first 2M points, patchdict all N.
@@ -36,10 +41,14 @@ def main():
     ap.add_argument("--no-anchor", action="store_true")
     ap.add_argument("--delete-input", action="store_true")
     ap.add_argument("--anchor-data", action="store_true")
+    ap.add_argument("--patchdict", help="our binary (default target/release/patchdict)")
+    ap.add_argument("--datasets-tools", help="the generator (default target/release/datasets-tools)")
+    ap.add_argument("--baseline", help="another patchdict binary to time on the same tiles")
     a = ap.parse_args()
     os.makedirs(a.work, exist_ok=True)
     rel = os.path.join(ROOT, "target", "release")
-    pd, dt = os.path.join(rel, "patchdict"), os.path.join(rel, "datasets-tools")
+    pd = os.path.abspath(a.patchdict or os.path.join(rel, "patchdict"))
+    dt = os.path.abspath(a.datasets_tools or os.path.join(rel, "datasets-tools"))
     files = {}
     if a.anchor_data:
         d = os.path.join(a.work, "anchor-terrain")
@@ -62,7 +71,7 @@ def main():
                       "s": round(w, 2), "peak_rss_mib": round(r, 1)}), flush=True)
     out = os.path.join(a.work, "patch-out")
     anchor = os.path.join(ROOT, "..", "shared", "bench", "anchor_io.py")
-    o3d, ours, whole = [], [], []
+    o3d, ours, whole, base = [], [], [], []
     env = dict(os.environ, OMP_NUM_THREADS="2")
     for _ in range(a.runs):
         if not a.no_anchor:
@@ -77,6 +86,12 @@ def main():
         s = json.loads(text)
         ours.append(s["timing"]["normals_per_sec"])
         whole.append((w, rss, s))
+        if a.baseline:
+            shutil.rmtree(out, ignore_errors=True)
+            bw, brss, btext = timed([os.path.abspath(a.baseline), "patches", tiles, "--out", out,
+                                     "--radius", str(a.radius), "--memory-budget", a.budget,
+                                     "--quiet", "--json"])
+            base.append((bw, brss, json.loads(btext)))
     med = statistics.median
     w, rss, s = sorted(whole, key=lambda x: x[0])[len(whole) // 2]
     print(json.dumps({"what": "patchdict patches", "points": s["totals"]["points"],
@@ -90,6 +105,15 @@ def main():
     if o3d:
         line.update({"open3d_points_per_s_median": round(med(o3d)), "ratio": round(med(ours) / med(o3d), 2)})
     print(json.dumps(line))
+    if base:
+        bs = base[0][2]["totals"]
+        print(json.dumps({"what": "patches, ours against --baseline, whole process",
+                          "ours_median_s": round(med(x[0] for x in whole), 2),
+                          "baseline_median_s": round(med(x[0] for x in base), 2),
+                          "ratio_ours_over_baseline": round(med(x[0] for x in whole) / med(x[0] for x in base), 2),
+                          "baseline_patches": bs["patches"], "baseline_rows": bs["rows"],
+                          "baseline_peak_rss_mib_max": round(max(x[1] for x in base), 1),
+                          "baseline_timing_of_first_run": base[0][2]["timing"]}), flush=True)
     shutil.rmtree(out, ignore_errors=True)
     shutil.rmtree(tiles, ignore_errors=True)
     if a.delete_input:
