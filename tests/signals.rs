@@ -1,6 +1,7 @@
-//! The patch support (the signals issue): every written patch is fitted from at least
+//! Signals as surfaces (the signals issue): every written patch is fitted from at least
 //! `--min-points` points, the others are counted by reason in the manifest, and a sparse
-//! support is warned about with a radius to try.
+//! support is warned about with a radius to try; the surface errors of codes and of the
+//! PCA baseline do not depend on the thread count or on whether the rows were streamed.
 
 use arrow_array::{Array, UInt32Array};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -99,4 +100,91 @@ fn no_written_patch_has_fewer_support_points_than_the_minimum() {
         sizes.values().map(|v| v.as_u64().unwrap()).sum::<u64>(),
         patches
     );
+}
+
+/// `metrics.csv` without its timing column.
+fn metrics_without_timing(dir: &Path) -> String {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let t = header.iter().position(|&c| c == "signals_per_s").unwrap();
+    let keep = |l: &str| {
+        l.split(',')
+            .enumerate()
+            .filter(|&(i, _)| i != t)
+            .map(|(_, v)| v)
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    std::iter::once(header.join(","))
+        .chain(lines.map(keep))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn surface_errors_are_the_same_streamed_or_cached_on_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let las = common::stages::scan(dir.path(), 20_000);
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&las),
+        "--out",
+        s(&tiles),
+        "--halo",
+        "14",
+        "--quiet",
+    ]);
+    let patches = dir.path().join("p");
+    ok(&[
+        "patches",
+        s(&tiles),
+        "--out",
+        s(&patches),
+        "--radius",
+        "2",
+        "--min-points",
+        "3",
+        "--quiet",
+    ]);
+    let mut summaries = Vec::new();
+    for (i, extra) in [
+        vec!["--threads", "1"],
+        vec!["--threads", "2"],
+        vec!["--threads", "2", "--no-cache"],
+    ]
+    .iter()
+    .enumerate()
+    {
+        let model = dir.path().join(format!("m{i}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(["train", s(&patches), "--out", s(&model)])
+            .args(["--atoms", "16", "--sparsity", "3", "--batch-size", "128"])
+            .args(["--epochs", "2", "--tolerance", "0", "--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let (ours, pca) = (
+            j["heldout_surface_error"].as_f64().unwrap(),
+            j["pca_surface_error"].as_f64().unwrap(),
+        );
+        // Both are finite and between exact (0) and the plane alone (1).
+        assert!(ours > 0.0 && ours < 1.0 && pca > 0.0 && pca < 1.0, "{j}");
+        summaries.push((
+            ours.to_bits(),
+            pca.to_bits(),
+            metrics_without_timing(&model),
+        ));
+    }
+    assert!(summaries[1..].iter().all(|x| *x == summaries[0]));
+    // The per-step column is filled where the held-out RMSE is.
+    let m = &summaries[0].2;
+    assert!(m.lines().next().unwrap().contains("heldout_surface_error"));
+    assert!(m
+        .lines()
+        .skip(1)
+        .any(|l| l.split(',').nth(5).is_some_and(|v| !v.is_empty())));
 }
