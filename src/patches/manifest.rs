@@ -152,9 +152,10 @@ pub struct PatchManifest {
     pub totals: Totals,
     /// Every tile is in a closed shard.
     pub complete: bool,
-    /// The tiles folder, resolved, where the last run found it: where the report finds a
-    /// sample patch's support points (`patches.png`). Informational, so not a parameter:
-    /// a moved tiles folder with the same manifest resumes.
+    /// The tiles folder where the last run found it, relative to this folder when they
+    /// share a parent (else resolved): where the report finds a sample patch's support
+    /// points (`patches.png`). Informational, so not a parameter: a moved tiles folder with
+    /// the same manifest resumes.
     #[serde(default)]
     pub tiles_dir: String,
 }

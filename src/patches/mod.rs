@@ -190,10 +190,7 @@ pub fn run(
     // The stage protocol (lock, a killed run's temporaries, the sealed manifest and its
     // parameters): `io::folder`.
     let folder = OutputFolder::open(out, &[])?;
-    let tiles_dir = std::fs::canonicalize(tiles)
-        .unwrap_or_else(|_| tiles.to_path_buf())
-        .display()
-        .to_string();
+    let tiles_dir = relative_path(out, tiles);
     let mut m = match folder.read::<PatchManifest>(MANIFEST)? {
         Some(mut m) => {
             same_params(out, "patches", &m.params, &recorded)?;
@@ -522,4 +519,50 @@ fn metadata(p: &ValidPatchParams, tm: &TilesManifest) -> Vec<(String, String)> {
         ));
     }
     v
+}
+
+/// `to` as seen from the folder `from`: relative when both resolve and share a prefix (so
+/// a run's record is the same wherever its work folder is, and survives moving both), else
+/// `to` resolved, else as given.
+fn relative_path(from: &Path, to: &Path) -> String {
+    let (Ok(f), Ok(t)) = (std::fs::canonicalize(from), std::fs::canonicalize(to)) else {
+        return to.display().to_string();
+    };
+    let (fc, tc): (Vec<_>, Vec<_>) = (f.components().collect(), t.components().collect());
+    let common = fc.iter().zip(&tc).take_while(|(a, b)| a == b).count();
+    // Only the root in common: a relative path would climb to it anyway.
+    if common <= 1 {
+        return t.display().to_string();
+    }
+    let mut rel = PathBuf::new();
+    for _ in common..fc.len() {
+        rel.push("..");
+    }
+    for c in &tc[common..] {
+        rel.push(c);
+    }
+    if rel.as_os_str().is_empty() {
+        rel.push(".");
+    }
+    rel.display().to_string()
+}
+
+#[cfg(test)]
+mod relative_tests {
+    use super::relative_path;
+
+    #[test]
+    fn siblings_are_recorded_relative_to_the_patch_folder() {
+        let d = tempfile::tempdir().unwrap();
+        let (a, b) = (d.path().join("run/patches"), d.path().join("run/tiles"));
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(&b).unwrap();
+        assert_eq!(relative_path(&a, &b), "../tiles");
+        assert_eq!(relative_path(&a, &a), ".");
+        // A folder that does not resolve is kept as given.
+        assert_eq!(
+            relative_path(&a, &d.path().join("nope")),
+            d.path().join("nope").display().to_string()
+        );
+    }
 }

@@ -224,7 +224,8 @@ pub(super) fn pick(m: &Model, model: &Path, tiles: Option<&Path>) -> Result<Opti
 fn recorded_tiles(shard: &Path) -> Option<PathBuf> {
     let m: PatchManifest =
         crate::io::read_json(&shard.parent()?.join(crate::patches::manifest::MANIFEST)).ok()?;
-    (!m.tiles_dir.is_empty()).then(|| PathBuf::from(m.tiles_dir))
+    // Relative to the patch folder (`Path::join` keeps an absolute one as it is).
+    (!m.tiles_dir.is_empty()).then(|| shard.parent().unwrap_or(Path::new(".")).join(m.tiles_dir))
 }
 
 /// The shard's unrotated rows with the [`CANDIDATES`] smallest `mix64(patch_id)`, read a
