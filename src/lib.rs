@@ -44,10 +44,12 @@
 
 #![deny(missing_docs, unreachable_pub, unsafe_op_in_unsafe_fn)]
 
+pub mod crs;
 pub mod dict;
 pub mod error;
 #[doc(hidden)]
 pub mod fuzz_api;
+pub mod geoparquet;
 pub mod hash;
 pub mod io;
 pub mod params;

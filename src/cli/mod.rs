@@ -79,6 +79,11 @@ enum Command {
         /// Points per chunk read (memory grows with it).
         #[arg(long, default_value_t = 1 << 19, value_parser = clap::value_parser!(u64).range(1..))]
         chunk_points: u64,
+        /// Write GeoParquet 1.1: add a WKB `geometry` column (Point Z) with its `bbox`
+        /// covering and the `geo` metadata with the input's CRS, for GeoPandas, DuckDB
+        /// spatial and QGIS. Off by default: it makes the file about 4 times larger.
+        #[arg(long)]
+        geoparquet: bool,
     },
     /// Tile scans on disk into a regular grid with halos, out of core and resumably.
     #[command(
@@ -234,7 +239,8 @@ fn run(cli: Cli) -> Result<()> {
             file,
             out,
             chunk_points,
-        } => convert(&file, &out, chunk_points, cli.quiet),
+            geoparquet,
+        } => convert(&file, &out, chunk_points, geoparquet, cli.quiet),
         Command::Tile(args) => tile::run(args, cli.quiet),
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
         Command::Train(args) => train::run_train(args, cli.quiet),
@@ -355,13 +361,39 @@ fn convert(
     file: &std::path::Path,
     out: &std::path::Path,
     chunk_points: u64,
+    geoparquet: bool,
     quiet: bool,
 ) -> Result<()> {
     let mut reader = patchdict::points::open_with(file, &read_options(chunk_points)?)?;
     warn_all(&reader.info().warnings);
+    let geo = geoparquet.then(|| {
+        let crs = match reader.info().crs.as_deref().map(patchdict::crs::projjson) {
+            Some(Ok(v)) => Some(v),
+            Some(Err(why)) => {
+                eprintln!(
+                    "warning: {}: its CRS cannot be written as PROJJSON ({why}); the GeoParquet \
+                     metadata says `crs: null` (unknown)",
+                    file.display()
+                );
+                None
+            }
+            None => {
+                eprintln!(
+                    "warning: {}: no CRS recorded; the GeoParquet metadata says `crs: null` \
+                     (unknown)",
+                    file.display()
+                );
+                None
+            }
+        };
+        patchdict::geoparquet::GeoContext {
+            crs,
+            normalize: None,
+        }
+    });
     let bars = Bars::new(quiet);
     bars.begin(Phase::Read, reader.info().points);
-    let report = patchdict::points::convert::convert(&mut reader, out, &mut |n| {
+    let report = patchdict::points::convert::convert(&mut reader, out, geo.as_ref(), &mut |n| {
         bars.position(Phase::Read, n)
     })?;
     bars.clear();

@@ -23,6 +23,7 @@ pub use params::{
 };
 
 use crate::error::{Error, Location, Result};
+use crate::geoparquet::GeoContext;
 use crate::io::{read_json, same_params, OutputFolder};
 use crate::params::ByteSize;
 use crate::progress::{Observer, Phase};
@@ -283,6 +284,7 @@ pub fn run(
     })));
     let firsts: Vec<u64> = tm.inputs.iter().map(|i| i.first).collect();
     let metadata = metadata(params, &tm);
+    let geo = Arc::new(geo_context(tiles, &tm, observer));
     observer.begin(
         Phase::Patches,
         tm.tiles.iter().map(|t| t.core + t.halo).sum(),
@@ -316,6 +318,7 @@ pub fn run(
                         params.radius as f32,
                         sources.clone(),
                         metadata.clone(),
+                        geo.clone(),
                     )?;
                     *shard = Some((sh, index));
                 }
@@ -545,6 +548,36 @@ fn relative_path(from: &Path, to: &Path) -> String {
         rel.push(".");
     }
     rel.display().to_string()
+}
+
+/// The shards' GeoParquet context: the tiles' CRS as PROJJSON (`null`, with a warning, when
+/// there is none or it cannot be converted) and their normalisation, undone for geometry.
+fn geo_context(tiles: &Path, tm: &TilesManifest, observer: &dyn Observer) -> GeoContext {
+    let crs = match tm.crs.as_deref() {
+        None => {
+            observer.warn(&format!(
+                "{}: the inputs record no CRS, so the shards' GeoParquet metadata says \
+                 `crs: null` (unknown)",
+                tiles.display()
+            ));
+            None
+        }
+        Some(c) => match crate::crs::projjson(c) {
+            Ok(v) => Some(v),
+            Err(why) => {
+                observer.warn(&format!(
+                    "{}: the inputs' CRS cannot be written as PROJJSON ({why}), so the shards' \
+                     GeoParquet metadata says `crs: null` (unknown)",
+                    tiles.display()
+                ));
+                None
+            }
+        },
+    };
+    GeoContext {
+        crs,
+        normalize: tm.normalize,
+    }
 }
 
 #[cfg(test)]

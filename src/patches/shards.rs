@@ -3,6 +3,7 @@
 
 use super::extract::Row;
 use crate::error::{Error, Result};
+use crate::geoparquet::{Extent, GeoContext};
 use crate::io::AtomicFile;
 use arrow_array::types::Int32Type;
 use arrow_array::{
@@ -32,6 +33,7 @@ pub fn row_group_rows(g2: usize) -> usize {
 /// The schema for a G×G signal.
 pub fn schema(g2: usize) -> Arc<Schema> {
     let f = |n: &str, t: DataType| Field::new(n, t, false);
+    let geo_fields = crate::geoparquet::fields();
     Arc::new(Schema::new(vec![
         f("patch_id", DataType::UInt64),
         f(
@@ -61,6 +63,9 @@ pub fn schema(g2: usize) -> Arc<Schema> {
                 g2 as i32,
             ),
         ),
+        // GeoParquet 1.1: the centre as WKB Point Z in input coordinates, and its covering.
+        geo_fields[0].clone(),
+        geo_fields[1].clone(),
     ]))
 }
 
@@ -74,6 +79,8 @@ pub struct Shard {
     radius: f32,
     g2: usize,
     rows: u64,
+    geo: Arc<GeoContext>,
+    extent: Extent,
 }
 
 impl Shard {
@@ -85,6 +92,7 @@ impl Shard {
         radius: f32,
         sources: Arc<StringArray>,
         metadata: Vec<(String, String)>,
+        geo: Arc<GeoContext>,
     ) -> Result<Shard> {
         let schema = schema(g2);
         let props = WriterProperties::builder()
@@ -111,6 +119,8 @@ impl Shard {
             radius,
             g2,
             rows: 0,
+            geo,
+            extent: Extent::default(),
         })
     }
 
@@ -148,6 +158,8 @@ impl Shard {
         )
         .map_err(|e| pq(&self.path, e))?;
         let radius = self.radius;
+        let centres: Vec<[f64; 3]> = rows.iter().map(|r| r.center).collect();
+        let [geometry, bbox] = crate::geoparquet::columns(&self.geo, &centres, &mut self.extent);
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from_iter_values(
                 rows.iter().map(|r| r.patch_id),
@@ -174,6 +186,8 @@ impl Shard {
             col_f32(&|r| (r.fit.rmse / f64::from(radius)) as f32),
             col_f32(&|r| r.fit.coverage as f32),
             Arc::new(coeffs),
+            geometry,
+            bbox,
         ];
         let batch =
             RecordBatch::try_new(self.schema.clone(), cols).map_err(|e| pq(&self.path, e))?;
@@ -183,7 +197,12 @@ impl Shard {
     }
 
     /// Finishes the file and renames it into place. Returns its rows, bytes and XXH64.
-    pub fn close(self) -> Result<Closed> {
+    pub fn close(mut self) -> Result<Closed> {
+        // The file's extent is known only now: the `geo` metadata goes in at the footer.
+        self.writer.append_key_value_metadata(KeyValue::new(
+            crate::geoparquet::GEO_KEY.to_string(),
+            crate::geoparquet::metadata(&self.geo, self.extent.bbox()),
+        ));
         let h = self.writer.into_inner().map_err(|e| pq(&self.path, e))?;
         let (bytes, xxh64) = (h.bytes, std::hash::Hasher::finish(&h.sum));
         drop(h);

@@ -5,9 +5,15 @@
 //! pages, row groups of 128Ki rows, and file metadata `patchdict.source`,
 //! `patchdict.format` and `patchdict.crs` (absent when the source has no CRS). The file is
 //! written through [`AtomicFile`], so a failed run leaves nothing that looks complete.
+//!
+//! With a [`GeoContext`] (`convert --geoparquet`) the file is also GeoParquet 1.1: a WKB
+//! `geometry` column, its `bbox` covering and the `geo` metadata (`crate::geoparquet`).
+//! Not the default: the two columns take a zstd file from about 7 to about 28 bytes a
+//! point (autzen_trim.laz), for readers that DuckDB and Polars users do not need.
 
 use super::{PointChunk, PointReader};
 use crate::error::{Error, Result};
+use crate::geoparquet::{self, Extent, GeoContext};
 use crate::io::AtomicFile;
 use arrow_array::{ArrayRef, Float32Array, Float64Array, RecordBatch, UInt16Array, UInt8Array};
 use arrow_schema::{DataType, Field, Schema};
@@ -36,7 +42,7 @@ pub struct ConvertReport {
     pub row_groups: usize,
 }
 
-fn schema(reader: &PointReader) -> Arc<Schema> {
+fn schema(reader: &PointReader, geo: bool) -> Arc<Schema> {
     let a = reader.info().attributes;
     let mut fields = vec![
         Field::new("x", DataType::Float64, false),
@@ -59,11 +65,23 @@ fn schema(reader: &PointReader) -> Arc<Schema> {
             fields.push(Field::new(n, DataType::UInt16, false));
         }
     }
+    if geo {
+        fields.extend(geoparquet::fields());
+    }
     Arc::new(Schema::new(fields))
 }
 
-fn batch(schema: &Arc<Schema>, c: &mut PointChunk) -> std::result::Result<RecordBatch, String> {
+fn batch(
+    schema: &Arc<Schema>,
+    c: &mut PointChunk,
+    geo: Option<(&GeoContext, &mut Extent)>,
+) -> std::result::Result<RecordBatch, String> {
     let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
+    // Before the coordinate vectors are taken.
+    let mut geo_cols = geo.map(|(ctx, extent)| {
+        let pts: Vec<[f64; 3]> = (0..c.x.len()).map(|i| [c.x[i], c.y[i], c.z[i]]).collect();
+        geoparquet::columns(ctx, &pts, extent)
+    });
     let f64col = |v: &mut Vec<f64>| Arc::new(Float64Array::from(std::mem::take(v))) as ArrayRef;
     let f32col = |v: &mut Vec<f32>| Arc::new(Float32Array::from(std::mem::take(v))) as ArrayRef;
     let u16col = |v: &mut Vec<u16>| Arc::new(UInt16Array::from(std::mem::take(v))) as ArrayRef;
@@ -82,6 +100,13 @@ fn batch(schema: &Arc<Schema>, c: &mut PointChunk) -> std::result::Result<Record
             "red" => u16col(&mut c.red),
             "green" => u16col(&mut c.green),
             "blue" => u16col(&mut c.blue),
+            geoparquet::GEOMETRY | geoparquet::BBOX => {
+                let i = usize::from(f.name() == geoparquet::BBOX);
+                match &mut geo_cols {
+                    Some(g) => g[i].clone(),
+                    None => return Err(format!("no column {}", f.name())),
+                }
+            }
             other => return Err(format!("no column {other}")),
         });
     }
@@ -89,13 +114,15 @@ fn batch(schema: &Arc<Schema>, c: &mut PointChunk) -> std::result::Result<Record
 }
 
 /// Streams every point of `reader` into `out`, calling `progress` with the points read so
-/// far after each chunk.
+/// far after each chunk; GeoParquet when `geo` is given (the points are in input
+/// coordinates, so its `normalize` should be `None`).
 pub fn convert(
     reader: &mut PointReader,
     out: &Path,
+    geo: Option<&GeoContext>,
     progress: &mut dyn FnMut(u64),
 ) -> Result<ConvertReport> {
-    let schema = schema(reader);
+    let schema = schema(reader, geo.is_some());
     let info = reader.info();
     let mut kv = vec![
         KeyValue::new(
@@ -122,11 +149,18 @@ pub fn convert(
         .map_err(|e| pq_err(e.to_string()))?;
     let mut chunk = PointChunk::default();
     let mut written = 0u64;
+    let mut extent = Extent::default();
     while reader.read_chunk(&mut chunk)? > 0 {
         written += chunk.len() as u64;
-        let b = batch(&schema, &mut chunk).map_err(pq_err)?;
+        let b = batch(&schema, &mut chunk, geo.map(|g| (g, &mut extent))).map_err(pq_err)?;
         writer.write(&b).map_err(|e| pq_err(e.to_string()))?;
         progress(reader.points_read());
+    }
+    if let Some(g) = geo {
+        writer.append_key_value_metadata(KeyValue::new(
+            geoparquet::GEO_KEY.to_string(),
+            geoparquet::metadata(g, extent.bbox()),
+        ));
     }
     let meta = writer.close().map_err(|e| pq_err(e.to_string()))?;
     file.commit()?;
