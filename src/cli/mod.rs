@@ -81,7 +81,7 @@ enum Command {
         chunk_points: u64,
         /// Write GeoParquet 1.1: add a WKB `geometry` column (Point Z) with its `bbox`
         /// covering and the `geo` metadata with the input's CRS, for GeoPandas, DuckDB
-        /// spatial and QGIS. Off by default: it makes the file about 4 times larger.
+        /// spatial and QGIS. Off by default: it makes the file about 3 times larger.
         #[arg(long)]
         geoparquet: bool,
     },

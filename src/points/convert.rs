@@ -8,7 +8,7 @@
 //!
 //! With a [`GeoContext`] (`convert --geoparquet`) the file is also GeoParquet 1.1: a WKB
 //! `geometry` column, its `bbox` covering and the `geo` metadata (`crate::geoparquet`).
-//! Not the default: the two columns take a zstd file from about 7 to about 28 bytes a
+//! Not the default: the two columns take a zstd file from about 10 to about 30 bytes a
 //! point (autzen_trim.laz), for readers that DuckDB and Polars users do not need.
 
 use super::{PointChunk, PointReader};
