@@ -263,6 +263,117 @@ fn sphere_patches_fit_within_one_percent_of_r_and_rotate_exactly() {
     assert_eq!(ids.len(), rows.id.len());
 }
 
+#[test]
+fn shards_are_geoparquet_with_the_seed_in_input_coordinates() {
+    // A sphere far from the origin, tiled with --normalize unit: `center_*` are in [-1, 1],
+    // the WKB geometry is back where the scan is.
+    let dir = tempfile::tempdir().unwrap();
+    let (p, n) = sphere(4000, 5.0);
+    let p: Vec<[f64; 3]> = p
+        .iter()
+        .map(|q| [q[0] + 100.0, q[1] + 200.0, q[2] + 300.0])
+        .collect();
+    let ply = dir.path().join("s.ply");
+    write_ply(&ply, &p, Some(&n));
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&tiles),
+        "--normalize",
+        "unit",
+        "--halo",
+        "1",
+        "--quiet",
+    ]);
+    let out = dir.path().join("p");
+    ok(&[
+        "patches",
+        s(&tiles),
+        "--out",
+        s(&out),
+        "--radius",
+        "0.5",
+        "--quiet",
+    ]);
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(tiles.join("manifest.json")).unwrap()).unwrap();
+    let (scale, off) = (
+        m["normalize"]["scale"].as_f64().unwrap(),
+        [0, 1, 2].map(|k| m["normalize"]["offset"][k].as_f64().unwrap()),
+    );
+    let shard = out.join("part-00000.parquet");
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&shard).unwrap()).unwrap();
+    let kv = builder
+        .metadata()
+        .file_metadata()
+        .key_value_metadata()
+        .unwrap()
+        .clone();
+    let geo: serde_json::Value = serde_json::from_str(
+        kv.iter()
+            .find(|k| k.key == "geo")
+            .unwrap()
+            .value
+            .as_deref()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(geo["version"], "1.1.0");
+    assert_eq!(geo["primary_column"], "geometry");
+    let col = &geo["columns"]["geometry"];
+    assert_eq!(col["encoding"], "WKB");
+    assert_eq!(col["geometry_types"][0], "Point Z");
+    // A PLY has no CRS: unknown, written as null (an omitted key would mean lon/lat).
+    assert!(col.get("crs").is_some_and(|c| c.is_null()), "{col}");
+    let bbox: Vec<f64> = col["bbox"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let mut rows = 0;
+    for b in builder.build().unwrap() {
+        let b = b.unwrap();
+        let g = b
+            .column_by_name("geometry")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::BinaryArray>()
+            .unwrap()
+            .clone();
+        let f64c = |n: &str| {
+            b.column_by_name(n)
+                .unwrap()
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .unwrap()
+                .clone()
+        };
+        let c = [f64c("center_x"), f64c("center_y"), f64c("center_z")];
+        for i in 0..b.num_rows() {
+            let w = g.value(i);
+            assert_eq!(
+                (w.len(), w[0], &w[1..5]),
+                (29, 1, &1001u32.to_le_bytes()[..])
+            );
+            for k in 0..3 {
+                let v = f64::from_le_bytes(w[5 + 8 * k..13 + 8 * k].try_into().unwrap());
+                let want = c[k].value(i) / scale + off[k];
+                assert!((v - want).abs() <= 1e-9 * want.abs(), "{v} vs {want}");
+                assert!(
+                    v >= bbox[k] && v <= bbox[k + 3],
+                    "{v} outside the file bbox {bbox:?}"
+                );
+            }
+            rows += 1;
+        }
+    }
+    assert!(rows > 20, "{rows}");
+}
+
 /// Rows keyed by patch id, for comparing runs.
 fn by_id(rows: &Rows) -> BTreeMap<u64, ([f64; 3], Vec<f32>)> {
     (0..rows.id.len())
