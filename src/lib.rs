@@ -25,6 +25,9 @@
 //! arguments, calls this library and prints; the library itself never prints (it reports
 //! through [`progress::Observer`]).
 //!
+//! [`crs`] turns the CRS string a file records into PROJJSON (for GeoParquet's `geo`
+//! metadata and `info --json`).
+//!
 //! Shared by every stage: [`io`] (atomic files, the output-folder
 //! lock and protocol, sealed JSON), [`hash`] (non-cryptographic hashing helpers) and [`error`].
 //!
@@ -44,6 +47,7 @@
 
 #![deny(missing_docs, unreachable_pub, unsafe_op_in_unsafe_fn)]
 
+pub mod crs;
 pub mod dict;
 pub mod error;
 #[doc(hidden)]
