@@ -15,6 +15,10 @@ struct InfoJson<'a> {
     #[serde(flatten)]
     info: &'a FileInfo,
     has_normals: bool,
+    /// `crs` as PROJJSON (what GeoParquet's `geo` metadata carries), so users and
+    /// `tests/python/crs_check.py` see the same conversion; `null` when the file has no CRS
+    /// or it cannot be converted (then `warnings` says why).
+    crs_projjson: Option<serde_json::Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
     points_read: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -46,9 +50,12 @@ pub(super) fn run(
     }
     let info = reader.info();
     if json {
+        let (crs_projjson, info) = with_projjson(info);
+        let info = &info;
         let out = InfoJson {
             info,
             has_normals: info.attributes.normals,
+            crs_projjson,
             points_read: verified.map(|v| v.0),
             dropped: verified.map(|v| v.1),
             actual_bounds: verified.and_then(|v| (!v.2.is_empty()).then_some(v.2)),
@@ -70,6 +77,28 @@ pub(super) fn run(
         }
     }
     Ok(())
+}
+
+/// The PROJJSON of `info.crs`, and `info` with the conversion's failure or notes added to
+/// its warnings (GeoParquet output writes `"crs": null` for the same failure).
+fn with_projjson(info: &FileInfo) -> (Option<serde_json::Value>, FileInfo) {
+    let mut info = info.clone();
+    let Some(crs) = &info.crs else {
+        return (None, info);
+    };
+    match patchdict::crs::convert(crs) {
+        Ok(c) => {
+            for n in c.notes {
+                info.warnings.push(format!("CRS to PROJJSON: {n}"));
+            }
+            (Some(c.projjson), info)
+        }
+        Err(e) => {
+            info.warnings
+                .push(format!("the CRS cannot be converted to PROJJSON: {e}"));
+            (None, info)
+        }
+    }
 }
 
 fn fmt3(v: [f64; 3]) -> String {
