@@ -69,11 +69,12 @@ def check_file(path, x, ref_crs, con, label, denorm=None):
         check(f"{label}: CRS equals the input's ({ref_crs.name})", eq, f"{gdf.crs}")
     t = con.execute(f"SELECT column_type FROM (DESCRIBE SELECT * FROM '{path}') WHERE column_name = 'geometry'").fetchone()
     check(f"{label}: DuckDB reads geometry as GEOMETRY", t is not None and t[0].startswith("GEOMETRY"), f"{t}")
-    if denorm is None:
-        d = con.execute(
-            f"SELECT max(abs(ST_X(geometry) - {col[0]}) / greatest(abs({col[0]}), 1e-300)) FROM '{path}'"
-        ).fetchone()[0]
-        check(f"{label}: DuckDB ST_X(geometry) = {col[0]} (rel. {d:.1e})", d is not None and d <= 1e-9, f"{d}")
+    # The plain column, de-normalised where the tiling was normalised.
+    want_x = col[0] if denorm is None else f"({col[0]} / {denorm[0]!r} + {denorm[1][0]!r})"
+    d = con.execute(
+        f"SELECT max(abs(ST_X(geometry) - {want_x}) / greatest(abs({want_x}), 1e-300)) FROM '{path}'"
+    ).fetchone()[0]
+    check(f"{label}: DuckDB ST_X(geometry) = {want_x} (rel. {d:.1e})", d is not None and d <= 1e-9, f"{d}")
     rep = gpv.check(path)
     bad = [(o["id"], o["message"][:120]) for o in rep["outcomes"] if o["status"] == "fail"]
     check(f"{label}: geoparquet-validator", not gpv.failed(rep), f"{bad}")
