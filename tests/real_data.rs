@@ -477,3 +477,79 @@ fn radius_auto_on_autzen_gives_a_median_support_of_at_least_50() {
     assert!(median >= 50, "R = {r}: median support {median}");
     assert!(r > 0.0 && 2.0 * r + 7.0 * 0.66 * r <= 66.2, "R = {r}");
 }
+
+#[test]
+fn convert_bounds_keeps_exactly_the_points_in_the_box() {
+    let Some(dir) = data_dir() else { return };
+    let file = dir.join("autzen_trim.laz");
+    let all = all_points(&file);
+    // A box over the middle of the scan, and one with a z range too.
+    let (x0, x1) = (636_400.0, 636_800.0);
+    let (y0, y1) = (849_100.0, 849_300.0);
+    let tmp = tempfile::tempdir().unwrap();
+    for (bounds, zr) in [
+        (format!("{x0},{y0},{x1},{y1}"), None),
+        (format!("{x0},{y0},{x1},{y1},420,440"), Some((420.0, 440.0))),
+    ] {
+        let out = tmp.path().join("w.parquet");
+        let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(["convert", file.to_str().unwrap(), "--out"])
+            .arg(&out)
+            .args(["--bounds", &bounds, "--quiet"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let want: Vec<[f64; 3]> = (0..all.x.len())
+            .map(|i| [all.x[i], all.y[i], all.z[i]])
+            .filter(|p| {
+                x0 <= p[0]
+                    && p[0] <= x1
+                    && y0 <= p[1]
+                    && p[1] <= y1
+                    && zr.is_none_or(|(a, b)| a <= p[2] && p[2] <= b)
+            })
+            .collect();
+        let mut got = Vec::new();
+        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+            std::fs::File::open(&out).unwrap(),
+        )
+        .unwrap()
+        .build()
+        .unwrap();
+        for b in reader {
+            let b = b.unwrap();
+            let c = |n: &str| {
+                b.column_by_name(n)
+                    .unwrap()
+                    .as_any()
+                    .downcast_ref::<arrow_array::Float64Array>()
+                    .unwrap()
+                    .clone()
+            };
+            let (x, y, z) = (c("x"), c("y"), c("z"));
+            got.extend((0..b.num_rows()).map(|i| [x.value(i), y.value(i), z.value(i)]));
+        }
+        assert!(
+            want.len() > 1000 && want.len() < all.x.len() / 2,
+            "{}",
+            want.len()
+        );
+        assert_eq!(
+            got, want,
+            "--bounds {bounds}: the points in the box, in file order"
+        );
+    }
+    // Malformed boxes are usage errors naming the flag.
+    for bad in ["1,2,3", "2,0,1,1", "0,0,1,1,5,4", "0,x,1,1"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+            .args(["convert", file.to_str().unwrap(), "--out"])
+            .arg(tmp.path().join("bad.parquet"))
+            .args(["--bounds", bad])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {err}");
+        assert!(err.contains("--bounds"), "{bad}: {err}");
+        assert!(!tmp.path().join("bad.parquet").exists());
+    }
+}

@@ -84,6 +84,10 @@ enum Command {
         /// spatial and QGIS. Off by default: it makes the file about 3 times larger.
         #[arg(long)]
         geoparquet: bool,
+        /// Keep only the points in this box, bounds included: xmin,ymin,xmax,ymax or
+        /// xmin,ymin,xmax,ymax,zmin,zmax, in the file's coordinates.
+        #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX[,ZMIN,ZMAX]")]
+        bounds: Option<patchdict::points::window::Window>,
     },
     /// Tile scans on disk into a regular grid with halos, out of core and resumably.
     #[command(
@@ -240,7 +244,8 @@ fn run(cli: Cli) -> Result<()> {
             out,
             chunk_points,
             geoparquet,
-        } => convert(&file, &out, chunk_points, geoparquet, cli.quiet),
+            bounds,
+        } => convert(&file, &out, chunk_points, geoparquet, bounds, cli.quiet),
         Command::Tile(args) => tile::run(args, cli.quiet),
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
         Command::Train(args) => train::run_train(args, cli.quiet),
@@ -362,9 +367,14 @@ fn convert(
     out: &std::path::Path,
     chunk_points: u64,
     geoparquet: bool,
+    bounds: Option<patchdict::points::window::Window>,
     quiet: bool,
 ) -> Result<()> {
-    let mut reader = patchdict::points::open_with(file, &read_options(chunk_points)?)?;
+    let options = ReadOptions {
+        window: bounds,
+        ..read_options(chunk_points)?
+    };
+    let mut reader = patchdict::points::open_with(file, &options)?;
     warn_all(&reader.info().warnings);
     let geo = geoparquet.then(|| {
         let crs = match reader.info().crs.as_deref().map(patchdict::crs::projjson) {
@@ -406,10 +416,14 @@ fn convert(
     }
     if !quiet {
         eprintln!(
-            "wrote {} points in {} row groups to {}",
+            "wrote {} points in {} row groups to {}{}",
             report.points_written,
             report.row_groups,
-            out.display()
+            out.display(),
+            match bounds {
+                Some(b) => format!(" ({} outside --bounds {b} left out)", report.outside),
+                None => String::new(),
+            }
         );
     }
     Ok(())

@@ -38,6 +38,8 @@ pub struct ConvertReport {
     pub points_written: u64,
     /// Points dropped for a NaN or infinite coordinate.
     pub dropped: u64,
+    /// Points left out because they lie outside the reader's window (`--bounds`).
+    pub outside: u64,
     /// Row groups in the output.
     pub row_groups: usize,
 }
@@ -168,6 +170,7 @@ pub fn convert(
         points_read: reader.points_read(),
         points_written: written,
         dropped: reader.dropped(),
+        outside: reader.outside(),
         row_groups: meta.num_row_groups(),
     })
 }

@@ -23,6 +23,7 @@ mod las;
 mod ply;
 
 pub mod convert;
+pub mod window;
 
 use crate::error::{Error, Location, Result};
 use serde::Serialize;
@@ -250,20 +251,31 @@ impl PointChunk {
         self.blue.extend_from_slice(&other.blue);
     }
 
-    /// Removes the points with a NaN or infinite coordinate and returns how many it removed.
-    /// `kept` is cleared, and when something was removed it receives each kept point's
-    /// position before removal.
+    /// Removes the points with a NaN or infinite coordinate, and those outside `window`,
+    /// and returns how many of each it removed. `kept` is cleared, and when something was
+    /// removed it receives each kept point's position before removal.
     ///
-    /// The common case, no such point, costs one vectorised counting pass per axis.
-    fn retain_finite(&mut self, kept: &mut Vec<u32>) -> u64 {
+    /// The common case, no window and no such point, costs one vectorised counting pass
+    /// per axis.
+    fn retain(&mut self, window: Option<&window::Window>, kept: &mut Vec<u32>) -> (u64, u64) {
         kept.clear();
         let bad = |c: &[f64]| c.iter().map(|v| usize::from(!v.is_finite())).sum::<usize>();
-        if bad(&self.x) + bad(&self.y) + bad(&self.z) == 0 {
-            return 0;
+        if window.is_none() && bad(&self.x) + bad(&self.y) + bad(&self.z) == 0 {
+            return (0, 0);
         }
-        let keep: Vec<bool> = (0..self.len())
+        let finite: Vec<bool> = (0..self.len())
             .map(|i| self.x[i].is_finite() && self.y[i].is_finite() && self.z[i].is_finite())
             .collect();
+        let keep: Vec<bool> = match window {
+            None => finite.clone(),
+            Some(w) => (0..self.len())
+                .map(|i| finite[i] && w.contains(self.x[i], self.y[i], self.z[i]))
+                .collect(),
+        };
+        let non_finite = finite.iter().filter(|f| !**f).count() as u64;
+        if keep.iter().all(|&k| k) {
+            return (0, 0);
+        }
         // Chunks hold at most `chunk_points` (a usize from the caller) points; positions
         // past u32 would need a chunk of 4 billion points, which no budget allows.
         kept.extend(
@@ -272,7 +284,7 @@ impl PointChunk {
                 .filter(|(_, k)| **k)
                 .map(|(i, _)| i as u32),
         );
-        let removed = keep.iter().filter(|k| !**k).count();
+        let removed = keep.iter().filter(|k| !**k).count() as u64;
         fn compact<T: Copy>(col: &mut Vec<T>, keep: &[bool]) {
             if col.len() == keep.len() {
                 let mut k = keep.iter();
@@ -290,7 +302,7 @@ impl PointChunk {
         compact(&mut self.red, &keep);
         compact(&mut self.green, &keep);
         compact(&mut self.blue, &keep);
-        removed as u64
+        (non_finite, removed - non_finite)
     }
 }
 
@@ -308,6 +320,9 @@ pub struct ReadOptions {
     /// such a file. For passes that need only positions (the tiler's bounds pass), where
     /// the face pass would cost a second read of the file for nothing.
     pub skip_face_normals: bool,
+    /// Keep only the points inside this box ([`window::Window`]); the others count as
+    /// [`PointReader::outside`], not as dropped.
+    pub window: Option<window::Window>,
 }
 
 impl Default for ReadOptions {
@@ -316,6 +331,7 @@ impl Default for ReadOptions {
             chunk_points: 1 << 19,
             scratch_dir: None,
             skip_face_normals: false,
+            window: None,
         }
     }
 }
@@ -327,6 +343,9 @@ pub struct PointReader {
     chunk_points: usize,
     read: u64,
     dropped: u64,
+    /// Points outside the window (finite ones only).
+    outside: u64,
+    window: Option<window::Window>,
     /// The file index of the last chunk's first record.
     chunk_first: u64,
     /// For the last chunk, when it lost points: each kept point's position in the chunk.
@@ -365,6 +384,11 @@ impl PointReader {
         self.dropped
     }
 
+    /// Finite points left out so far because they lie outside [`ReadOptions::window`].
+    pub fn outside(&self) -> u64 {
+        self.outside
+    }
+
     /// Where the points of the chunk the last [`PointReader::read_chunk`] returned sit in
     /// the file: the index (0-based, dropped points counted) of the chunk's first record,
     /// and, when the chunk lost points to [`PointReader::dropped`], each kept point's
@@ -394,7 +418,9 @@ impl PointReader {
             }
             self.chunk_first = self.read;
             self.read += n as u64;
-            self.dropped += out.retain_finite(&mut self.kept);
+            let (dropped, outside) = out.retain(self.window.as_ref(), &mut self.kept);
+            self.dropped += dropped;
+            self.outside += outside;
             if !out.is_empty() {
                 return Ok(out.len());
             }
@@ -457,6 +483,8 @@ pub fn open_with(path: &Path, options: &ReadOptions) -> Result<PointReader> {
         chunk_points: options.chunk_points,
         read: 0,
         dropped: 0,
+        outside: 0,
+        window: options.window,
         chunk_first: 0,
         kept: Vec::new(),
     })
@@ -491,11 +519,27 @@ mod tests {
             ..Default::default()
         };
         let mut kept = vec![7];
-        assert_eq!(c.retain_finite(&mut kept), 2);
+        assert_eq!(c.retain(None, &mut kept), (2, 0));
         assert_eq!(kept, vec![0, 3]);
         assert_eq!(c.x, vec![0.0, 3.0]);
         assert_eq!(c.intensity, vec![10, 13]);
         assert!(c.nx.is_empty());
+    }
+
+    #[test]
+    fn a_window_removes_outside_points_apart_from_non_finite_ones() {
+        let mut c = PointChunk {
+            x: vec![0.0, f64::NAN, 2.0, 3.0, 0.5],
+            y: vec![0.0, 1.0, 1.0, 3.0, 0.5],
+            z: vec![0.0; 5],
+            ..Default::default()
+        };
+        let w: window::Window = "0,0,2,2".parse().unwrap();
+        let mut kept = Vec::new();
+        // Point 1 is NaN (dropped); point 3 is outside; 0, 2 (on the edge) and 4 stay.
+        assert_eq!(c.retain(Some(&w), &mut kept), (1, 1));
+        assert_eq!(kept, vec![0, 2, 4]);
+        assert_eq!(c.x, vec![0.0, 2.0, 0.5]);
     }
 
     #[test]

@@ -37,6 +37,7 @@ pub(super) fn bin_inputs<'s, 'e>(
             chunk_points: binner.plan.chunk_points,
             scratch_dir: Some(scratch_dir.to_path_buf()),
             skip_face_normals: false,
+            window: None,
         };
         let (batch_tx, batch_rx) = bounded::<Batch>(1);
         let (back_tx, back_rx) = bounded::<PointChunk>(3);
