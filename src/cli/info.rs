@@ -169,6 +169,22 @@ fn text(info: &FileInfo, verified: Option<(u64, u64, Bounds)>) -> String {
             v.description
         );
     }
+    if let Some(c) = &info.copc {
+        let _ = writeln!(
+            s,
+            "copc:        COPC 1.0, {} nodes in {} hierarchy pages, levels {}; octree centre {:?}, half size {}, spacing {}",
+            c.nodes,
+            c.pages,
+            c.levels
+                .iter()
+                .map(|l| format!("{}: {} pts in {} nodes", l.level, l.points, l.nodes))
+                .collect::<Vec<_>>()
+                .join(", "),
+            c.center,
+            c.halfsize,
+            c.spacing
+        );
+    }
     if let Some(p) = &info.ply {
         let _ = writeln!(s, "encoding:    {}", p.encoding);
         for (name, count) in &p.elements {

@@ -20,6 +20,7 @@
 //! dropped, so they never poison bounds downstream.
 
 mod las;
+pub use las::copc::{CopcInfo, CopcLevel};
 mod ply;
 
 pub mod convert;
@@ -176,6 +177,8 @@ pub struct FileInfo {
     pub extra_bytes: Vec<String>,
     /// PLY-specific details.
     pub ply: Option<PlyInfo>,
+    /// The octree of a COPC file (`None` for any other).
+    pub copc: Option<CopcInfo>,
     /// Things that are odd but tolerated, for the user to see.
     pub warnings: Vec<String>,
 }

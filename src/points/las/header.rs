@@ -134,6 +134,7 @@ pub(super) fn file_info(
         vlrs,
         extra_bytes: extra_bytes_names(header),
         ply: None,
+        copc: None,
         warnings,
     })
 }

@@ -12,6 +12,7 @@
 //! [`stream`] (uncompressed records through a memory map) and [`laz`] (the LAZ decompressor
 //! and the checks on its set-up data). [`open`] ties them together.
 
+pub(super) mod copc;
 mod header;
 mod laz;
 mod record;
@@ -107,7 +108,8 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
     let total = header.number_of_points();
     let data_offset = u64::from(raw.offset_to_point_data);
 
-    let info = file_info(path, &raw, &header, format_number, compressed, total)?;
+    let mut info = file_info(path, &raw, &header, format_number, compressed, total)?;
+    info.copc = copc::read(path, &header, &info)?;
     let inner = if compressed {
         let read = read.inner;
         let stream = laz_stream(path, read, &header, layout, data_offset, file_len, total)?;

@@ -90,6 +90,7 @@ pub(super) fn open(path: &Path, options: &ReadOptions) -> Result<(FileInfo, PlyS
         },
         vlrs: Vec::new(),
         extra_bytes: Vec::new(),
+        copc: None,
         ply: Some(PlyInfo {
             encoding: match header.encoding {
                 Encoding::Ascii => "ascii",
