@@ -56,7 +56,6 @@ pub use plan::MemoryPlan;
 pub use state::read_checkpoint_for_fuzzing;
 
 use super::checkpoint;
-use super::omp::Codes;
 use super::output;
 use super::signals::{Cursor, SignalSet};
 use super::surface::{Moments, SurfaceError, SurfaceNorm};
@@ -258,16 +257,10 @@ pub fn train(
     if baseline && !in_memory && !held_x.is_empty() {
         moments = Some(stream_moments(&set, &held, n, plan.batch, &pool)?);
     }
-    let surface = surface_errors(
-        surface.as_ref(),
-        &st,
-        &held_x,
-        moments.as_ref(),
-        k,
-        n,
-        s,
-        &pool,
-    );
+    let pca_surface_error = pca_surface_error(surface.as_ref(), &held_x, moments.as_ref(), s);
+    // The last held-out evaluation coded the held-out rows with the final dictionary
+    // (training evaluates when it stops), so its errors are the summary's.
+    let held_last = st.metrics.iter().rev().find(|m| !m.heldout_rmse.is_nan());
     let seconds = started.elapsed().as_secs_f64();
     let coded = st.seen - seen_at_start;
     let summary = TrainSummary {
@@ -282,14 +275,9 @@ pub fn train(
         train_rows,
         holdout_rows: held.len() as u64,
         rmse: last.map_or(f64::NAN, |m| m.batch_rmse),
-        heldout_rmse: st
-            .metrics
-            .iter()
-            .rev()
-            .find(|m| !m.heldout_rmse.is_nan())
-            .map_or(f64::NAN, |m| m.heldout_rmse),
-        heldout_surface_error: surface.0,
-        pca_surface_error: surface.1,
+        heldout_rmse: held_last.map_or(f64::NAN, |m| m.heldout_rmse),
+        heldout_surface_error: held_last.map_or(f64::NAN, |m| m.heldout_surface_error),
+        pca_surface_error,
         resumed_from,
         already_complete: coded == 0 && resumed_from.is_some(),
         seconds,
@@ -329,35 +317,21 @@ fn stream_moments(
     Ok(m)
 }
 
-/// The held-out rows' relative surface error `‖Φ(x − x̂)‖/‖Φx‖` for the final dictionary's
-/// s-atom codes and for PCA with s components (NaN where the inputs do not say their basis,
-/// or, for PCA, where the signals are longer than [`MAX_BASELINE_DIM`]).
-#[allow(clippy::too_many_arguments)]
-fn surface_errors(
+/// The held-out rows' relative surface error `‖Φ(x − x̂)‖/‖Φx‖` for PCA with s components
+/// (NaN where the inputs do not say their basis, where there are no held-out rows, or
+/// where the signals are longer than [`MAX_BASELINE_DIM`]).
+fn pca_surface_error(
     norm: Option<&SurfaceNorm>,
-    st: &State,
     held_x: &[f32],
     moments: Option<&Moments>,
-    k: usize,
-    n: usize,
     s: usize,
-    pool: &rayon::ThreadPool,
-) -> (f64, f64) {
-    let Some(norm) = norm else {
-        return (f64::NAN, f64::NAN);
-    };
-    if held_x.is_empty() {
-        return (f64::NAN, f64::NAN);
+) -> f64 {
+    match (norm, moments) {
+        (Some(norm), Some(m)) if !held_x.is_empty() => {
+            let mut e = SurfaceError::default();
+            norm.add(held_x, &m.pca(s).reconstruct(held_x), &mut e);
+            e.relative()
+        }
+        _ => f64::NAN,
     }
-    let dict = st.dictionary(n, k);
-    let mut codes = Codes::default();
-    pool.install(|| crate::dict::omp::encode(&dict, held_x, s, &mut codes));
-    let mut ours = SurfaceError::default();
-    pool.install(|| norm.add_codes(&dict.atoms, held_x, &codes, &mut ours));
-    let pca = moments.map_or(f64::NAN, |m| {
-        let mut e = SurfaceError::default();
-        norm.add(held_x, &m.pca(s).reconstruct(held_x), &mut e);
-        e.relative()
-    });
-    (ours.relative(), pca)
 }
