@@ -66,6 +66,12 @@ impl SurfaceNorm {
         }
     }
 
+    /// `‖Φx‖²` of one signal `x`.
+    pub fn norm2(&self, x: &[f32]) -> f64 {
+        let xd: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        self.gram.form(&xd, &xd)
+    }
+
     /// Adds the rows `x` and their codes (row i of `x` is code i) over the K×n `atoms`, in
     /// parallel on the current rayon pool; the sums do not depend on its size.
     pub fn add_codes(&self, atoms: &[f32], x: &[f32], codes: &Codes, acc: &mut SurfaceError) {

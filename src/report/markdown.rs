@@ -61,16 +61,9 @@ pub(super) fn render(
     );
     // Surface-space errors on the held-out rows (train.json's summary): the code's, PCA's
     // with as many components, and the plane's (1 by definition).
-    let summary_f64 = |key: &str| {
-        m.train
-            .as_ref()
-            .and_then(|t| t.summary.as_ref())
-            .and_then(|s| s.get(key))
-            .and_then(serde_json::Value::as_f64)
-    };
     let (ours, pca) = (
-        summary_f64("heldout_surface_error"),
-        summary_f64("pca_surface_error"),
+        m.summary_f64("heldout_surface_error"),
+        m.summary_f64("pca_surface_error"),
     );
     if let Some(t) = &m.train {
         let s = t.params.sparsity;

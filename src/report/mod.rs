@@ -104,10 +104,10 @@ pub fn report(model: &Path, out: Option<&Path>, params: &ReportParams) -> Result
     charts::principal_atoms(&out.join("principal_atoms.png"), &sv, &right, &look)?;
     files.push("principal_atoms.png".to_string());
 
-    let pca = m.train.as_ref().and_then(|t| {
-        let e = t.summary.as_ref()?.get("pca_surface_error")?.as_f64()?;
-        Some((t.params.sparsity, e))
-    });
+    let pca = m
+        .train
+        .as_ref()
+        .and_then(|t| Some((t.params.sparsity, m.summary_f64("pca_surface_error")?)));
     charts::convergence(&out.join("convergence.png"), &metrics, m.is_batch(), pca)?;
     files.push("convergence.png".to_string());
 

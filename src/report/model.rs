@@ -89,6 +89,15 @@ impl Model {
         &self.d[j * self.n..(j + 1) * self.n]
     }
 
+    /// A number from train.json's summary, when the folder has one that says it.
+    pub(super) fn summary_f64(&self, key: &str) -> Option<f64> {
+        self.train
+            .as_ref()
+            .and_then(|t| t.summary.as_ref())
+            .and_then(|s| s.get(key))
+            .and_then(serde_json::Value::as_f64)
+    }
+
     /// Whether the model was trained by batch K-SVD (its convergence is per iteration).
     pub(super) fn is_batch(&self) -> bool {
         self.train

@@ -156,12 +156,10 @@ pub(super) fn pick(m: &Model, model: &Path, tiles: Option<&Path>) -> Result<Opti
         return Ok(None);
     }
     // By surface size, then sampled at evenly spaced quantiles.
-    let size = |c: &Sample| {
-        let mut e = SurfaceError::default();
-        norm.add(&c.coeffs, &vec![0.0; n], &mut e);
-        e.total
-    };
-    let mut sized: Vec<(f64, Sample)> = cands.drain(..).map(|c| (size(&c), c)).collect();
+    let mut sized: Vec<(f64, Sample)> = cands
+        .drain(..)
+        .map(|c| (norm.norm2(&c.coeffs), c))
+        .collect();
     sized.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.patch_id.cmp(&b.1.patch_id)));
     // Quantiles weighted towards the top: most patches of a scan are nearly flat, and the
     // shapes worth seeing (edges, steps, bowls) are in the upper tail.
@@ -208,13 +206,23 @@ pub(super) fn pick(m: &Model, model: &Path, tiles: Option<&Path>) -> Result<Opti
         Some(t) => Some(t.to_path_buf()),
         None => recorded_tiles(&shard),
     };
+    // The tiles manifest once for every sample.
+    let tiling = match &tiles_dir {
+        Some(dir) => {
+            let mpath = dir.join("manifest.json");
+            crate::tiles::manifest::Manifest::read(&mpath)
+                .map(|tm| (dir.as_path(), mpath, tm))
+                .map_err(|e| e.to_string())
+        }
+        None => Err("no tiles folder recorded (pass --tiles)".into()),
+    };
     for s in &mut samples {
-        s.points = match &tiles_dir {
-            Some(dir) => support(dir, s).map(|(found, p)| {
+        s.points = match &tiling {
+            Ok((dir, mpath, tm)) => support(dir, mpath, tm, s).map(|(found, p)| {
                 s.found = Some(found);
                 p
             }),
-            None => Err("no tiles folder recorded (pass --tiles)".into()),
+            Err(why) => Err(why.clone()),
         };
     }
     Ok(Some(samples))
@@ -315,9 +323,12 @@ fn candidates(path: &Path, n: usize) -> Result<Vec<Sample>> {
 
 /// The sample's support: every point of its tile (core and halo) within R of the seed, in
 /// the local frame (the tangents the patch stage uses, from the recorded normal).
-fn support(tiles: &Path, s: &Sample) -> std::result::Result<(u64, Vec<[f64; 3]>), String> {
-    let mpath = tiles.join("manifest.json");
-    let tm = crate::tiles::manifest::Manifest::read(&mpath).map_err(|e| e.to_string())?;
+fn support(
+    tiles: &Path,
+    mpath: &Path,
+    tm: &crate::tiles::manifest::Manifest,
+    s: &Sample,
+) -> std::result::Result<(u64, Vec<[f64; 3]>), String> {
     let entry = tm
         .tiles
         .iter()
