@@ -38,14 +38,7 @@ pub struct GeoContext {
 impl GeoContext {
     /// The input coordinates of a point in tile coordinates.
     pub fn real(&self, p: [f64; 3]) -> [f64; 3] {
-        match &self.normalize {
-            Some(n) => [
-                p[0] / n.scale + n.offset[0],
-                p[1] / n.scale + n.offset[1],
-                p[2] / n.scale + n.offset[2],
-            ],
-            None => p,
-        }
+        self.normalize.map_or(p, |n| n.invert(p))
     }
 }
 

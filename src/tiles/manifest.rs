@@ -36,6 +36,16 @@ impl Normalize {
             (p[2] - self.offset[2]) * self.scale,
         ]
     }
+
+    /// Undoes [`Normalize::apply`]: input coordinates from tile ones.
+    #[inline]
+    pub fn invert(&self, p: [f64; 3]) -> [f64; 3] {
+        [
+            p[0] / self.scale + self.offset[0],
+            p[1] / self.scale + self.offset[1],
+            p[2] / self.scale + self.offset[2],
+        ]
+    }
 }
 
 /// One input as the manifest lists it.
