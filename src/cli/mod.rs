@@ -88,6 +88,10 @@ enum Command {
         /// xmin,ymin,xmax,ymax,zmin,zmax, in the file's coordinates.
         #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX[,ZMIN,ZMAX]")]
         bounds: Option<patchdict::points::window::Window>,
+        /// Print the summary as JSON on stdout (points read, written, dropped, outside the
+        /// window, row groups; for a COPC window read the nodes and bytes read).
+        #[arg(long)]
+        json: bool,
     },
     /// Tile scans on disk into a regular grid with halos, out of core and resumably.
     #[command(
@@ -245,7 +249,16 @@ fn run(cli: Cli) -> Result<()> {
             chunk_points,
             geoparquet,
             bounds,
-        } => convert(&file, &out, chunk_points, geoparquet, bounds, cli.quiet),
+            json,
+        } => convert(
+            &file,
+            &out,
+            chunk_points,
+            geoparquet,
+            bounds,
+            json,
+            cli.quiet,
+        ),
         Command::Tile(args) => tile::run(args, cli.quiet),
         Command::Patches(args) => patches::run_cli(args, cli.quiet),
         Command::Train(args) => train::run_train(args, cli.quiet),
@@ -368,6 +381,7 @@ fn convert(
     chunk_points: u64,
     geoparquet: bool,
     bounds: Option<patchdict::points::window::Window>,
+    json: bool,
     quiet: bool,
 ) -> Result<()> {
     let options = ReadOptions {
@@ -425,6 +439,19 @@ fn convert(
                 None => String::new(),
             }
         );
+        if let Some(c) = &report.copc {
+            eprintln!(
+                "COPC: read {} of {} octree nodes ({:.1}%), {} of {} compressed bytes",
+                c.nodes_read,
+                c.nodes,
+                100.0 * c.nodes_read as f64 / c.nodes.max(1) as f64,
+                c.bytes_read,
+                c.bytes
+            );
+        }
+    }
+    if json {
+        print_json(&report)?;
     }
     Ok(())
 }

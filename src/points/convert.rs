@@ -42,6 +42,9 @@ pub struct ConvertReport {
     pub outside: u64,
     /// Row groups in the output.
     pub row_groups: usize,
+    /// For a window read of a COPC file: the octree nodes and bytes read.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub copc: Option<crate::points::CopcWindowRead>,
 }
 
 fn schema(reader: &PointReader, geo: bool) -> Arc<Schema> {
@@ -172,5 +175,6 @@ pub fn convert(
         dropped: reader.dropped(),
         outside: reader.outside(),
         row_groups: meta.num_row_groups(),
+        copc: reader.copc_read(),
     })
 }

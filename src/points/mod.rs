@@ -21,6 +21,7 @@
 
 mod las;
 pub use las::copc::{CopcInfo, CopcLevel};
+pub use las::copc_stream::CopcWindowRead;
 mod ply;
 
 pub mod convert;
@@ -324,7 +325,10 @@ pub struct ReadOptions {
     /// the face pass would cost a second read of the file for nothing.
     pub skip_face_normals: bool,
     /// Keep only the points inside this box ([`window::Window`]); the others count as
-    /// [`PointReader::outside`], not as dropped.
+    /// [`PointReader::outside`], not as dropped. On LAS and LAZ the box is first put on the
+    /// file's integer grid ([`window::Window::on_grid`]), so a point is kept when its stored
+    /// coordinates lie in the box rounded to the grid, as laspy's `CopcReader.query` does.
+    /// A COPC file is then read node by node, only the nodes whose cube meets the box.
     pub window: Option<window::Window>,
 }
 
@@ -358,6 +362,7 @@ pub struct PointReader {
 enum Inner {
     Las(las::LasStream),
     Laz(Box<las::LazStream>),
+    Copc(Box<las::CopcStream>),
     Ply(Box<ply::PlyStream>),
 }
 
@@ -387,9 +392,24 @@ impl PointReader {
         self.dropped
     }
 
-    /// Finite points left out so far because they lie outside [`ReadOptions::window`].
+    /// Finite points left out so far because they lie outside [`ReadOptions::window`]
+    /// (on a COPC file, with the points of the nodes not read).
     pub fn outside(&self) -> u64 {
         self.outside
+    }
+
+    /// The window actually applied: [`ReadOptions::window`], on the file's grid for LAS
+    /// and LAZ.
+    pub fn window(&self) -> Option<&window::Window> {
+        self.window.as_ref()
+    }
+
+    /// For a window read of a COPC file, the nodes and bytes read so far.
+    pub fn copc_read(&self) -> Option<CopcWindowRead> {
+        match &self.inner {
+            Inner::Copc(s) => Some(s.stats()),
+            _ => None,
+        }
     }
 
     /// Where the points of the chunk the last [`PointReader::read_chunk`] returned sit in
@@ -411,11 +431,17 @@ impl PointReader {
     pub fn read_chunk(&mut self, out: &mut PointChunk) -> Result<usize> {
         loop {
             out.clear();
-            let n = match &mut self.inner {
-                Inner::Las(s) => s.read_chunk(self.chunk_points, out)?,
-                Inner::Laz(s) => s.read_chunk(self.chunk_points, out)?,
-                Inner::Ply(s) => s.read_chunk(self.chunk_points, out)?,
+            let (n, first) = match &mut self.inner {
+                Inner::Las(s) => (s.read_chunk(self.chunk_points, out)?, self.read),
+                Inner::Laz(s) => (s.read_chunk(self.chunk_points, out)?, self.read),
+                Inner::Copc(s) => s.read_chunk(self.chunk_points, out)?,
+                Inner::Ply(s) => (s.read_chunk(self.chunk_points, out)?, self.read),
             };
+            // A COPC window read skips the nodes that miss the window: their points are
+            // outside it, and the file position moves past them.
+            let skipped = first.saturating_sub(self.read);
+            self.read += skipped;
+            self.outside += skipped;
             if n == 0 {
                 return Ok(0);
             }
@@ -453,10 +479,12 @@ pub fn open_with(path: &Path, options: &ReadOptions) -> Result<PointReader> {
     }
     let mut magic = [0u8; 4];
     let got = read_prefix(path, &mut magic)?;
+    let mut window = options.window;
     let (info, inner) = match &magic[..got] {
         b"LASF" => {
-            let (info, stream) = las::open(path)?;
-            (info, stream)
+            let (info, inner, on_grid) = las::open(path, window)?;
+            window = on_grid;
+            (info, inner)
         }
         [b'p', b'l', b'y', b'\n' | b'\r'] => {
             let (info, stream) = ply::open(path, options)?;
@@ -487,7 +515,7 @@ pub fn open_with(path: &Path, options: &ReadOptions) -> Result<PointReader> {
         read: 0,
         dropped: 0,
         outside: 0,
-        window: options.window,
+        window,
         chunk_first: 0,
         kept: Vec::new(),
     })

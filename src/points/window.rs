@@ -1,13 +1,20 @@
 //! A box to read (`--bounds xmin,ymin,xmax,ymax[,zmin,zmax]`, issue 15): the readers keep
 //! only the points inside it, so a task can read its own tile and halo out of a shared
-//! input. On LAS, LAZ and PLY it filters while streaming; every point is still decoded.
+//! input. On LAS, LAZ and PLY it filters while streaming; every point is still decoded. On
+//! COPC only the octree nodes meeting the box are decoded (`las/copc_stream.rs`).
+//!
+//! On LAS and LAZ the box is first put on the file's integer grid ([`Window::on_grid`]): a
+//! point is kept when its stored integers lie between the box's bounds rounded to the grid
+//! (half to even), which is laspy's rule for `CopcReader.query`, so both return the same
+//! points even for a bound that falls between two grid steps.
 
 use std::fmt;
 use std::str::FromStr;
 
 /// An axis-aligned box, bounds included (`min ≤ p ≤ max` on each axis); z unbounded when
-/// only x and y are given.
+/// only x and y are given. Serialised as its `--bounds` string (JSON has no infinity).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub struct Window {
     /// Lower corner.
     pub min: [f64; 3],
@@ -25,6 +32,34 @@ impl Window {
             && y <= self.max[1]
             && self.min[2] <= z
             && z <= self.max[2]
+    }
+
+    /// The box on a LAS grid (`coordinate = integer · scale + offset` per axis): each
+    /// finite bound is rounded to the nearest grid integer (half to even, as numpy's
+    /// `round`, which laspy uses) and mapped back with the decoder's own arithmetic. As
+    /// that arithmetic is monotone, a decoded point is inside the result exactly when its
+    /// integers lie between the rounded bounds. Infinite bounds (z of a 2D box) stay.
+    pub fn on_grid(&self, scale: [f64; 3], offset: [f64; 3]) -> Window {
+        let mut w = *self;
+        for k in 0..3 {
+            let (s, o) = (scale[k], offset[k]);
+            let snap = |v: f64| {
+                if !v.is_finite() {
+                    return v;
+                }
+                // LAS coordinates are i32; a bound beyond their range keeps every point on
+                // that side, as an unrounded one would.
+                let i = ((v - o) / s)
+                    .round_ties_even()
+                    .clamp(f64::from(i32::MIN), f64::from(i32::MAX));
+                i * s + o
+            };
+            let (a, b) = (snap(self.min[k]), snap(self.max[k]));
+            // A negative scale reverses the order.
+            w.min[k] = a.min(b);
+            w.max[k] = a.max(b);
+        }
+        w
     }
 }
 
@@ -67,6 +102,19 @@ impl FromStr for Window {
     }
 }
 
+impl From<Window> for String {
+    fn from(w: Window) -> String {
+        w.to_string()
+    }
+}
+
+impl TryFrom<String> for Window {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
 impl fmt::Display for Window {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
@@ -84,6 +132,30 @@ impl fmt::Display for Window {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn on_the_grid_a_bound_rounds_half_to_even_like_laspy() {
+        let w: Window = "0.0014,0.0015,0.0025,0.0026".parse().unwrap();
+        let g = w.on_grid([0.001; 3], [0.0; 3]);
+        // 1.4 → 1, 1.5 → 2 (even), 2.5 → 2 (even), 2.6 → 3; z stays unbounded.
+        let decoded = |i: i32| f64::from(i) * 0.001 + 0.0;
+        assert_eq!(g.min[0], decoded(1));
+        assert_eq!(g.min[1], decoded(2));
+        assert_eq!(g.max[0], decoded(2));
+        assert_eq!(g.max[1], decoded(3));
+        assert!(g.min[2] == f64::NEG_INFINITY && g.max[2] == f64::INFINITY);
+        // Integers 1 and 2 are in x, 2 and 3 in y: exactly those decoded points.
+        for i in -1..5 {
+            let x = decoded(i);
+            assert_eq!(g.contains(x, decoded(2), 0.0), (1..=2).contains(&i), "{i}");
+            assert_eq!(g.contains(decoded(2), x, 0.0), (2..=3).contains(&i), "{i}");
+        }
+        // An offset grid, a negative scale and a bound beyond the i32 range.
+        let w: Window = "-1e12,10,1e12,20".parse().unwrap();
+        let g = w.on_grid([0.01, -0.5, 1.0], [5.0, 100.0, 0.0]);
+        assert_eq!(g.min[0], f64::from(i32::MIN) * 0.01 + 5.0);
+        assert_eq!((g.min[1], g.max[1]), (10.0, 20.0));
+    }
 
     #[test]
     fn four_or_six_finite_ordered_numbers() {

@@ -5,6 +5,10 @@ octree is built here, copclib writes it), then checks that
   * `patchdict info --json` names it COPC, with the hierarchy's nodes and points per level
     equal to the nodes written, and their sum equal to the file's point count;
   * `patchdict convert` reads every point, the same (x, y, z) as laspy reads;
+  * `convert --bounds` on it returns exactly the points laspy's `CopcReader.query` returns
+    for the same 2D and 3D boxes (bounds on a point, between grid steps, on a half step),
+    reading only some of the nodes, and `tile --bounds` tiles those points, the same on the
+    COPC file as on the source LAZ;
   * `tile` and `patches` run on it;
   * a copy whose root hierarchy page is corrupt (a bad level, a child-page cycle, an entry
     past the end of the file) fails `info` with exit 2 and a message naming the hierarchy.
@@ -71,6 +75,71 @@ def make_copc(src, dst, depth=4):
     return {k: len(v) for k, v in nodes.items()}
 
 
+def xyz(path):
+    t = pq.read_table(path, columns=["x", "y", "z"])
+    return np.stack([t.column(k).to_numpy() for k in "xyz"], 1)
+
+
+def sort(p):
+    return p[np.lexsort(p.T[::-1])]
+
+
+def check_windows(a, path, src):
+    """`convert --bounds` against laspy's CopcReader.query, and `tile --bounds`."""
+    r = laspy.CopcReader.open(path)
+    h = r.header
+    pts = laspy.read(path)
+    X = np.stack([pts.X, pts.Y, pts.Z], 1)
+    mins, maxs = np.array(h.mins), np.array(h.maxs)
+    span = maxs - mins
+    s, o = np.array(h.scales), np.array(h.offsets)
+    rng = np.random.default_rng(3)
+    boxes = []
+    for i in range(8):
+        lo = mins + rng.random(3) * span * 0.8
+        hi = lo + span * np.array([0.1, 0.15, 0.5])
+        if i == 1:  # bounds exactly on a point's coordinates
+            p = X[rng.integers(len(X))] * s + o
+            lo[:2], hi[:2] = p[:2], p[:2] + span[:2] * 0.1
+        if i == 2:  # bounds on half grid steps: numpy rounds half to even
+            lo[:2] = (np.floor((lo[:2] - o[:2]) / s[:2]) + 0.5) * s[:2] + o[:2]
+            hi[:2] = (np.floor((hi[:2] - o[:2]) / s[:2]) + 0.5) * s[:2] + o[:2]
+        boxes.append((lo[:2], hi[:2]) if i % 2 == 0 else (lo, hi))
+    read_some = 0
+    out = os.path.join(a.work, "window.parquet")
+    for lo, hi in boxes:
+        box = ",".join(repr(float(v)) for v in [lo[0], lo[1], hi[0], hi[1], *([lo[2], hi[2]] if len(lo) == 3 else [])])
+        p = run(a.patchdict, "convert", path, "--out", out, "--bounds", box, "--json", "--quiet")
+        rep = json.loads(p.stdout)
+        ours = xyz(out)
+        q = r.query(bounds=laspy.copc.Bounds(np.array(lo), np.array(hi)))
+        theirs = np.stack([q.x, q.y, q.z], 1)
+        assert len(ours) == len(theirs) and np.array_equal(sort(ours), sort(theirs)), \
+            (box, len(ours), len(theirs))
+        c = rep["copc"]
+        assert rep["points_read"] == len(X) and rep["outside"] == len(X) - len(ours), rep
+        assert 0 < c["nodes_read"] <= c["nodes"], c
+        read_some += c["nodes_read"] < c["nodes"]
+        print(f"convert --bounds {box}: {len(ours)} points = laspy's; read {c['nodes_read']} "
+              f"of {c['nodes']} nodes")
+    assert read_some >= 6, "most windows should skip nodes"
+    # tile --bounds: the same points from the COPC file and from the source LAZ.
+    lo, hi = boxes[0]
+    box = ",".join(repr(float(v)) for v in [lo[0], lo[1], hi[0], hi[1]])
+    counts = []
+    for f, name in ((path, "copc"), (src, "laz")):
+        d = os.path.join(a.work, f"tiles-window-{name}")
+        run(a.patchdict, "tile", f, "--out", d, "--halo", "5", "--bounds", box, "--quiet")
+        m = json.load(open(os.path.join(d, "manifest.json")))
+        assert m["bounds_window"], m.keys()
+        i = m["inputs"][0]
+        assert i["points"] == m["points"] + i["dropped"] + i["outside"], i
+        counts.append(m["points"])
+    run(a.patchdict, "convert", path, "--out", out, "--bounds", box, "--quiet")
+    assert counts[0] == counts[1] == len(xyz(out)), counts
+    print(f"tile --bounds: {counts[0]} points tiled from the COPC file and from the LAZ")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--patchdict", required=True)
@@ -108,6 +177,7 @@ def main():
     sort = lambda p: p[np.lexsort(p.T[::-1])]
     assert np.array_equal(sort(ours), sort(theirs)), "convert's points differ from laspy's"
     print(f"convert: {len(ours)} points, the same as laspy's")
+    check_windows(a, path, src)
 
     tiles, patches = os.path.join(a.work, "tiles"), os.path.join(a.work, "patches")
     run(a.patchdict, "tile", path, "--out", tiles, "--halo", "66.2", "--quiet")
@@ -140,6 +210,19 @@ def main():
         r = run(a.patchdict, "info", p, ok=False)
         assert r.returncode == 2 and "COPC hierarchy" in r.stderr and "panicked" not in r.stderr, (name, r.returncode, r.stderr)
         print(f"corrupt hierarchy ({name}): exit 2: {r.stderr.strip()[:140]}")
+    # A node's offset moved by a few bytes, still inside the file: `info` cannot tell, but
+    # a window read checks the nodes against the LAZ chunk table before decoding any.
+    bad = bytearray(blob)
+    first = struct.unpack_from("<Q", bad, root + 16)[0]
+    bad[root + 16:root + 24] = struct.pack("<Q", first + 7)
+    p = os.path.join(a.work, "bad.copc.laz")
+    with open(p, "wb") as f:
+        f.write(bad)
+    r = run(a.patchdict, "convert", p, "--out", os.path.join(a.work, "bad.parquet"),
+            "--bounds", "0,0,1e9,1e9", ok=False)
+    assert r.returncode == 2 and "is not LAZ chunk" in r.stderr and "panicked" not in r.stderr, r.stderr
+    assert not os.path.exists(os.path.join(a.work, "bad.parquet"))
+    print(f"corrupt node offset: exit 2: {r.stderr.strip()[:140]}")
     print("all COPC checks passed")
 
 

@@ -3,7 +3,7 @@
 //! 160 bytes, the first VLR) and a hierarchy (`copc`, record 1000) of 32-byte entries
 //! `{level, x, y, z: i32; offset: u64; byte_size: i32; point_count: i32}` in pages, where
 //! `point_count = −1` points at a child page. The points read as any LAZ (issue 15); this
-//! module reads and checks the octree, for `info` and for window reads to come.
+//! module reads and checks the octree, for `info` and for window reads (`copc_stream`).
 //!
 //! The hierarchy is untrusted input: pages are read from the file at their offsets, and
 //! every offset, size, key and count is checked before use, with a visited set and a depth
@@ -88,8 +88,13 @@ fn i32_at(b: &[u8], at: usize) -> i32 {
     i32::from_le_bytes(a)
 }
 
-/// The COPC info of a LAS/LAZ file with the given header, or `None` when it is not COPC.
-pub(crate) fn read(path: &Path, header: &las::Header, info: &FileInfo) -> Result<Option<CopcInfo>> {
+/// The COPC info of a LAS/LAZ file with the given header and the hierarchy's entries for
+/// nodes (child-page pointers left out), or `None` when it is not COPC.
+pub(crate) fn read(
+    path: &Path,
+    header: &las::Header,
+    info: &FileInfo,
+) -> Result<Option<(CopcInfo, Vec<Entry>)>> {
     let Some(vlr) = header
         .vlrs()
         .iter()
@@ -158,7 +163,7 @@ pub(crate) fn read(path: &Path, header: &las::Header, info: &FileInfo) -> Result
             ),
         ));
     }
-    Ok(Some(CopcInfo {
+    let info = CopcInfo {
         center,
         halfsize,
         spacing,
@@ -175,7 +180,22 @@ pub(crate) fn read(path: &Path, header: &las::Header, info: &FileInfo) -> Result
                 points,
             })
             .collect(),
-    }))
+    };
+    Ok(Some((info, entries.1)))
+}
+
+impl CopcInfo {
+    /// The cube of the node `[level, x, y, z]`: its lower and upper corners.
+    pub(crate) fn cube(&self, key: [i32; 4]) -> ([f64; 3], [f64; 3]) {
+        let side = 2.0 * self.halfsize / f64::from(1u32 << key[0].clamp(0, MAX_LEVEL));
+        let mut lo = [0.0; 3];
+        let mut hi = [0.0; 3];
+        for k in 0..3 {
+            lo[k] = self.center[k] - self.halfsize + f64::from(key[k + 1]) * side;
+            hi[k] = lo[k] + side;
+        }
+        (lo, hi)
+    }
 }
 
 /// Every entry of the hierarchy rooted at the page `(offset, size)` of a file of `len`

@@ -57,7 +57,7 @@ impl LazStream {
 }
 
 /// The layers the selective decompressor must decode for the columns patchdict reads.
-fn laz_selection(has_color: bool) -> laz::DecompressionSelection {
+pub(super) fn laz_selection(has_color: bool) -> laz::DecompressionSelection {
     use laz::DecompressionSelection as S;
     let mut bits = S::XY_RETURNS_CHANNEL | S::Z | S::CLASSIFICATION | S::INTENSITY;
     if has_color {
@@ -76,32 +76,7 @@ pub(super) fn laz_stream(
     file_len: u64,
     total: u64,
 ) -> Result<LazStream> {
-    let vlr = header
-        .vlrs()
-        .iter()
-        .find(|v| v.user_id == laz::LazVlr::USER_ID && v.record_id == laz::LazVlr::RECORD_ID)
-        .ok_or_else(|| {
-            Error::malformed(
-                path,
-                Location::File,
-                "the point format is compressed but there is no `laszip encoded` VLR",
-            )
-        })?;
-    let laz_err = |e: laz::LasZipError| {
-        Error::malformed(path, Location::File, format!("invalid LAZ data: {e}"))
-    };
-    let vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(laz_err)?;
-    if vlr.items_size() != layout.len as u64 {
-        return Err(Error::malformed(
-            path,
-            Location::File,
-            format!(
-                "the laszip VLR describes {}-byte points, the header {}-byte records",
-                vlr.items_size(),
-                layout.len
-            ),
-        ));
-    }
+    let vlr = laz_vlr(path, header, &layout)?;
     check_chunk_table(path, &mut read, data_offset, file_len)?;
     check_chunk_sizes(path, &mut read, data_offset, &vlr, total)?;
     read.seek(SeekFrom::Start(data_offset))
@@ -117,7 +92,7 @@ pub(super) fn laz_stream(
             "the LAZ decoder failed on its set-up data",
         )
     })?
-    .map_err(laz_err)?;
+    .map_err(laz_err(path))?;
     Ok(LazStream {
         path: path.to_path_buf(),
         decompressor,
@@ -128,10 +103,46 @@ pub(super) fn laz_stream(
     })
 }
 
+fn laz_err(path: &Path) -> impl Fn(laz::LasZipError) -> Error + '_ {
+    move |e| Error::malformed(path, Location::File, format!("invalid LAZ data: {e}"))
+}
+
+/// The header's `laszip encoded` VLR, checked against the record layout.
+pub(super) fn laz_vlr(
+    path: &Path,
+    header: &las::Header,
+    layout: &RecordLayout,
+) -> Result<laz::LazVlr> {
+    let vlr = header
+        .vlrs()
+        .iter()
+        .find(|v| v.user_id == laz::LazVlr::USER_ID && v.record_id == laz::LazVlr::RECORD_ID)
+        .ok_or_else(|| {
+            Error::malformed(
+                path,
+                Location::File,
+                "the point format is compressed but there is no `laszip encoded` VLR",
+            )
+        })?;
+    let vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(laz_err(path))?;
+    if vlr.items_size() != layout.len as u64 {
+        return Err(Error::malformed(
+            path,
+            Location::File,
+            format!(
+                "the laszip VLR describes {}-byte points, the header {}-byte records",
+                vlr.items_size(),
+                layout.len
+            ),
+        ));
+    }
+    Ok(vlr)
+}
+
 /// A LAZ file starts its point data with the offset of its chunk table, which is written
 /// last. When it points past the end, the file was cut short; say so, rather than letting
 /// the decoder fail with a bare "failed to fill whole buffer".
-fn check_chunk_table(
+pub(super) fn check_chunk_table(
     path: &Path,
     read: &mut BufReader<File>,
     data_offset: u64,
@@ -212,31 +223,11 @@ fn check_chunk_sizes(
     vlr: &laz::LazVlr,
     total: u64,
 ) -> Result<()> {
-    const SMALL: u64 = 256 << 20;
-    const MOST: u64 = 1 << 30;
-    let point = vlr.items_size().max(1);
-    let check = |points: u64, what: &str| -> Result<()> {
-        let bytes = points.saturating_mul(point);
-        if bytes > MOST || (points > total && bytes > SMALL) {
-            return Err(Error::malformed(
-                path,
-                Location::File,
-                format!(
-                    "{what} of {points} points ({} MiB decoded) is implausible for a file of {total} points: the LAZ set-up data is damaged",
-                    bytes >> 20
-                ),
-            ));
-        }
-        Ok(())
-    };
+    let check = |points: u64, what: &str| check_chunk_points(path, vlr, points, total, what);
     if !vlr.uses_variable_size_chunks() {
         check(u64::from(vlr.chunk_size()), "the laszip VLR's chunk size")?;
     }
-    read.seek(SeekFrom::Start(data_offset))
-        .map_err(|e| Error::io(path, "cannot seek", e))?;
-    let table = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        laz::laszip::ChunkTable::read_from(&mut *read, vlr)
-    }));
+    let table = read_chunk_table(path, read, data_offset, vlr)?;
     // A table that does not decode is reported by the decoder's own set-up just after.
     // The decoder also reads a chunk's compressed bytes into a buffer of the size the table
     // gives (found by the `las` fuzz target: a capacity overflow), so those must fit in the
@@ -248,9 +239,9 @@ fn check_chunk_sizes(
         .map_err(|e| Error::io(path, "cannot stat", e))?
         .len()
         .saturating_sub(data_offset + 8);
-    if let Ok(Ok(table)) = table {
+    if let Some(table) = table {
         let mut bytes = 0u64;
-        for (i, e) in table.as_ref().iter().enumerate() {
+        for (i, e) in table.iter().enumerate() {
             if vlr.uses_variable_size_chunks() {
                 check(e.point_count, &format!("chunk {i}"))?;
             }
@@ -265,21 +256,71 @@ fn check_chunk_sizes(
                 ));
             }
         }
-        check_layer_sizes(path, read, data_offset + 8, vlr, table.as_ref())?;
+        let mut at = data_offset + 8;
+        let chunks = table.iter().enumerate().map(|(i, e)| {
+            let start = at;
+            at = at.saturating_add(e.byte_count);
+            (i, start, e.byte_count)
+        });
+        check_layer_sizes(path, read, vlr, chunks)?;
     }
     Ok(())
 }
 
-/// Point formats 6–10 are compressed in layers: each chunk starts with its first point raw,
+/// A chunk of `points` points must decode into a plausible buffer: at most 1 GiB, and when
+/// it claims more points than the file's `total` (a small file in one default
+/// 50,000-point chunk), at most 256 MiB.
+pub(super) fn check_chunk_points(
+    path: &Path,
+    vlr: &laz::LazVlr,
+    points: u64,
+    total: u64,
+    what: &str,
+) -> Result<()> {
+    const SMALL: u64 = 256 << 20;
+    const MOST: u64 = 1 << 30;
+    let bytes = points.saturating_mul(vlr.items_size().max(1));
+    if bytes > MOST || (points > total && bytes > SMALL) {
+        return Err(Error::malformed(
+            path,
+            Location::File,
+            format!(
+                "{what} of {points} points ({} MiB decoded) is implausible for a file of {total} points: the LAZ set-up data is damaged",
+                bytes >> 20
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The LAZ chunk table, or `None` when it does not decode (which the decoder's own set-up
+/// then reports). Call after [`check_chunk_table`], which bounds its size.
+pub(super) fn read_chunk_table(
+    path: &Path,
+    read: &mut BufReader<File>,
+    data_offset: u64,
+    vlr: &laz::LazVlr,
+) -> Result<Option<Vec<laz::laszip::ChunkTableEntry>>> {
+    read.seek(SeekFrom::Start(data_offset))
+        .map_err(|e| Error::io(path, "cannot seek", e))?;
+    let table = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        laz::laszip::ChunkTable::read_from(&mut *read, vlr)
+    }));
+    Ok(match table {
+        Ok(Ok(t)) => Some(t.as_ref().to_vec()),
+        _ => None,
+    })
+}
+
+/// Point formats 6–10 are compressed in layers: each chunk (`(index, start, bytes)`) starts with its first point raw,
 /// a u32 point count, and a u32 byte size per layer, and the decoder zero-fills a buffer of
 /// each claimed size before reading it (found by the `las` fuzz target: 2.2 GB for a damaged
 /// 1000-point file). Each chunk's layers must fit in the chunk's bytes.
-fn check_layer_sizes(
+pub(super) fn check_layer_sizes(
     path: &Path,
     read: &mut BufReader<File>,
-    first_chunk: u64,
     vlr: &laz::LazVlr,
-    table: &[laz::laszip::ChunkTableEntry],
+    chunks: impl Iterator<Item = (usize, u64, u64)>,
 ) -> Result<()> {
     use laz::LazItemType as T;
     use std::io::Read;
@@ -295,12 +336,9 @@ fn check_layer_sizes(
         };
     }
     let header = vlr.items_size() + 4;
-    let mut at = first_chunk;
     let mut sizes = vec![0u8; 4 * layers as usize];
-    for (i, e) in table.iter().enumerate() {
-        let start = at;
-        at = at.saturating_add(e.byte_count);
-        if e.byte_count < header + sizes.len() as u64 {
+    for (i, start, byte_count) in chunks {
+        if byte_count < header + sizes.len() as u64 {
             continue; // Too short to hold its own header: the decoder reports that.
         }
         read.seek(SeekFrom::Start(start + header))
@@ -310,7 +348,7 @@ fn check_layer_sizes(
             .chunks_exact(4)
             .map(|b| u64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])))
             .sum();
-        let room = e.byte_count - header - sizes.len() as u64;
+        let room = byte_count - header - sizes.len() as u64;
         if total > room {
             return Err(Error::malformed(
                 path,

@@ -13,17 +13,20 @@
 //! and the checks on its set-up data). [`open`] ties them together.
 
 pub(super) mod copc;
+pub(super) mod copc_stream;
 mod header;
 mod laz;
 mod record;
 mod stream;
 
+pub(super) use self::copc_stream::CopcStream;
 pub(super) use self::laz::LazStream;
 pub(super) use self::stream::LasStream;
 
 use self::header::{check_evlr_length, file_info, ClampedSeek};
 use self::laz::laz_stream;
 use self::record::RecordLayout;
+use super::window::Window;
 use super::{FileInfo, Inner};
 use crate::error::{Error, Location, Result};
 use las::point::Format as LasFormat;
@@ -32,7 +35,12 @@ use std::io::{BufReader, Seek, SeekFrom};
 use std::path::Path;
 
 /// Opens a LAS or LAZ file: parses the header, VLRs, EVLRs and CRS, and sets up the stream.
-pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
+/// A window is put on the file's grid and returned; with it, a COPC file is read node by
+/// node, only the nodes meeting it.
+pub(super) fn open(
+    path: &Path,
+    window: Option<Window>,
+) -> Result<(FileInfo, Inner, Option<Window>)> {
     let las_err = |source: las::Error| Error::Las {
         path: path.to_path_buf(),
         source,
@@ -105,12 +113,28 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
         }
     }
     let layout = RecordLayout::new(path, format_number, raw.point_data_record_length, t)?;
+    let window = window.map(|w| w.on_grid(t.map(|a| a.0), t.map(|a| a.1)));
     let total = header.number_of_points();
     let data_offset = u64::from(raw.offset_to_point_data);
 
     let mut info = file_info(path, &raw, &header, format_number, compressed, total)?;
-    info.copc = copc::read(path, &header, &info)?;
-    let inner = if compressed {
+    let copc = copc::read(path, &header, &info)?;
+    info.copc = copc.as_ref().map(|c| c.0.clone());
+    let inner = if let (Some((copc, entries)), Some(window), true) = (&copc, &window, compressed) {
+        let stream = copc_stream::copc_stream(
+            path,
+            read.inner,
+            &header,
+            layout,
+            data_offset,
+            file_len,
+            total,
+            (copc, entries),
+            window,
+            [t[0].0, t[1].0, t[2].0],
+        )?;
+        Inner::Copc(Box::new(stream))
+    } else if compressed {
         let read = read.inner;
         let stream = laz_stream(path, read, &header, layout, data_offset, file_len, total)?;
         Inner::Laz(Box::new(stream))
@@ -130,5 +154,5 @@ pub(super) fn open(path: &Path) -> Result<(FileInfo, Inner)> {
             next: 0,
         })
     };
-    Ok((info, inner))
+    Ok((info, inner, window))
 }
