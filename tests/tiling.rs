@@ -227,12 +227,32 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
     );
 
     let victim = dir.path().join("victim");
+    let (kills, mid_binning) = kill_until_done(&victim, 30.0, &|k| args(&victim, k));
+    assert!(
+        kills >= 3 && mid_binning >= 1,
+        "{kills} kills, {mid_binning} mid-binning: too quick for this test"
+    );
+    assert_eq!(
+        all_bytes(&reference),
+        all_bytes(&victim),
+        "after {kills} kills"
+    );
+    check_tiling(&victim, 1_560_000 - nan as u64);
+}
+
+/// Runs `args(kills)` and SIGKILLs it after a varied delay (`base_ms` plus up to 90 ms)
+/// until a run finishes; returns the kills and how many landed in the middle of binning.
+fn kill_until_done(
+    victim: &Path,
+    base_ms: f64,
+    args: &dyn Fn(usize) -> Vec<String>,
+) -> (usize, usize) {
     let mut delay_ms = 15.0;
     let mut kills = 0;
     let mut mid_binning = 0;
     loop {
         let mut child = Command::new(env!("CARGO_BIN_EXE_patchdict"))
-            .args(args(&victim, kills))
+            .args(args(kills))
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
@@ -249,7 +269,7 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();
         kills += 1;
-        assert_no_half_written(&victim);
+        assert_no_half_written(victim);
         let journal = std::fs::read(victim.join(".work/journal.json"))
             .ok()
             .and_then(|j| serde_json::from_slice::<serde_json::Value>(&j).ok());
@@ -264,19 +284,110 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
         }
         // Each rerun resumes from the last checkpoint, so short, varied lifetimes still
         // finish, landing kills all through binning and assembling.
-        delay_ms = 30.0 + f64::from((kills as u32 * 37) % 90);
+        delay_ms = base_ms + f64::from((kills as u32 * 37) % 90);
         assert!(kills < 300, "never finished");
     }
+    (kills, mid_binning)
+}
+
+#[test]
+fn a_window_tiles_exactly_its_points_and_resumes_to_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let las = dir.path().join("big.las");
+    write_las(&las, 800_000, 300.0, 5, None);
+    // NaN points inside the window count as dropped, not as outside it.
+    let ply = dir.path().join("z.ply");
+    let nan = write_ply_at(&ply, 40_000, [1150.0, 2150.0, 5.0], 0);
+    let window = "1100,2100,1250.5,2230.25";
+    let variants = [("2", "64MiB", "40000"), ("1", "100MiB", "70000")];
+    let args = |out: &Path, v: usize| -> Vec<String> {
+        let (threads, budget, ckpt) = variants[v % variants.len()];
+        let mut a: Vec<String> = ["tile", s(&las), s(&ply), "--out", s(out), "--mode", "xy"]
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        for (k, v) in [
+            ("--halo", "2"),
+            ("--tile-size", "20"),
+            ("--bounds", window),
+            ("--checkpoint-points", ckpt),
+            ("--memory-budget", budget),
+            ("--threads", threads),
+        ] {
+            a.extend([k.to_string(), v.to_string()]);
+        }
+        a.push("--quiet".into());
+        a
+    };
+    let reference = dir.path().join("ref");
+    let started = std::time::Instant::now();
+    let out = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+        .args(args(&reference, 0))
+        .output()
+        .unwrap();
+    // Kills start after the bounds pass, which reads every input through the window.
+    let base_ms = 0.4 * started.elapsed().as_secs_f64() * 1000.0;
     assert!(
-        kills >= 3 && mid_binning >= 1,
-        "{kills} kills, {mid_binning} mid-binning: too quick for this test"
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The points tiled are exactly those a windowed read keeps, by source index.
+    let m = Manifest::read(&reference.join("manifest.json")).unwrap();
+    let w: patchdict::points::window::Window = window.parse().unwrap();
+    let mut inside = std::collections::BTreeSet::new();
+    for (input, file) in m.inputs.iter().zip([&las, &ply]) {
+        let opts = patchdict::points::ReadOptions {
+            window: Some(w),
+            ..Default::default()
+        };
+        let mut r = patchdict::points::open_with(file, &opts).unwrap();
+        let mut c = PointChunk::default();
+        while r.read_chunk(&mut c).unwrap() > 0 {
+            let (first, kept) = r.last_chunk_positions();
+            for i in 0..c.len() {
+                let at = if kept.is_empty() {
+                    i as u64
+                } else {
+                    u64::from(kept[i])
+                };
+                assert!(w.contains(c.x[i], c.y[i], c.z[i]));
+                inside.insert(input.first + first + at);
+            }
+        }
+        assert_eq!(input.dropped, r.dropped(), "{}", input.path);
+        assert_eq!(input.outside, Some(r.outside()), "{}", input.path);
+        assert_eq!(input.points, r.points_read());
+    }
+    assert_eq!(m.inputs[1].dropped, nan as u64);
+    assert_eq!(m.dropped, nan as u64);
+    assert!(inside.len() > 10_000 && (inside.len() as u64) < m.inputs[0].points / 3);
+    let tiled = check_tiling(&reference, inside.len() as u64);
+    let tiled: std::collections::BTreeSet<u64> = tiled.keys().copied().collect();
+    assert_eq!(tiled, inside);
+    assert_eq!(m.bounds_window, Some(w));
+
+    let victim = dir.path().join("victim");
+    let (kills, mid_binning) = kill_until_done(&victim, base_ms, &|k| args(&victim, k));
+    assert!(
+        kills >= 2 && mid_binning >= 1,
+        "{kills} kills, {mid_binning} mid-binning"
     );
     assert_eq!(
         all_bytes(&reference),
         all_bytes(&victim),
         "after {kills} kills"
     );
-    check_tiling(&victim, 1_560_000 - nan as u64);
+
+    // Resuming with another window is refused, naming the flag.
+    let mut again = args(&victim, 0);
+    let i = again.iter().position(|a| a == "--bounds").unwrap();
+    again[i + 1] = "0,0,1,1".into();
+    common::fails(
+        &again.iter().map(|a| a.as_str()).collect::<Vec<_>>(),
+        2,
+        "--bounds 1100,2100,1250.5,2230.25 then, 0,0,1,1 now",
+    );
 }
 
 #[test]

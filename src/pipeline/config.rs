@@ -80,6 +80,8 @@ pub struct Dataset {
     pub normalize: Normalization,
     /// Tile size; default from the density.
     pub tile_size: Option<f64>,
+    /// Only the points in this box: `"xmin,ymin,xmax,ymax[,zmin,zmax]"` (`tile --bounds`).
+    pub bounds: Option<crate::points::window::Window>,
 }
 
 impl Dataset {
@@ -90,6 +92,7 @@ impl Dataset {
             tile_size: self.tile_size,
             mode: self.mode,
             normalize: self.normalize,
+            bounds: self.bounds,
             ..TileParams::default()
         }
     }

@@ -8,6 +8,7 @@ use super::manifest::{Fingerprint, Normalize, Params};
 use super::{ValidTileParams, MAX_HALO_RATIO, MAX_TILES};
 use crate::error::{Error, Result};
 use crate::params::{num, ParamError};
+use crate::points::window::Window;
 use crate::points::{open_with, Bounds, PointChunk, ReadOptions};
 use crate::progress::{Observer, Phase};
 use std::path::Path;
@@ -71,10 +72,14 @@ pub(super) fn plan_grid(
     inputs: &[Input],
     observer: &dyn Observer,
 ) -> Result<Params> {
+    // With a window, every input is read through it: the header's box and count describe
+    // the whole file.
+    let window = params.bounds.as_ref();
     let usable = |b: &Option<Bounds>| {
-        b.as_ref().is_some_and(|b| {
-            (0..3).all(|a| b.min[a].is_finite() && b.max[a].is_finite() && b.min[a] <= b.max[a])
-        })
+        window.is_none()
+            && b.as_ref().is_some_and(|b| {
+                (0..3).all(|a| b.min[a].is_finite() && b.max[a].is_finite() && b.min[a] <= b.max[a])
+            })
     };
     let to_read = inputs
         .iter()
@@ -85,13 +90,21 @@ pub(super) fn plan_grid(
         observer.position(Phase::TileBounds, 0);
     }
     let mut all = Bounds::empty();
+    let mut points = 0u64;
     for i in inputs {
         if i.points == 0 {
             continue;
         }
         let b = match (usable(&i.bounds), i.bounds) {
-            (true, Some(b)) => b,
-            _ => read_bounds(&i.path, observer)?,
+            (true, Some(b)) => {
+                points = points.saturating_add(i.points);
+                b
+            }
+            _ => {
+                let (b, kept) = read_bounds(&i.path, window, observer)?;
+                points = points.saturating_add(if window.is_some() { kept } else { i.points });
+                b
+            }
         };
         if !b.is_empty() {
             for a in 0..3 {
@@ -120,7 +133,6 @@ pub(super) fn plan_grid(
         Some(n) => (n.apply(all.min), n.apply(all.max)),
         None => (all.min, all.max),
     };
-    let points = inputs.iter().fold(0u64, |a, i| a.saturating_add(i.points));
     let tile_size = params
         .tile_size
         .unwrap_or_else(|| auto_tile_size(mode, points, min, max, params.halo));
@@ -144,26 +156,35 @@ pub(super) fn plan_grid(
             .collect(),
         counts: inputs.iter().map(|i| i.points).collect(),
         formats: inputs.iter().map(|i| i.format.name().to_string()).collect(),
+        bounds: params.bounds,
     })
 }
 
-fn read_bounds(path: &Path, observer: &dyn Observer) -> Result<Bounds> {
+/// The bounds of an input's points (those in `window`, if given) and how many there are.
+fn read_bounds(
+    path: &Path,
+    window: Option<&Window>,
+    observer: &dyn Observer,
+) -> Result<(Bounds, u64)> {
     let mut reader = open_with(
         path,
         &ReadOptions {
             skip_face_normals: true,
+            window: window.copied(),
             ..Default::default()
         },
     )?;
     let mut chunk = PointChunk::default();
     let mut b = Bounds::empty();
-    let mut last = 0;
+    let (mut last, mut kept) = (0, 0u64);
     while reader.read_chunk(&mut chunk)? > 0 {
         b.grow(&chunk);
+        kept += chunk.len() as u64;
         observer.advance(Phase::TileBounds, reader.points_read() - last);
         last = reader.points_read();
     }
-    Ok(b)
+    observer.advance(Phase::TileBounds, reader.points_read() - last);
+    Ok((b, kept))
 }
 
 #[cfg(test)]

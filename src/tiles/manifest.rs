@@ -9,6 +9,7 @@
 use super::grid::{Key, Mode};
 use crate::error::Result;
 use crate::io::read_json;
+use crate::points::window::Window;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -57,10 +58,13 @@ pub struct InputEntry {
     pub format: String,
     /// File size in bytes.
     pub bytes: u64,
-    /// Points the header claims; with `dropped` removed, the points tiled.
+    /// Points the header claims; with `dropped` (and `outside`) removed, the points tiled.
     pub points: u64,
     /// Points dropped for a NaN or infinite coordinate.
     pub dropped: u64,
+    /// With `--bounds`: the points outside the window, left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outside: Option<u64>,
     /// The global index of this input's first point: a tile record's `source` minus
     /// `first` is the point's position in this file.
     pub first: u64,
@@ -108,6 +112,9 @@ pub struct Manifest {
     pub crs: Option<String>,
     /// Tile records carry normals.
     pub normals: bool,
+    /// The window tiled (`--bounds`, in input coordinates), absent when every point was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds_window: Option<Window>,
     /// Points tiled (the sum of the core counts).
     pub points: u64,
     /// Halo copies (the sum of the halo counts).
@@ -178,6 +185,9 @@ pub struct Params {
     pub counts: Vec<u64>,
     /// The inputs' formats, in order.
     pub formats: Vec<String>,
+    /// The window tiled (`--bounds`), or absent for every point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<Window>,
 }
 
 /// Where a tiling is.
@@ -278,6 +288,9 @@ pub struct SpillEntry {
 pub struct InputDone {
     /// Points dropped.
     pub dropped: u64,
+    /// Points outside the window (`--bounds`).
+    #[serde(default)]
+    pub outside: u64,
 }
 
 /// `DIR/.work/journal.json`.
@@ -339,5 +352,6 @@ pub(super) fn test_journal(
         inputs: Vec::new(),
         counts: Vec::new(),
         formats: Vec::new(),
+        bounds: None,
     })
 }

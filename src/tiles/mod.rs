@@ -332,6 +332,7 @@ fn build_manifest(j: &Journal, inputs: &[Input], tiles: Vec<manifest::TileEntry>
         normalize: p.normalize,
         crs: p.crs.clone(),
         normals: p.normals,
+        bounds_window: p.bounds,
         points: j.stats.points,
         halo_points: tiles.iter().map(|t| t.halo).sum(),
         dropped: j.stats.dropped,
@@ -349,6 +350,7 @@ fn build_manifest(j: &Journal, inputs: &[Input], tiles: Vec<manifest::TileEntry>
                 bytes: i.bytes,
                 points: i.points,
                 dropped: d.dropped,
+                outside: p.bounds.map(|_| d.outside),
                 first: i.first,
                 done: true,
             })

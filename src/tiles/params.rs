@@ -2,13 +2,14 @@
 //! `[[dataset]]` tables of `patchdict run` and the library all use [`TileParams`], and
 //! [`TileParams::check`] turns it into the [`ValidTileParams`] that [`super::tile`] runs on.
 //!
-//! `halo`, `tile_size`, `mode` and `normalize` decide the tiling; the journal records them
+//! `halo`, `tile_size`, `mode`, `normalize` and `bounds` decide the tiling; the journal records them
 //! resolved (`manifest::Params`) and a rerun must ask for the same. `memory_budget`,
 //! `threads` and `checkpoint_points` are resources: they never change an output, so they
 //! are neither recorded nor compared.
 
 use super::grid::Mode;
 use crate::params::{at_least, non_negative, positive, within, ByteSize, ParamError};
+use crate::points::window::Window;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -103,6 +104,11 @@ pub struct TileParams {
     /// Points between checkpoints (resume granularity).
     #[arg(long, hide = true, default_value_t = DEFAULT_CHECKPOINT_POINTS)]
     pub checkpoint_points: u64,
+    /// Tile only the points in this box, bounds included: xmin,ymin,xmax,ymax or
+    /// xmin,ymin,xmax,ymax,zmin,zmax, in the inputs' coordinates (before --normalize). On
+    /// COPC inputs only the octree nodes meeting the box are decoded.
+    #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX[,ZMIN,ZMAX]")]
+    pub bounds: Option<Window>,
 }
 
 impl Default for TileParams {
@@ -116,6 +122,7 @@ impl Default for TileParams {
             memory_budget: DEFAULT_BUDGET,
             threads: None,
             checkpoint_points: DEFAULT_CHECKPOINT_POINTS,
+            bounds: None,
         }
     }
 }
@@ -139,6 +146,8 @@ pub struct ValidTileParams {
     pub threads: usize,
     /// Points between checkpoints, ≥ 1.
     pub checkpoint_points: u64,
+    /// Only the points in this box are tiled.
+    pub bounds: Option<Window>,
 }
 
 impl TileParams {
@@ -172,6 +181,7 @@ impl TileParams {
             memory_budget: self.memory_budget,
             threads,
             checkpoint_points,
+            bounds: self.bounds,
         })
     }
 }

@@ -62,6 +62,16 @@ pub(super) fn check_same(
             params.normalize
         ));
     }
+    if params.bounds != p.bounds {
+        let show = |b: &Option<crate::points::window::Window>| {
+            b.map_or("none".to_string(), |w| w.to_string())
+        };
+        diffs.push(format!(
+            "--bounds {} then, {} now",
+            show(&p.bounds),
+            show(&params.bounds)
+        ));
+    }
     match params.tile_size {
         Some(s) if s != p.tile_size => {
             diffs.push(format!("--tile-size {} then, {s} now", p.tile_size))

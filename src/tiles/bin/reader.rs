@@ -37,14 +37,14 @@ pub(super) fn bin_inputs<'s, 'e>(
             chunk_points: binner.plan.chunk_points,
             scratch_dir: Some(scratch_dir.to_path_buf()),
             skip_face_normals: false,
-            window: None,
+            window: journal.params.bounds,
         };
         let (batch_tx, batch_rx) = bounded::<Batch>(1);
         let (back_tx, back_rx) = bounded::<PointChunk>(3);
         let stop = Arc::new(AtomicBool::new(false));
         let reader_stop = Arc::clone(&stop);
         let path = input.path.clone();
-        let reader = scope.spawn(move || -> Result<Option<u64>> {
+        let reader = scope.spawn(move || -> Result<Option<(u64, u64)>> {
             let mut reader = open_with(&path, &options)?;
             loop {
                 if reader_stop.load(Ordering::Relaxed) {
@@ -54,8 +54,9 @@ pub(super) fn bin_inputs<'s, 'e>(
                 let begin = reader.points_read();
                 let n = pool.install(|| reader.read_chunk(&mut chunk))?;
                 if n == 0 {
-                    // The end: report every record read, dropped ones included.
-                    return Ok(Some(reader.points_read()));
+                    // The end: the input's dropped and outside points. The reader reads
+                    // from the start even on a resume, so these are the whole input's.
+                    return Ok(Some((reader.dropped(), reader.outside())));
                 }
                 let (first, kept) = reader.last_chunk_positions();
                 let batch = Batch {
@@ -106,16 +107,17 @@ pub(super) fn bin_inputs<'s, 'e>(
         if binner.failed.load(Ordering::Relaxed) {
             return Err(writer_failed());
         }
-        // Records after the last batch were all dropped: the reader skips chunks that lose
-        // every point, so no batch carried them.
-        if let Some(total) = total {
-            journal.stats.dropped += total.saturating_sub(journal.next_record);
-        }
-        // The input is done.
+        let Some((dropped, outside)) = total else {
+            return Err(Error::Internal(
+                "a reader thread stopped before the end of its input".into(),
+            ));
+        };
+        // The input is done. While it was binned, the running count lumped the points left
+        // out for either reason (and none of the chunks the reader skipped as empty); the
+        // reader's own counts are exact.
         let before: u64 = journal.done.iter().map(|d| d.dropped).sum();
-        journal.done.push(InputDone {
-            dropped: journal.stats.dropped - before,
-        });
+        journal.stats.dropped = before + dropped;
+        journal.done.push(InputDone { dropped, outside });
         journal.next_input += 1;
         journal.next_record = 0;
         if journal.next_input == inputs.len() {
