@@ -539,17 +539,23 @@ fn convert_bounds_keeps_exactly_the_points_in_the_box() {
             "--bounds {bounds}: the points in the box, in file order"
         );
     }
-    // Malformed boxes are usage errors naming the flag.
+    // Malformed boxes are usage errors naming the flag, for convert and tile alike.
     for bad in ["1,2,3", "2,0,1,1", "0,0,1,1,5,4", "0,x,1,1"] {
-        let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
-            .args(["convert", file.to_str().unwrap(), "--out"])
-            .arg(tmp.path().join("bad.parquet"))
-            .args(["--bounds", bad])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{bad}: {err}");
-        assert!(err.contains("--bounds"), "{bad}: {err}");
-        assert!(!tmp.path().join("bad.parquet").exists());
+        for (command, out, extra) in [
+            ("convert", tmp.path().join("bad.parquet"), None),
+            ("tile", tmp.path().join("bad-tiles"), Some(["--halo", "1"])),
+        ] {
+            let o = Command::new(env!("CARGO_BIN_EXE_patchdict"))
+                .args([command, file.to_str().unwrap(), "--out"])
+                .arg(&out)
+                .args(extra.iter().flatten())
+                .args(["--bounds", bad])
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{command} {bad}: {err}");
+            assert!(err.contains("--bounds"), "{command} {bad}: {err}");
+            assert!(!out.exists(), "{command} {bad}");
+        }
     }
 }

@@ -41,10 +41,13 @@ pub(crate) fn run(args: TileArgs, quiet: bool) -> Result<()> {
             );
         } else {
             eprintln!(
-                "tiled {} points ({} halo copies, {} dropped) from {} input(s) into {} {} tiles of size {} in {}: {:.1} s, {:.1} M points/s",
+                "tiled {} points ({} halo copies, {} dropped{}) from {} input(s) into {} {} tiles of size {} in {}: {:.1} s, {:.1} M points/s",
                 summary.points,
                 summary.halo_points,
                 summary.dropped,
+                summary
+                    .outside
+                    .map_or(String::new(), |o| format!(", {o} outside --bounds")),
                 summary.inputs,
                 summary.tiles,
                 summary.mode.name(),

@@ -96,6 +96,9 @@ pub struct TileSummary {
     pub halo_points: u64,
     /// Points dropped for NaN/inf coordinates.
     pub dropped: u64,
+    /// With `--bounds`: the points outside the window, left out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outside: Option<u64>,
     /// Inputs.
     pub inputs: usize,
     /// The grid mode.
@@ -208,6 +211,7 @@ pub fn tile(
             points: j.stats.points,
             halo_points: m.halo_points,
             dropped: j.stats.dropped,
+            outside: m.bounds_window.map(|_| m.inputs.iter().filter_map(|i| i.outside).sum()),
             inputs: inputs.len(),
             mode: grid.mode,
             tile_size: grid.size,
