@@ -5,11 +5,12 @@
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use datasets_tools::cloud::Cloud;
+use datasets_tools::copc::{CopcParams, MAX_DEPTH};
 use datasets_tools::error::Error;
 use datasets_tools::mesh::{self, UvSphere};
 use datasets_tools::ply::Encoding;
 use datasets_tools::surface::{BumpySphere, Surface};
-use datasets_tools::{write_ply, write_terrain};
+use datasets_tools::{write_copc, write_ply, write_terrain};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -17,12 +18,14 @@ use std::process::ExitCode;
 #[command(
     name = "datasets-tools",
     version,
-    about = "Deterministic test data for patchdict: spheres, bumpy spheres, meshes, LiDAR tiles",
+    about = "Deterministic test data for patchdict: spheres, bumpy spheres, meshes, LiDAR tiles, \
+             COPC files",
     long_about = "Deterministic test data for patchdict. The same arguments always give the \
                   same bytes; --seed (default 1) picks a different but equally reproducible \
                   dataset.",
     after_help = "Example:\n  datasets-tools sphere --points 5500 --out sphere.ply\n  \
-                  datasets-tools terrain --points 1000000 --out tile.laz"
+                  datasets-tools terrain --points 1000000 --out tile.laz\n  \
+                  datasets-tools copc tile.laz --out tile.copc.laz"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -77,6 +80,25 @@ enum Command {
                             --out bumpy-mesh.ply"
     )]
     Mesh(MeshArgs),
+
+    /// COPC 1.0 file (Cloud Optimized Point Cloud, LAZ 1.4) of the points of a LAS/LAZ file.
+    ///
+    /// LAS 1.4 point format 6 (7 when the input has RGB), the input's scale, offset and WKT
+    /// CRS (a CRS given only as GeoTIFF keys is left out), X, Y, Z unchanged. The octree's root
+    /// is a cube around the bounding box, spacing = 2·halfsize/128; a point goes to the
+    /// shallowest level below --depth where it is the first, in input order, in its cell of
+    /// edge spacing/2^level (and where its node has room under --max-node-points), else to
+    /// --depth, so every level is a thinned copy of the cloud and every node's ancestors hold
+    /// points. One LAZ chunk per node, in (level, Morton) order, then the chunk table, then
+    /// the hierarchy as one EVLR page. NIR, extra bytes and waveforms are dropped. The whole
+    /// cloud is held in memory (about 40 bytes a point); the output appears only when
+    /// complete. Prints a one-line summary with the points and nodes per level on stderr.
+    #[command(
+        after_help = "Example:\n  datasets-tools copc autzen.laz --out autzen.copc.laz --depth 5\n  \
+                            datasets-tools copc tile.laz --out tile.copc.laz --depth 6 \
+                            --max-node-points 100000"
+    )]
+    Copc(CopcArgs),
 }
 
 #[derive(Args, Debug)]
@@ -109,6 +131,23 @@ struct TerrainArgs {
     /// Points per square metre.
     #[arg(long, default_value_t = 10.0, value_parser = positive_f64)]
     density: f64,
+}
+
+#[derive(Args, Debug)]
+struct CopcArgs {
+    /// Input LAS or LAZ file.
+    input: PathBuf,
+    /// Output COPC file (by convention named *.copc.laz).
+    #[arg(long)]
+    out: PathBuf,
+    /// Deepest octree level, at most 14 (0 puts every point in the root).
+    #[arg(long, default_value_t = 5,
+          value_parser = clap::value_parser!(u8).range(0..=i64::from(MAX_DEPTH)))]
+    depth: u8,
+    /// Most points a node above --depth takes; the rest go one level down. Nodes at --depth
+    /// take whatever is left.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=i64::from(i32::MAX)))]
+    max_node_points: Option<u32>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -169,6 +208,14 @@ fn run(command: Command) -> Result<String, Error> {
         Command::BumpySphere(a) => write_cloud(Cloud::bumpy(a.points, a.seed), &a),
         Command::Mesh(a) => write_mesh(&a),
         Command::Terrain(a) => write_terrain(&a.out, a.points, a.density, a.seed),
+        Command::Copc(a) => write_copc(
+            &a.input,
+            &a.out,
+            &CopcParams {
+                depth: a.depth,
+                max_node_points: a.max_node_points,
+            },
+        ),
     }
 }
 
