@@ -1,7 +1,10 @@
 //! Hostile inputs: a deterministic mutation corpus made from every real file in
 //! `$PATCHDICT_REAL_DATA` (RELIABILITY.md).
 //!
-//! Each mutant goes through `info --verify`, `convert` and `tile`. Each command must succeed
+//! Each mutant goes through `info --verify`, `convert` and `tile`; mutants of a COPC file
+//! made here from `autzen_trim.laz` (`datasets-tools copc`), whose hierarchy and info VLR
+//! get structured mutations of their own, also through the window reads `convert --bounds`
+//! and `tile --bounds`. Each command must succeed
 //! or exit 2 with an `error:` line: never a panic (exit 101) or a signal, never longer than
 //! 10 s, never more than 512 MiB of RSS (which is also how an allocation sized by an
 //! unchecked header field would show).
@@ -203,6 +206,86 @@ fn las_structured(b: &[u8]) -> Vec<Mutant> {
     out
 }
 
+/// The structured mutations of a COPC file's info VLR (the first VLR) and root hierarchy
+/// page: absurd cube, page offsets and sizes, and entries with bad keys, offsets, sizes and
+/// counts (a point count of −1 turns a node into a child-page pointer at its points).
+fn copc_structured(b: &[u8]) -> Vec<Mutant> {
+    let mut out = Vec::new();
+    let info = u16_at(b, 94) as usize + 54;
+    let f64_at = |at: usize| {
+        b.get(at..at + 8)
+            .map_or(0, |s| u64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
+    };
+    let (root, size) = (f64_at(info + 40) as usize, f64_at(info + 48) as usize);
+    let mut set = |what: String, at: usize, v: &[u8]| {
+        out.push(Mutant {
+            what,
+            op: Op::Set(vec![(at, v.to_vec())]),
+        });
+    };
+    for v in [0.0f64, -1.0, f64::NAN, f64::INFINITY, 1e-300, 1e300] {
+        set(format!("COPC halfsize = {v}"), info + 24, &v.to_le_bytes());
+    }
+    set("COPC centre x = NaN".into(), info, &f64::NAN.to_le_bytes());
+    let len = b.len() as u64;
+    for v in [0u64, 1, root as u64 + 1, len - 8, len, u64::MAX] {
+        set(
+            format!("COPC root page offset = {v}"),
+            info + 40,
+            &v.to_le_bytes(),
+        );
+    }
+    for v in [0u64, 31, 33, size as u64 * 2, u64::MAX] {
+        set(
+            format!("COPC root page size = {v}"),
+            info + 48,
+            &v.to_le_bytes(),
+        );
+    }
+    let entries = size / 32;
+    for e in [0, 1, entries / 2, entries.saturating_sub(1)] {
+        let at = root + 32 * e;
+        let offset = f64_at(at + 16);
+        for v in [-1i32, 31, 99] {
+            set(format!("entry {e} level = {v}"), at, &v.to_le_bytes());
+        }
+        for v in [-1i32, 1 << 30] {
+            set(format!("entry {e} key x = {v}"), at + 4, &v.to_le_bytes());
+        }
+        for v in [
+            0u64,
+            offset + 1,
+            offset.wrapping_sub(1),
+            root as u64,
+            len,
+            u64::MAX,
+        ] {
+            set(format!("entry {e} offset = {v}"), at + 16, &v.to_le_bytes());
+        }
+        for v in [-1i32, 0, 1, i32::MAX] {
+            set(
+                format!("entry {e} byte size = {v}"),
+                at + 24,
+                &v.to_le_bytes(),
+            );
+        }
+        for v in [-2i32, -1, 0, 1, i32::MAX] {
+            set(
+                format!("entry {e} point count = {v}"),
+                at + 28,
+                &v.to_le_bytes(),
+            );
+        }
+    }
+    for cut in [root, root + 16, root + size / 2] {
+        out.push(Mutant {
+            what: format!("truncated at hierarchy byte {cut}"),
+            op: Op::Truncate(cut),
+        });
+    }
+    out
+}
+
 /// The end of a PLY header (after `end_header\n`), if any.
 fn ply_header_end(b: &[u8]) -> Option<usize> {
     let at = b.windows(11).position(|w| w == b"end_header\n")?;
@@ -391,14 +474,17 @@ fn random_mutant(b: &[u8], header_len: usize, rng: &mut Rng) -> Mutant {
 }
 
 /// Every mutant of one file, structured ones first, then random ones up to `PER_FILE`.
-fn mutants_of(b: &[u8], seed: u64) -> Vec<Mutant> {
+fn mutants_of(b: &[u8], seed: u64, copc: bool) -> Vec<Mutant> {
     let b = b.to_vec();
     let (mut v, header_len) = if b.starts_with(b"LASF") {
         let vlr_end = las_boundaries(&b).into_iter().max().unwrap_or(0);
-        (
-            las_structured(&b),
-            (u32_at(&b, 96) as usize).max(vlr_end).max(227),
-        )
+        let mut v = if copc {
+            copc_structured(&b)
+        } else {
+            Vec::new()
+        };
+        v.extend(las_structured(&b));
+        (v, (u32_at(&b, 96) as usize).max(vlr_end).max(227))
     } else {
         (
             ply_structured(&b),
@@ -509,17 +595,48 @@ fn every_mutant_of_every_real_file_fails_cleanly_or_succeeds() {
         "no LAS/LAZ/PLY file in {}",
         real.display()
     );
+    // A COPC file, made here: the real files hold none.
+    let dir = tempfile::tempdir().expect("tmp");
+    let copc = dir.path().join("autzen.copc.laz");
+    datasets_tools::write_copc(
+        &real.join("autzen_trim.laz"),
+        &copc,
+        &datasets_tools::copc::CopcParams {
+            depth: 4,
+            max_node_points: Some(4000),
+        },
+    )
+    .expect("write a COPC file");
+    // A window over the middle fifth of its extent, for the window reads.
+    let b = patchdict::points::open(&copc)
+        .expect("open the COPC file")
+        .info()
+        .bounds
+        .expect("bounds");
+    let at = |a: usize, t: f64| b.min[a] + t * (b.max[a] - b.min[a]);
+    let window = format!(
+        "{},{},{},{}",
+        at(0, 0.4),
+        at(1, 0.4),
+        at(0, 0.6),
+        at(1, 0.6)
+    );
+    files.push(copc.clone());
+    let copc_index = files.len() - 1;
+    let copc_structured_count = copc_structured(&std::fs::read(&copc).expect("read")).len();
     // (file, mutant index) pairs in a fixed order; the default run samples every STRIDE-th.
     let mut jobs = Vec::new();
     for fi in 0..files.len() {
         for mi in 0..PER_FILE {
             let global = fi * PER_FILE + mi;
-            if full || global % STRIDE == fi % STRIDE {
+            // Every structured COPC mutant runs by default: they are what the window
+            // reader must survive.
+            let copc_structured = fi == copc_index && mi < copc_structured_count;
+            if full || copc_structured || global % STRIDE == fi % STRIDE {
                 jobs.push((fi, mi));
             }
         }
     }
-    let dir = tempfile::tempdir().expect("tmp");
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
     let counts = Mutex::new([0usize; 2]); // [succeeded, refused] command runs
@@ -531,15 +648,15 @@ fn every_mutant_of_every_real_file_fails_cleanly_or_succeeds() {
     let all: Vec<Vec<Mutant>> = originals
         .iter()
         .enumerate()
-        .map(|(fi, b)| mutants_of(b, 0x6d75_7461 ^ fi as u64))
+        .map(|(fi, b)| mutants_of(b, 0x6d75_7461 ^ fi as u64, fi == copc_index))
         .collect();
     let workers = std::thread::available_parallelism()
         .map_or(2, |n| n.get())
         .min(4);
     std::thread::scope(|s| {
         for w in 0..workers {
-            let (jobs, files, originals, all, next, failures, counts, peak_rss) = (
-                &jobs, &files, &originals, &all, &next, &failures, &counts, &peak_rss,
+            let (jobs, files, originals, all, next, failures, counts, peak_rss, window) = (
+                &jobs, &files, &originals, &all, &next, &failures, &counts, &peak_rss, &window,
             );
             let base = dir.path().to_path_buf();
             let root = base.join(format!("w{w}"));
@@ -564,19 +681,17 @@ fn every_mutant_of_every_real_file_fails_cleanly_or_succeeds() {
                     let out_tiles = root.join("tiles");
                     let _ = std::fs::remove_dir_all(&out_tiles);
                     let m = mutant.to_str().expect("utf-8");
-                    let runs: [Vec<&str>; 3] = [
+                    let pq = out_pq.to_str().expect("utf-8");
+                    let tiles = out_tiles.to_str().expect("utf-8");
+                    let mut runs: Vec<Vec<&str>> = vec![
                         vec!["info", "--verify", m],
-                        vec!["convert", m, "--out", out_pq.to_str().expect("utf-8")],
-                        vec![
-                            "tile",
-                            m,
-                            "--out",
-                            out_tiles.to_str().expect("utf-8"),
-                            "--halo",
-                            "0.5",
-                            "--quiet",
-                        ],
+                        vec!["convert", m, "--out", pq],
+                        vec!["tile", m, "--out", tiles, "--halo", "0.5", "--quiet"],
                     ];
+                    if fi == copc_index {
+                        runs.push(vec!["convert", m, "--out", pq, "--bounds", window]);
+                        runs[2].extend(["--bounds", window]);
+                    }
                     for args in runs {
                         let o = run_limited(&args, &root.join("stderr"));
                         {

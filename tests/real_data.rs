@@ -559,3 +559,112 @@ fn convert_bounds_keeps_exactly_the_points_in_the_box() {
         }
     }
 }
+
+/// Reads `path` through `window`: each point as (file index, x, y, z), and the COPC stats.
+fn windowed(
+    path: &Path,
+    window: patchdict::points::window::Window,
+) -> (
+    Vec<(u64, [f64; 3])>,
+    Option<patchdict::points::CopcWindowRead>,
+) {
+    let opts = patchdict::points::ReadOptions {
+        window: Some(window),
+        chunk_points: 3000,
+        ..Default::default()
+    };
+    let mut r = patchdict::points::open_with(path, &opts).unwrap();
+    let (mut out, mut c) = (Vec::new(), PointChunk::default());
+    while r.read_chunk(&mut c).unwrap() > 0 {
+        let (first, kept) = r.last_chunk_positions();
+        for i in 0..c.len() {
+            let at = kept.get(i).map_or(i as u64, |&k| u64::from(k));
+            out.push((first + at, [c.x[i], c.y[i], c.z[i]]));
+        }
+    }
+    assert_eq!(r.points_read(), r.info().points);
+    assert_eq!(
+        r.outside() + out.len() as u64 + r.dropped(),
+        r.info().points
+    );
+    (out, r.copc_read())
+}
+
+#[test]
+fn copc_window_reads_decode_only_some_nodes_and_equal_whole_file_reads() {
+    let Some(dir) = data_dir() else { return };
+    let src = dir.join("autzen_trim.laz");
+    let tmp = tempfile::tempdir().unwrap();
+    let copc = tmp.path().join("autzen.copc.laz");
+    datasets_tools::write_copc(
+        &src,
+        &copc,
+        &datasets_tools::copc::CopcParams {
+            depth: 5,
+            max_node_points: Some(2000),
+        },
+    )
+    .unwrap();
+    let all = all_points(&copc);
+    let info = open(&copc).unwrap().info().clone();
+    let (b, c) = (info.bounds.unwrap(), info.copc.clone().unwrap());
+    assert!(c.nodes > 50, "{c:?}");
+    let mut r = 0x5eed_u64;
+    let mut unit = || {
+        r = r
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (r >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut skipped_some = 0;
+    for k in 0..16 {
+        let side: f64 = [0.05, 0.1, 0.3, 1.2][k % 4];
+        let mut lo = [0.0; 3];
+        let mut hi = [0.0; 3];
+        for a in 0..3 {
+            let span = b.max[a] - b.min[a];
+            lo[a] = b.min[a] + unit() * span * (1.0 - side.min(1.0)) - 0.004;
+            hi[a] = lo[a] + span * side;
+        }
+        let text = if k % 3 == 0 {
+            format!(
+                "{},{},{},{},{},{}",
+                lo[0], lo[1], hi[0], hi[1], lo[2], hi[2]
+            )
+        } else {
+            format!("{},{},{},{}", lo[0], lo[1], hi[0], hi[1])
+        };
+        let w: patchdict::points::window::Window = text.parse().unwrap();
+        let (got, stats) = windowed(&copc, w);
+        let stats = stats.expect("a window read of a COPC file reports its nodes");
+        // The same points, at the same file indices, as the whole file's read filtered
+        // through the same box on the grid.
+        let g = w.on_grid(info.scale.unwrap(), info.offset.unwrap());
+        let want: Vec<(u64, [f64; 3])> = (0..all.x.len())
+            .map(|i| (i as u64, [all.x[i], all.y[i], all.z[i]]))
+            .filter(|(_, p)| g.contains(p[0], p[1], p[2]))
+            .collect();
+        assert_eq!(got, want, "--bounds {text}");
+        // And the same points as the source LAZ read through the box (no COPC there).
+        let (mut laz, none) = windowed(&src, w);
+        assert!(none.is_none());
+        let key = |p: &[f64; 3]| p.map(f64::to_bits);
+        let mut a: Vec<_> = got.iter().map(|(_, p)| key(p)).collect();
+        laz.sort_by_key(|(_, p)| key(p));
+        a.sort();
+        assert_eq!(a, laz.iter().map(|(_, p)| key(p)).collect::<Vec<_>>());
+        assert_eq!(stats.nodes, c.nodes);
+        assert!(stats.nodes_read <= stats.nodes && stats.bytes_read <= stats.bytes);
+        skipped_some += usize::from(stats.nodes_read < stats.nodes);
+        eprintln!(
+            "--bounds {text}: {} points, {} of {} nodes read",
+            got.len(),
+            stats.nodes_read,
+            stats.nodes
+        );
+    }
+    assert!(
+        skipped_some >= 10,
+        "{skipped_some} of 16 windows skipped nodes"
+    );
+}
