@@ -211,7 +211,9 @@ pub fn tile(
             points: j.stats.points,
             halo_points: m.halo_points,
             dropped: j.stats.dropped,
-            outside: m.bounds_window.map(|_| m.inputs.iter().filter_map(|i| i.outside).sum()),
+            outside: m
+                .bounds_window
+                .map(|_| m.inputs.iter().filter_map(|i| i.outside).sum()),
             inputs: inputs.len(),
             mode: grid.mode,
             tile_size: grid.size,
