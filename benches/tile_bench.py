@@ -3,7 +3,8 @@
 against `patchdict info --verify`, all in one run, interleaved.
 
 Usage: benches/tile_bench.py [--points N] [--runs R] [--budget 1GiB[,256MiB...]] [--format las|laz]
-                             [--halo H] [--tile-size S] [--work DIR] [--delete-input]
+                             [--halo H] [--tile-size auto|S[,S...]] [--work DIR] [--delete-input]
+                             [--patchdict BIN] [--datasets-tools BIN] [--baseline BIN]
 
 Makes (once) an N-point LAS 1.4 point-format-6 terrain with `datasets-tools terrain`
 (~30 bytes a point: 200M points is 6 GB), then R times, as whole processes:
@@ -12,6 +13,9 @@ Makes (once) an N-point LAS 1.4 point-format-6 terrain with `datasets-tools terr
   * `patchdict tile FILE --out WORK/tile-out --halo H --memory-budget B --json` for each
     budget B given: read, bin and write every tile. The output folder is removed and
     `sync` run before each run, so no run pays for the previous one's writeback.
+With several tile sizes, each budget is run at each (the realistic range of tile counts,
+not only the favourable few). With --baseline BIN, that build is timed on the same file in
+the same runs, interleaved, and the ratio of medians is printed.
 Peak RSS is the kernel's figure for the child (wait4 ru_maxrss, what `/usr/bin/time -v`
 prints; mapped file pages count). The guarantee checked: peak RSS <= budget + 64 MiB.
 Prints one JSON line per measurement, medians and ratios. Needs release builds
@@ -32,13 +36,19 @@ def main():
     ap.add_argument("--budget", default="1GiB")
     ap.add_argument("--format", choices=("las", "laz"), default="las")
     ap.add_argument("--halo", default="2")
-    ap.add_argument("--tile-size", default=None)
+    ap.add_argument("--tile-size", default="auto")
+    ap.add_argument("--patchdict", default=None)
+    ap.add_argument("--datasets-tools", default=None)
+    ap.add_argument("--baseline", default=None)
     ap.add_argument("--work", default=os.path.join(ROOT, "target", "bench"))
     ap.add_argument("--delete-input", action="store_true")
     a = ap.parse_args()
     os.makedirs(a.work, exist_ok=True)
     rel = os.path.join(ROOT, "target", "release")
-    pd, dt = os.path.join(rel, "patchdict"), os.path.join(rel, "datasets-tools")
+    pd = a.patchdict or os.path.join(rel, "patchdict")
+    dt = a.datasets_tools or os.path.join(rel, "datasets-tools")
+    bins = {"patchdict": pd} | ({"baseline": a.baseline} if a.baseline else {})
+    sizes = a.tile_size.split(",")
     f = os.path.join(a.work, f"terrain{a.points}.{a.format}")
     if not os.path.exists(f):
         w, r, _ = timed([dt, "terrain", "--points", str(a.points), "--out", f])
@@ -49,9 +59,10 @@ def main():
     subprocess.run(["sync"], check=True)
 
     cat, verify = [], []
-    tile = {b: [] for b in budgets}
-    rss = {b: [] for b in budgets}
-    passes = {b: [] for b in budgets}
+    cases = [(name, b, s) for b in budgets for s in sizes for name in bins]
+    tile = {c: [] for c in cases}
+    rss = {c: [] for c in cases}
+    passes = {c: [] for c in cases}
     summary = {}
     with open(os.devnull, "wb") as null:
         for _ in range(a.runs):
@@ -59,39 +70,47 @@ def main():
             cat.append(w)
             w, _, _ = timed([pd, "info", "--verify", "--quiet", f])
             verify.append(w)
-            for b in budgets:
-                cmd = [pd, "tile", f, "--out", out, "--halo", a.halo, "--memory-budget", b,
-                       "--quiet", "--json"]
-                if a.tile_size:
-                    cmd += ["--tile-size", a.tile_size]
+            for c in cases:
+                name, b, s = c
+                cmd = [bins[name], "tile", f, "--out", out, "--halo", a.halo, "--memory-budget",
+                       b, "--quiet", "--json"]
+                if s != "auto":
+                    cmd += ["--tile-size", s]
                 shutil.rmtree(out, ignore_errors=True)
                 subprocess.run(["sync"], check=True)
                 w, r, text = timed(cmd)
-                tile[b].append(w)
-                rss[b].append(r)
-                summary[b] = json.loads(text)
-                passes[b].append((summary[b]["bin_seconds"], summary[b]["assemble_seconds"]))
+                tile[c].append(w)
+                rss[c].append(r)
+                summary[c] = json.loads(text)
+                passes[c].append((summary[c]["bin_seconds"], summary[c]["assemble_seconds"]))
     n = a.points
     med = statistics.median
     print(json.dumps({"what": f"cat {a.format.upper()} (plain sequential read)", "median_s": round(med(cat), 3),
                       "points_per_s": round(n / med(cat)), "runs": a.runs}))
     print(json.dumps({"what": f"patchdict info --verify {a.format.upper()}", "median_s": round(med(verify), 3),
                       "points_per_s": round(n / med(verify)), "runs": a.runs}))
-    for b in budgets:
-        t, sm = tile[b], summary[b]
-        print(json.dumps({"what": f"patchdict tile {a.format.upper()}", "points": n, "budget": b,
+    for c in cases:
+        name, b, s = c
+        t, sm = tile[c], summary[c]
+        print(json.dumps({"what": f"{name} tile {a.format.upper()}", "points": n, "budget": b,
                           "tiles": sm["tiles"], "tile_size": sm["tile_size"],
                           "halo_points": sm["halo_points"],
                           "median_s": round(med(t), 3), "min_s": round(min(t), 3),
                           "max_s": round(max(t), 3), "points_per_s": round(n / med(t)),
-                          "bin_s_median": round(med(p[0] for p in passes[b]), 3),
-                          "assemble_s_median": round(med(p[1] for p in passes[b]), 3),
-                          "peak_rss_mib_median": round(med(rss[b]), 1),
-                          "peak_rss_mib_max": round(max(rss[b]), 1),
-                          "within_budget_plus_64mib": max(rss[b]) * 2**20 <= parse_budget(b) + 64 * 2**20,
+                          "bin_s_median": round(med(p[0] for p in passes[c]), 3),
+                          "assemble_s_median": round(med(p[1] for p in passes[c]), 3),
+                          "peak_rss_mib_median": round(med(rss[c]), 1),
+                          "peak_rss_mib_max": round(max(rss[c]), 1),
+                          "within_budget_plus_64mib": max(rss[c]) * 2**20 <= parse_budget(b) + 64 * 2**20,
                           "runs": a.runs}))
-        print(json.dumps({"what": f"ratios at {b} (time / time)", "tile_over_cat": round(med(t) / med(cat), 2),
+        print(json.dumps({"what": f"{name} ratios at {b}, tile size {s} (time / time)",
+                          "tile_over_cat": round(med(t) / med(cat), 2),
                           "tile_over_info_verify": round(med(t) / med(verify), 2)}))
+        if name == "baseline":
+            ours = tile[("patchdict", b, s)]
+            print(json.dumps({"what": f"speed-up over the baseline at {b}, tile size {s} "
+                              "(baseline median time / ours)",
+                              "ratio": round(med(t) / med(ours), 2)}))
     shutil.rmtree(out, ignore_errors=True)
     if a.delete_input:
         os.remove(f)

@@ -88,6 +88,24 @@ pub struct HaloRange {
     pub hi: [i64; 3],
 }
 
+/// `f64::floor` without the call: the default x86-64 target has no SSE4.1 `roundsd`, so
+/// `floor` is a libm function, 4 % of a tiling's samples at 1,024 tiles (perf), all from
+/// the binner's per-point core key. Equal to `floor` for every input but the sign of a
+/// zero (−0.0 gives 0.0); NaN and |x| ≥ 2^52 (already integers) pass through.
+#[inline(always)]
+pub(crate) fn floor_fast(x: f64) -> f64 {
+    const BIG: f64 = 4_503_599_627_370_496.0; // 2^52
+    if x.is_nan() || x.abs() >= BIG {
+        return x;
+    }
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 impl Grid {
     /// The lower edge of tile index `k` along `axis`, exactly as the manifest records it.
     #[inline]
@@ -111,7 +129,7 @@ impl Grid {
     /// [`MAX_INDEX`] tiles from the origin.
     #[inline]
     pub fn core_index(&self, axis: usize, v: f64) -> Option<i64> {
-        let f = ((v - self.origin[axis]) / self.size).floor();
+        let f = floor_fast((v - self.origin[axis]) / self.size);
         if f.is_nan() || f.abs() >= MAX_INDEX as f64 {
             return None;
         }
@@ -131,6 +149,38 @@ impl Grid {
         None
     }
 
+    /// [`Grid::core_key`] with the division replaced by a multiplication by `inv_size`
+    /// (`1 / size`, computed once by the caller): the estimate may be a tile off, which
+    /// the same edge tests settle, so the key is the same. Two dependent divisions a point
+    /// were most of the binner's per-point time (perf).
+    #[inline]
+    pub fn core_key_by(&self, p: [f64; 3], inv_size: f64) -> Option<Key> {
+        let mut key = [0i64; 3];
+        for (a, out) in key.iter_mut().enumerate().take(self.mode.dims()) {
+            let v = p[a];
+            let f = floor_fast((v - self.origin[a]) * inv_size);
+            // Far out, or not a number: the exact path decides (and refuses).
+            if f.is_nan() || f.abs() >= (MAX_INDEX / 2) as f64 {
+                *out = self.core_index(a, v)?;
+                continue;
+            }
+            let mut k = f as i64;
+            let mut settled = false;
+            for _ in 0..4 {
+                if v < self.edge(a, k) {
+                    k -= 1;
+                } else if v >= self.edge(a, k + 1) {
+                    k += 1;
+                } else {
+                    settled = true;
+                    break;
+                }
+            }
+            *out = if settled { k } else { self.core_index(a, v)? };
+        }
+        Some(key)
+    }
+
     /// The core tile of point `p`, or `None` when it is too far from the origin.
     #[inline]
     pub fn core_key(&self, p: [f64; 3]) -> Option<Key> {
@@ -146,20 +196,11 @@ impl Grid {
     /// tile, the common case, which costs two comparisons per axis.
     #[inline]
     pub fn halo_range(&self, p: [f64; 3], core: Key) -> Option<HaloRange> {
-        let h = self.halo;
-        let dims = self.mode.dims();
-        let mut near = false;
-        for (a, &v) in p.iter().enumerate().take(dims) {
-            let (lo, hi) = (self.edge(a, core[a]), self.edge(a, core[a] + 1));
-            // Tile k−1's grown box ends at `lo + H` (closed), tile k+1's starts at `hi − H`.
-            if v <= lo + h || v >= hi - h {
-                near = true;
-                break;
-            }
-        }
-        if !near {
+        if !self.near_halo(p, core) {
             return None;
         }
+        let h = self.halo;
+        let dims = self.mode.dims();
         let mut r = HaloRange { lo: core, hi: core };
         for (a, &v) in p.iter().enumerate().take(dims) {
             // Walk outwards while the neighbour's grown box still contains v; H may exceed
@@ -173,6 +214,19 @@ impl Grid {
             }
         }
         Some(r)
+    }
+
+    /// Whether `p`, in core tile `core`, lies within H of an edge of that tile's box (closed):
+    /// only then can a neighbour's grown box hold it, so only then is
+    /// [`Grid::halo_range`] `Some`.
+    #[inline]
+    pub fn near_halo(&self, p: [f64; 3], core: Key) -> bool {
+        let h = self.halo;
+        p.iter().enumerate().take(self.mode.dims()).any(|(a, &v)| {
+            let (lo, hi) = (self.edge(a, core[a]), self.edge(a, core[a] + 1));
+            // Tile k−1's grown box ends at `lo + H` (closed), tile k+1's starts at `hi − H`.
+            v <= lo + h || v >= hi - h
+        })
     }
 
     /// True when `p` lies in the core box of `key` grown by `H` (closed), evaluated exactly
@@ -245,6 +299,50 @@ fn round3(v: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_fast_equals_floor() {
+        let mut x = 0x1234_5678_u64;
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.5,
+            -2.5,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+            4.5e15,
+            -4.5e15,
+            9.1e18,
+            -9.3e18,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            0.999_999_999_999_999_9,
+            -0.999_999_999_999_999_9,
+        ];
+        for _ in 0..10_000 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            values.push(f64::from_bits(x));
+            values.push((x >> 11) as f64 / 1024.0 - 4e12);
+        }
+        let sign = 1u64 << 63;
+        for v in values {
+            assert_eq!(
+                floor_fast(v).to_bits() | sign,
+                v.floor().to_bits() | sign,
+                "{v}"
+            );
+        }
+        assert!(floor_fast(f64::NAN).is_nan());
+    }
 
     fn grid(mode: Mode, s: f64, h: f64) -> Grid {
         Grid {

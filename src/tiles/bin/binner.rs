@@ -57,6 +57,8 @@ pub(super) struct Binner<'a> {
     pub(super) writers: &'a [Sender<Msg>],
     pub(super) pool: Pool,
     pub(super) failed: &'a AtomicBool,
+    /// The two staged blocks of the pipeline, reused between batches.
+    pub(super) stages: [Stage; 2],
 }
 
 impl Binner<'_> {
@@ -142,20 +144,28 @@ impl Binner<'_> {
         .map_err(|_| writer_failed())
     }
 
+    /// Appends whole records to tile `id`'s buffer of `kind`, flushing it each time it
+    /// holds as many as fit (`buffer_bytes` is a multiple of the record size).
     #[inline]
-    fn push(&mut self, id: u32, kind: usize, rec: &[u8]) -> Result<()> {
+    fn push_run(&mut self, id: u32, kind: usize, mut recs: &[u8]) -> Result<()> {
         let id = id as usize;
-        let mut buf = match self.tiles[id].bufs[kind].take() {
-            Some(b) => b,
-            None => self.acquire()?,
-        };
-        buf.extend_from_slice(rec);
-        let full = buf.len() + rec.len() > self.plan.buffer_bytes;
-        let t = &mut self.tiles[id];
-        t.bufs[kind] = Some(buf);
-        t.counts[kind] += 1;
-        if full {
-            self.flush(id, kind)?;
+        let cap = self.plan.buffer_bytes.max(self.rb);
+        while !recs.is_empty() {
+            let mut buf = match self.tiles[id].bufs[kind].take() {
+                Some(b) => b,
+                None => self.acquire()?,
+            };
+            let room = (cap - buf.len().min(cap)) / self.rb * self.rb;
+            let take = room.clamp(self.rb, recs.len());
+            buf.extend_from_slice(&recs[..take]);
+            recs = &recs[take..];
+            let full = buf.len() + self.rb > cap;
+            let t = &mut self.tiles[id];
+            t.bufs[kind] = Some(buf);
+            t.counts[kind] += (take / self.rb) as u64;
+            if full {
+                self.flush(id, kind)?;
+            }
         }
         Ok(())
     }
@@ -197,18 +207,26 @@ impl Binner<'_> {
     }
 
     /// Bins the points of `batch` whose file index is at least `skip`.
+    ///
+    /// Two phases, pipelined over blocks of [`BLOCK`] points: the per-point work that
+    /// depends on nothing but the point (normalising, the core key, whether it is near a
+    /// halo, encoding its record) is staged into a [`Stage`] on a `pool` thread for the
+    /// next block while this thread places the current one ([`Binner::place`]): in input
+    /// order, the running statistics
+    /// (a compensated sum, so the order must be the input's) and the buffers: the core
+    /// records of a run of consecutive points in the same tile, the common case in a scan,
+    /// are one copy, then the run's halo copies follow. Every buffer receives the same
+    /// records in the same order as point-by-point binning (only the interleaving between
+    /// buffers differs, which decides when the pool flushes, never what a spill holds).
     pub(super) fn bin(
         &mut self,
         input: &Input,
         batch: &Batch,
         skip: u64,
         journal: &mut Journal,
+        pool: &rayon::ThreadPool,
     ) -> Result<()> {
         let c = &batch.chunk;
-        let has_normals = !c.nx.is_empty();
-        let rb = self.rb;
-        let mut rec = [0u8; 48];
-        let origin = self.grid.origin;
         let start = if batch.first >= skip {
             0
         } else if batch.kept.is_empty() {
@@ -218,65 +236,197 @@ impl Binner<'_> {
                 .kept
                 .partition_point(|&k| batch.first + u64::from(k) < skip)
         };
+        // Blocks small enough that a block's staged points stay in cache between the two
+        // phases, pipelined: while this thread places block b, a pool thread prepares b + 1.
+        let blocks: Vec<(usize, usize)> = (start..c.len())
+            .step_by(BLOCK)
+            .map(|from| (from, (from + BLOCK).min(c.len())))
+            .collect();
+        let [mut cur, mut next] = std::mem::take(&mut self.stages);
+        let prep = Prep {
+            grid: self.grid,
+            normalize: self.normalize,
+            normals: self.normals,
+            rb: self.rb,
+        };
         let mut binned = 0u64;
-        for j in start..c.len() {
-            let local = batch.first
-                + if batch.kept.is_empty() {
-                    j as u64
-                } else {
-                    u64::from(batch.kept[j])
-                };
-            let raw = [c.x[j], c.y[j], c.z[j]];
-            let p = match &self.normalize {
-                Some(n) => n.apply(raw),
-                None => raw,
-            };
-            let Some(key) = self.grid.core_key(p) else {
+        let outcome = pool.install(|| -> Result<()> {
+            if let Some(&(from, to)) = blocks.first() {
+                cur.fill(&prep, input, batch, from, to);
+            }
+            for b in 0..blocks.len() {
+                let (placed, ()) = rayon::join(
+                    || self.place(&cur, input, batch, journal),
+                    || {
+                        if let Some(&(from, to)) = blocks.get(b + 1) {
+                            next.fill(&prep, input, batch, from, to);
+                        }
+                    },
+                );
+                binned += placed?;
+                std::mem::swap(&mut cur, &mut next);
+            }
+            Ok(())
+        });
+        self.stages = [cur, next];
+        outcome?;
+        // Records of this batch at or after `skip` that were not binned were dropped.
+        let span = batch.end - batch.begin.max(skip).min(batch.end);
+        journal.stats.dropped += span - binned;
+        Ok(())
+    }
+
+    /// The sequential phase for one staged block: statistics in input order, then each run
+    /// of points in one core tile as one copy, then the run's halo copies. Returns the
+    /// points placed.
+    fn place(
+        &mut self,
+        stage: &Stage,
+        input: &Input,
+        batch: &Batch,
+        journal: &mut Journal,
+    ) -> Result<u64> {
+        let rb = self.rb;
+        let origin = self.grid.origin;
+        let n = stage.keys.len();
+        let mut j = 0;
+        while j < n {
+            let key = stage.keys[j];
+            if key[0] == NO_KEY {
+                let c = &batch.chunk;
+                let at = stage.from + j;
                 return Err(Error::malformed(
                     &input.path,
                     Location::Record {
                         what: "point",
-                        index: local,
+                        index: stage.local(batch, j),
                     },
                     format!(
                         "({}, {}, {}) cannot be placed in the grid (tile size {}, origin {:?}): it lies more than 2^31 tiles away, far outside the bounds the headers gave",
-                        raw[0], raw[1], raw[2], self.grid.size, origin
+                        c.x[at], c.y[at], c.z[at], self.grid.size, origin
                     ),
                 ));
-            };
-            journal
-                .stats
-                .add(p, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]);
-            let normal = if !self.normals {
-                None
-            } else if has_normals {
-                Some([c.nx[j], c.ny[j], c.nz[j]])
-            } else {
-                Some([0.0; 3])
-            };
-            encode(&mut rec[..rb], p, input.first + local, normal);
+            }
+            let mut e = j + 1;
+            while e < n && stage.keys[e] == key {
+                e += 1;
+            }
+            for p in &stage.points[j..e] {
+                journal
+                    .stats
+                    .add(*p, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]);
+            }
             let id = self.id(key);
-            self.push(id, CORE, &rec[..rb])?;
-            binned += 1;
-            if let Some(r) = self.grid.halo_range(p, key) {
+            self.push_run(id, CORE, &stage.recs[j * rb..e * rb])?;
+            for i in (j..e).filter(|&i| stage.near[i]) {
+                let Some(r) = self.grid.halo_range(stage.points[i], key) else {
+                    continue;
+                };
+                let rec = &stage.recs[i * rb..(i + 1) * rb];
                 for x in r.lo[0]..=r.hi[0] {
                     for y in r.lo[1]..=r.hi[1] {
                         for z in r.lo[2]..=r.hi[2] {
                             let k = [x, y, z];
                             if k != key {
                                 let id = self.id(k);
-                                self.push(id, HALO, &rec[..rb])?;
+                                self.push_run(id, HALO, rec)?;
                                 journal.stats.halo_points += 1;
                             }
                         }
                     }
                 }
             }
+            j = e;
         }
-        // Records of this batch at or after `skip` that were not binned were dropped.
-        let span = batch.end - batch.begin.max(skip).min(batch.end);
-        journal.stats.dropped += span - binned;
-        Ok(())
+        Ok(n as u64)
+    }
+}
+
+/// Points a staged block holds: about `rb + 49` bytes each, so two blocks (the pipeline's
+/// depth) take about 660 KiB, within a core's L2 and negligible beside the memory plan.
+const BLOCK: usize = 4096;
+
+/// What the parallel phase needs of the binner (copied, so the two phases share nothing
+/// mutable).
+struct Prep {
+    grid: Grid,
+    normalize: Option<Normalize>,
+    normals: bool,
+    rb: usize,
+}
+
+/// A core key no point has: the point could not be placed.
+const NO_KEY: i64 = i64::MIN;
+
+/// One block of a batch's points prepared for binning (`Binner::bin`'s parallel phase),
+/// reused between blocks.
+#[derive(Default)]
+pub(super) struct Stage {
+    /// The block's first position in the chunk.
+    from: usize,
+    /// The point after normalisation.
+    points: Vec<[f64; 3]>,
+    /// Its core key (`[NO_KEY; 3]` when it has none).
+    keys: Vec<Key>,
+    /// Whether it may lie in a neighbour's halo ([`Grid::near_halo`]).
+    near: Vec<bool>,
+    /// Its tile record.
+    recs: Vec<u8>,
+}
+
+impl Stage {
+    /// The file index (within its input) of staged point `j`.
+    fn local(&self, batch: &Batch, j: usize) -> u64 {
+        let at = self.from + j;
+        batch.first
+            + if batch.kept.is_empty() {
+                at as u64
+            } else {
+                u64::from(batch.kept[at])
+            }
+    }
+
+    /// Prepares the points at positions `from..to` of `batch`.
+    fn fill(&mut self, prep: &Prep, input: &Input, batch: &Batch, from: usize, to: usize) {
+        let c = &batch.chunk;
+        let n = to - from;
+        let rb = prep.rb;
+        self.from = from;
+        self.points.resize(n, [0.0; 3]);
+        self.keys.resize(n, [0; 3]);
+        self.near.resize(n, false);
+        self.recs.resize(n * rb, 0);
+        let has_normals = !c.nx.is_empty();
+        let inv_size = 1.0 / prep.grid.size;
+        for i in 0..n {
+            let j = from + i;
+            let raw = [c.x[j], c.y[j], c.z[j]];
+            let p = match &prep.normalize {
+                Some(t) => t.apply(raw),
+                None => raw,
+            };
+            self.points[i] = p;
+            let Some(key) = prep.grid.core_key_by(p, inv_size) else {
+                self.keys[i] = [NO_KEY; 3];
+                continue;
+            };
+            self.keys[i] = key;
+            self.near[i] = prep.grid.near_halo(p, key);
+            let normal = if !prep.normals {
+                None
+            } else if has_normals {
+                Some([c.nx[j], c.ny[j], c.nz[j]])
+            } else {
+                Some([0.0; 3])
+            };
+            let local = self.local(batch, i);
+            encode(
+                &mut self.recs[i * rb..(i + 1) * rb],
+                p,
+                input.first + local,
+                normal,
+            );
+        }
     }
 }
 

@@ -150,6 +150,7 @@ pub(super) fn run(
             writers: &senders,
             pool: Pool::new(free_rx, &plan),
             failed: &failed,
+            stages: Default::default(),
         };
         // Resume: the spill files hold exactly the journal's counts.
         for e in &journal.spills {

@@ -77,7 +77,7 @@ pub(super) fn bin_inputs<'s, 'e>(
         });
         let mut outcome: Result<()> = Ok(());
         for batch in batch_rx.iter() {
-            if let Err(e) = binner.bin(input, &batch, journal.next_record, journal) {
+            if let Err(e) = binner.bin(input, &batch, journal.next_record, journal, pool) {
                 outcome = Err(e);
                 break;
             }
