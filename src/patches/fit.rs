@@ -11,7 +11,31 @@
 //! factorisation in `O(G²·b²)` instead of the dense `O(G⁶)`.
 
 use super::basis::{Banded, Basis};
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Supports of at most this many points are fitted in the data space (Woodbury, see
+/// [`Fitter`]); larger ones by the banded Cholesky factorisation of the G² system. The two
+/// cost about the same near 140 points at G = 16 (≈ 3.3k·N + 13N² + N³/6 multiply-adds
+/// against ≈ 0.6M); below it the data space wins by up to ten times (N ≈ 30, a 1 m patch
+/// of a 10 pts/m² scan).
+pub const WOODBURY_MAX_POINTS: usize = 96;
+
+/// The data-space solve is used up to this many centres (G = 16): each prior inverse is
+/// G⁴ doubles (512 KiB at G = 16, 8 MiB at G = 32) and costs G² banded solves to make.
+pub const WOODBURY_MAX_CENTRES: usize = 256;
+
+/// Bytes the prior inverses of one run may take: one per support size up to
+/// [`WOODBURY_MAX_POINTS`] (μ = κN/π; κ and λ are fixed in a run), at most 48 MiB at
+/// G = 16. The patch stage's memory check counts them.
+pub fn inverse_cache_bytes(g: usize) -> u64 {
+    let n = (g * g) as u64;
+    if g * g <= WOODBURY_MAX_CENTRES {
+        WOODBURY_MAX_POINTS as u64 * n * n * 8
+    } else {
+        0
+    }
+}
 
 /// The fitted signal of one patch.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,18 +52,64 @@ pub struct Fit {
 
 /// What every fit of a run shares, computed once: the basis in units of R and its
 /// thin-plate energy over the square the centres span.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Prior {
     basis: Basis,
     thin_plate: Banded,
+    /// `(μT + λI)⁻¹`, dense row-major, by the bits of (μ, λ): μ = κN/π takes one value
+    /// per support size N, so a run needs only as many as it meets sizes up to
+    /// [`WOODBURY_MAX_POINTS`]. Each is computed the same way whichever thread asks, so
+    /// the cache changes no bit.
+    inverses: Mutex<Inverses>,
 }
+
+/// Prior inverses by the bits of (μ, λ).
+type Inverses = HashMap<(u64, u64), Arc<Vec<f64>>>;
 
 impl Prior {
     /// For a `g`×`g` grid of width `w_over_r` = W/R.
     pub fn new(g: usize, w_over_r: f64) -> Prior {
         let basis = Basis::new(g, w_over_r);
         let thin_plate = basis.thin_plate();
-        Prior { basis, thin_plate }
+        Prior {
+            basis,
+            thin_plate,
+            inverses: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// `(μT + λI)⁻¹` as G² rows (the matrix is symmetric, so row i is also column i):
+    /// row i solves `(μT + λI)x = e_i` by the banded factorisation.
+    fn inverse(&self, mu: f64, lambda: f64) -> Arc<Vec<f64>> {
+        let key = (mu.to_bits(), lambda.to_bits());
+        if let Some(v) = self.inverses.lock().ok().and_then(|m| m.get(&key).cloned()) {
+            return v;
+        }
+        let t = &self.thin_plate;
+        let (n, bw) = (t.n, t.band + 1);
+        let mut a: Vec<f64> = t.a.iter().map(|&v| mu * v).collect();
+        for k in 0..n {
+            a[k * bw] += lambda;
+        }
+        factor_banded(&mut a, n, t.band);
+        let mut inv = vec![0.0; n * n];
+        let mut e = vec![0.0; n];
+        for i in 0..n {
+            e.fill(0.0);
+            e[i] = 1.0;
+            let x = substitute_banded(&a, &e, n, t.band);
+            inv[i * n..(i + 1) * n].copy_from_slice(&x);
+        }
+        let inv = Arc::new(inv);
+        if let Ok(mut m) = self.inverses.lock() {
+            // One run meets at most WOODBURY_MAX_POINTS values of μ; another (κ, λ) on the
+            // same prior starts afresh rather than outgrow the memory check.
+            if m.len() >= WOODBURY_MAX_POINTS {
+                m.clear();
+            }
+            m.insert(key, inv.clone());
+        }
+        inv
     }
 
     /// The basis.
@@ -64,6 +134,11 @@ impl Prior {
 /// take up a rim point's noise as a spike (the spiky atoms of the signals issue). A plane
 /// along the frame has zero heights, hence zero coefficients. λ is a small ridge for the
 /// thin-plate energy's null space (the affine surfaces) where no point constrains it.
+///
+/// With B = μT + λI, the solution `(B + ΦᵀΦ)⁻¹Φᵀh` equals `B⁻¹Φᵀ(I + ΦB⁻¹Φᵀ)⁻¹h` (the
+/// push-through identity). A support of N points has N rows in Φ, and for N up to
+/// [`WOODBURY_MAX_POINTS`] that N×N system, with G = ΦB⁻¹ from the cached B⁻¹ of this μ,
+/// is much cheaper than factorising the G² system, which the prior fills whatever N.
 #[derive(Debug, Clone)]
 pub struct Fitter {
     prior: Arc<Prior>,
@@ -74,6 +149,13 @@ pub struct Fitter {
     a: Vec<f64>,
     rhs: Vec<f64>,
     covered: Vec<bool>,
+    /// The data-space solve's Φ rows (centre, φ) and their starts, G = ΦB⁻¹ and I + GΦᵀ.
+    rows: Vec<(usize, f64)>,
+    starts: Vec<usize>,
+    g: Vec<f64>,
+    k: Vec<f64>,
+    /// Supports up to this size take the data-space solve.
+    woodbury_max: usize,
 }
 
 impl Fitter {
@@ -89,6 +171,15 @@ impl Fitter {
             a: Vec::new(),
             rhs: Vec::new(),
             covered: vec![false; n],
+            rows: Vec::new(),
+            starts: Vec::new(),
+            g: Vec::new(),
+            k: Vec::new(),
+            woodbury_max: if n <= WOODBURY_MAX_CENTRES {
+                WOODBURY_MAX_POINTS
+            } else {
+                0
+            },
         }
     }
 
@@ -138,8 +229,58 @@ impl Fitter {
         }
     }
 
+    /// `c = B⁻¹Φᵀ(I + ΦB⁻¹Φᵀ)⁻¹h`, B = μT + λI, for a support of N points.
+    fn solve_data_space(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+        let n = self.prior.basis.len();
+        let np = uv.len();
+        let mu = self.smoothness * np as f64 / std::f64::consts::PI;
+        let binv = self.prior.inverse(mu, self.lambda);
+        self.rows.clear();
+        self.starts.clear();
+        for p in uv {
+            self.starts.push(self.rows.len());
+            let rows = &mut self.rows;
+            self.prior
+                .basis
+                .each(p[0] / self.r, p[1] / self.r, |c, phi| rows.push((c, phi)));
+        }
+        self.starts.push(self.rows.len());
+        // G = ΦB⁻¹, N × G².
+        self.g.clear();
+        self.g.resize(np * n, 0.0);
+        for p in 0..np {
+            let gp = &mut self.g[p * n..(p + 1) * n];
+            for &(c, phi) in &self.rows[self.starts[p]..self.starts[p + 1]] {
+                crate::dict::simd::axpy_f64(gp, phi, &binv[c * n..(c + 1) * n]);
+            }
+        }
+        // K = I + GΦᵀ (symmetric; the lower triangle is filled, then factorised).
+        self.k.clear();
+        self.k.resize(np * np, 0.0);
+        for p in 0..np {
+            let gp = &self.g[p * n..(p + 1) * n];
+            for q in 0..=p {
+                let mut s = f64::from(u8::from(p == q));
+                for &(c, phi) in &self.rows[self.starts[q]..self.starts[q + 1]] {
+                    s += gp[c] * phi;
+                }
+                self.k[p * np + q] = s;
+            }
+        }
+        let w = solve_dense_spd(&mut self.k, h, np);
+        // c = B⁻¹Φᵀw = Gᵀw.
+        let mut c = vec![0.0; n];
+        for (p, &wp) in w.iter().enumerate() {
+            crate::dict::simd::axpy_f64(&mut c, wp, &self.g[p * n..(p + 1) * n]);
+        }
+        c
+    }
+
     /// `(ΦᵀΦ + μT + λI)c = Φᵀh` over all G² centres (the prior couples every centre).
     fn solve_smooth(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+        if !uv.is_empty() && uv.len() <= self.woodbury_max {
+            return self.solve_data_space(uv, h);
+        }
         let t = &self.prior.thin_plate;
         let (n, band) = (t.n, t.band);
         let bw = band + 1;
@@ -234,6 +375,13 @@ impl Fitter {
 /// `a[i·(band+1)..]` (overwritten by its Cholesky factor `U = Lᵀ`), for right-hand side
 /// `rhs`.
 fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
+    factor_banded(a, n, band);
+    substitute_banded(a, rhs, n, band)
+}
+
+/// The banded Cholesky factorisation in place: `a` (row `i` holding `A[i][i..=i+band]`)
+/// becomes `U` with `UᵀU = A`.
+fn factor_banded(a: &mut [f64], n: usize, band: usize) {
     let bw = band + 1;
     for i in 0..n {
         let d = a[i * bw].max(f64::MIN_POSITIVE).sqrt();
@@ -259,6 +407,11 @@ fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
             }
         }
     }
+}
+
+/// Solves `UᵀU x = rhs` with the factor from [`factor_banded`].
+fn substitute_banded(a: &[f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
+    let bw = band + 1;
     // Uᵀ y = rhs, then U x = y.
     let mut x = rhs.to_vec();
     for i in 0..n {
@@ -275,6 +428,45 @@ fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
             s -= a[i * bw + (j - i)] * x[j];
         }
         x[i] = s / a[i * bw];
+    }
+    x
+}
+
+/// Solves the `n`×`n` SPD system whose lower triangle is in `k` (row-major; overwritten
+/// by its Cholesky factor L) for `rhs`.
+fn solve_dense_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
+    for j in 0..n {
+        let (done, rest) = k.split_at_mut(j * n);
+        let row_j = &mut rest[..n];
+        // L[j][i] for i < j, then L[j][j].
+        for i in 0..j {
+            let row_i = &done[i * n..i * n + i + 1];
+            let mut s = row_j[i];
+            for m in 0..i {
+                s -= row_j[m] * row_i[m];
+            }
+            row_j[i] = s / row_i[i];
+        }
+        let mut d = row_j[j];
+        for v in &row_j[..j] {
+            d -= v * v;
+        }
+        row_j[j] = d.max(f64::MIN_POSITIVE).sqrt();
+    }
+    let mut x = rhs.to_vec();
+    for i in 0..n {
+        let mut s = x[i];
+        for m in 0..i {
+            s -= k[i * n + m] * x[m];
+        }
+        x[i] = s / k[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = x[i];
+        for m in i + 1..n {
+            s -= k[m * n + i] * x[m];
+        }
+        x[i] = s / k[i * n + i];
     }
     x
 }
@@ -414,6 +606,38 @@ mod tests {
             .filter(|v| v.is_finite())
             .fold(0.0f64, |m, v| m.max(v.abs()));
         assert!(worst < 3.0 * sigma, "worst {worst} vs 3σ = {}", 3.0 * sigma);
+    }
+
+    #[test]
+    fn the_data_space_solve_equals_the_banded_one() {
+        let prior = Arc::new(Prior::new(16, 2.0 / 15.0));
+        let mut s = 5u64;
+        let mut next = || {
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
+        };
+        for np in [1, 16, 31, 64, WOODBURY_MAX_POINTS] {
+            let (mut uv, mut h) = (Vec::new(), Vec::new());
+            while uv.len() < np {
+                let (u, v) = (next() * 2.0 - 1.0, next() * 2.0 - 1.0);
+                if u * u + v * v <= 1.0 {
+                    uv.push([u * 1.5, v * 1.5]);
+                    h.push(0.2 * (u * u - 0.5 * v) + 0.01 * (next() - 0.5));
+                }
+            }
+            let mut a = Fitter::new(prior.clone(), 1.5, 1e-3, 4e-5);
+            let mut b = Fitter::new(prior.clone(), 1.5, 1e-3, 4e-5);
+            b.woodbury_max = 0;
+            let (fa, fb) = (a.fit(&uv, &h), b.fit(&uv, &h));
+            let scale = fb.coeffs.iter().fold(0f32, |m, c| m.max(c.abs())).max(1e-6);
+            for (x, y) in fa.coeffs.iter().zip(&fb.coeffs) {
+                assert!((x - y).abs() <= 1e-5 * scale, "{np} points: {x} vs {y}");
+            }
+            assert!(
+                (fa.rmse - fb.rmse).abs() <= 1e-6 * fb.rmse.max(1e-9),
+                "{np}"
+            );
+        }
     }
 
     #[test]
