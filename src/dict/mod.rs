@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod encode;
 pub mod omp;
 pub mod output;
+pub mod pages;
 mod record;
 pub mod signals;
 pub mod simd;

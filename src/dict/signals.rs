@@ -46,6 +46,21 @@ pub struct SignalFile {
 }
 
 impl SignalFile {
+    /// The file's Parquet footer, as read at open.
+    pub fn parquet_metadata(&self) -> std::sync::Arc<parquet::file::metadata::ParquetMetaData> {
+        self.meta.metadata().clone()
+    }
+
+    /// The signal column's index among the schema's top-level fields.
+    pub fn column_index(&self) -> usize {
+        self.column
+    }
+
+    /// The `patch_id` column's index among the top-level fields, when the file has one.
+    pub fn patch_id_index(&self) -> Option<usize> {
+        self.patch_id
+    }
+
     /// The row group holding `row` (the number of groups for a row past the end).
     pub fn row_group_of(&self, row: u64) -> usize {
         let mut start = 0;
@@ -603,4 +618,67 @@ pub fn decoded_row_error(set: &SignalSet, d: &Decoded, i: usize, what: String) -
 /// widest type, with offsets, plus the page buffers).
 pub fn decode_bytes(n: usize) -> u64 {
     (DECODE_ROWS * (n * 8 + 16)) as u64 + PAGE_RESERVE
+}
+
+/// A file's `patch_id` column alone, row by row, for the direct decoder (which reads only
+/// the signal column). A null reads as 0, as [`row_patch_id`] does for the Arrow path.
+pub struct PatchIds {
+    path: PathBuf,
+    reader: ParquetRecordBatchReader,
+    batch: Option<arrow_array::UInt64Array>,
+    at: usize,
+}
+
+impl PatchIds {
+    /// Opens the `patch_id` column of `f` (which must have one) from its first row.
+    pub fn open(f: &SignalFile) -> Result<PatchIds> {
+        let Some(pid) = f.patch_id else {
+            return Err(bad(&f.path, "no patch_id column"));
+        };
+        let file = File::open(&f.path).map_err(|e| Error::io(&f.path, "cannot open", e))?;
+        let mask = ProjectionMask::roots(f.meta.parquet_schema(), [pid]);
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, f.meta.clone())
+            .with_projection(mask)
+            .with_batch_size(8192)
+            .build()
+            .map_err(|e| bad(&f.path, format!("cannot read: {e}")))?;
+        Ok(PatchIds {
+            path: f.path.clone(),
+            reader,
+            batch: None,
+            at: 0,
+        })
+    }
+
+    /// The next row's `patch_id`; `row` (the row it is for) only names it in an error.
+    pub fn next(&mut self, row: u64) -> Result<u64> {
+        loop {
+            if let Some(b) = &self.batch {
+                if self.at < b.len() {
+                    let v = if b.is_null(self.at) {
+                        0
+                    } else {
+                        b.value(self.at)
+                    };
+                    self.at += 1;
+                    return Ok(v);
+                }
+            }
+            let batch = match self.reader.next() {
+                Some(Ok(b)) => b,
+                Some(Err(e)) => {
+                    return Err(row_err(&self.path, row, format!("cannot decode: {e}")))
+                }
+                None => return Err(row_err(&self.path, row, "the patch_id column ended early")),
+            };
+            let col = batch
+                .column(0)
+                .as_any()
+                .downcast_ref::<arrow_array::UInt64Array>()
+                .cloned()
+                .ok_or_else(|| bad(&self.path, "patch_id is not u64"))?;
+            self.batch = Some(col);
+            self.at = 0;
+        }
+    }
 }

@@ -11,6 +11,7 @@ pub use params::{EncodeParams, ValidEncodeParams, DEFAULT_SHARD_ROWS};
 
 use super::omp::{self, Codes, Dictionary};
 use super::output;
+use super::pages::Step;
 use super::signals::{self, Cursor, SignalSet};
 use super::surface::{SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
@@ -309,6 +310,132 @@ fn clean(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The reader's state: the block being filled and where full ones go.
+struct Filler<'a> {
+    n: usize,
+    with_pid: bool,
+    block: Block,
+    tx: crossbeam::channel::Sender<Result<Block>>,
+    back: &'a crossbeam::channel::Receiver<Block>,
+}
+
+impl Filler<'_> {
+    fn fresh(&self) -> Block {
+        match self.back.try_recv() {
+            Ok(mut b) => {
+                b.signals.clear();
+                b.file.clear();
+                b.row.clear();
+                b.patch_id.clear();
+                b
+            }
+            Err(_) => Block {
+                signals: Vec::with_capacity(BLOCK_ROWS * self.n),
+                file: Vec::with_capacity(BLOCK_ROWS),
+                row: Vec::with_capacity(BLOCK_ROWS),
+                patch_id: Vec::new(),
+                codes: Codes::default(),
+            },
+        }
+    }
+
+    /// Sends the block on once it holds `BLOCK_ROWS` rows (the writer's bytes depend on the
+    /// batch sizes it is given, so blocks are always full but the last). Any rows past
+    /// `BLOCK_ROWS` (the direct decoder appends a page at a time) start the next block.
+    /// False when the coder has gone.
+    fn flush_full(&mut self) -> bool {
+        while self.block.row.len() >= BLOCK_ROWS {
+            let mut next = self.fresh();
+            let b = &mut self.block;
+            next.signals
+                .extend_from_slice(&b.signals[BLOCK_ROWS * self.n..]);
+            b.signals.truncate(BLOCK_ROWS * self.n);
+            next.file.extend_from_slice(&b.file[BLOCK_ROWS..]);
+            b.file.truncate(BLOCK_ROWS);
+            next.row.extend_from_slice(&b.row[BLOCK_ROWS..]);
+            b.row.truncate(BLOCK_ROWS);
+            if b.patch_id.len() > BLOCK_ROWS {
+                next.patch_id.extend_from_slice(&b.patch_id[BLOCK_ROWS..]);
+                b.patch_id.truncate(BLOCK_ROWS);
+            }
+            let full = std::mem::replace(&mut self.block, next);
+            if self.tx.send(Ok(full)).is_err() {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// File `fi` from row `from` through the Arrow path.
+    fn arrow_rows(&mut self, set: &SignalSet, fi: usize, from: u64) -> Result<bool> {
+        let n = self.n;
+        let rows = set.files[fi].rows;
+        let mut stream = set.stream(
+            Cursor {
+                file: fi,
+                row: from,
+            },
+            self.with_pid,
+        );
+        while stream.cursor().file == fi && stream.cursor().row < rows {
+            let Some(d) = stream.next_batch()? else { break };
+            let view = signals::Rows::new(set, &d)
+                .map_err(|w| signals::decoded_row_error(set, &d, 0, w))?;
+            for i in 0..d.batch.num_rows() {
+                let b = &mut self.block;
+                let at = b.signals.len();
+                b.signals.resize(at + n, 0.0);
+                view.get(i, &mut b.signals[at..])
+                    .map_err(|w| signals::decoded_row_error(set, &d, i, w))?;
+                b.file.push(d.file as u32);
+                b.row.push(d.first_row + i as u64);
+                if self.with_pid {
+                    b.patch_id.push(signals::row_patch_id(&d, i).unwrap_or(0));
+                }
+                if !self.flush_full() {
+                    return Ok(false);
+                }
+            }
+        }
+        Ok(true)
+    }
+
+    /// File `fi` through the direct decoder as far as it goes, then the Arrow path for the
+    /// rest (`dict::pages`). False when the coder has gone.
+    fn file_rows(&mut self, set: &SignalSet, fi: usize) -> Result<bool> {
+        let f = &set.files[fi];
+        let Ok(mut direct) = super::pages::Direct::open(set, fi) else {
+            return self.arrow_rows(set, fi, 0);
+        };
+        let mut pids = if self.with_pid {
+            Some(signals::PatchIds::open(f)?)
+        } else {
+            None
+        };
+        let mut row = 0u64;
+        loop {
+            match direct.next(&mut self.block.signals) {
+                Step::Rows(r) => {
+                    let b = &mut self.block;
+                    for _ in 0..r {
+                        b.file.push(fi as u32);
+                        b.row.push(row);
+                        if let Some(p) = pids.as_mut() {
+                            b.patch_id.push(p.next(row)?);
+                        }
+                        row += 1;
+                    }
+                    if !self.flush_full() {
+                        return Ok(false);
+                    }
+                }
+                Step::End => return Ok(true),
+                Step::Fallback { row: from, .. } => return self.arrow_rows(set, fi, from),
+            }
+        }
+    }
+}
+
 fn read_blocks(
     set: &SignalSet,
     n: usize,
@@ -316,64 +443,31 @@ fn read_blocks(
     tx: crossbeam::channel::Sender<Result<Block>>,
     back: crossbeam::channel::Receiver<Block>,
 ) {
-    let mut stream = set.stream(Cursor::default(), with_pid);
-    let new_block = || match back.try_recv() {
-        Ok(mut b) => {
-            b.signals.clear();
-            b.file.clear();
-            b.row.clear();
-            b.patch_id.clear();
-            b
-        }
-        Err(_) => Block {
+    let mut fill = Filler {
+        n,
+        with_pid,
+        block: Block {
             signals: Vec::with_capacity(BLOCK_ROWS * n),
             file: Vec::with_capacity(BLOCK_ROWS),
             row: Vec::with_capacity(BLOCK_ROWS),
             patch_id: Vec::new(),
             codes: Codes::default(),
         },
+        tx,
+        back: &back,
     };
-    let mut block = new_block();
-    loop {
-        let d = match stream.next_batch() {
-            Ok(Some(d)) => d,
-            Ok(None) => break,
+    for fi in 0..set.files.len() {
+        match fill.file_rows(set, fi) {
+            Ok(true) => {}
+            Ok(false) => return,
             Err(e) => {
-                let _ = tx.send(Err(e));
+                let _ = fill.tx.send(Err(e));
                 return;
-            }
-        };
-        let view = match signals::Rows::new(set, &d) {
-            Ok(v) => v,
-            Err(w) => {
-                let _ = tx.send(Err(signals::decoded_row_error(set, &d, 0, w)));
-                return;
-            }
-        };
-        for i in 0..d.batch.num_rows() {
-            let at = block.signals.len();
-            block.signals.resize(at + n, 0.0);
-            if let Err(w) = view.get(i, &mut block.signals[at..]) {
-                let _ = tx.send(Err(signals::decoded_row_error(set, &d, i, w)));
-                return;
-            }
-            block.file.push(d.file as u32);
-            block.row.push(d.first_row + i as u64);
-            if with_pid {
-                block
-                    .patch_id
-                    .push(signals::row_patch_id(&d, i).unwrap_or(0));
-            }
-            if block.row.len() == BLOCK_ROWS {
-                let full = std::mem::replace(&mut block, new_block());
-                if tx.send(Ok(full)).is_err() {
-                    return;
-                }
             }
         }
     }
-    if !block.row.is_empty() {
-        let _ = tx.send(Ok(block));
+    if !fill.block.row.is_empty() {
+        let _ = fill.tx.send(Ok(fill.block));
     }
 }
 
