@@ -498,3 +498,65 @@ fn indices(b: &[u8], nv: usize, dict: &[f32], out: &mut Vec<f32>) -> Result<(), 
         Ok(())
     })
 }
+
+/// Appends rows `from..` of file `fi` through the Arrow path.
+fn arrow_from(
+    set: &SignalSet,
+    fi: usize,
+    from: u64,
+    out: &mut Vec<f32>,
+) -> crate::error::Result<()> {
+    use super::signals::{decoded_row_error, Cursor, Rows};
+    let rows = set.files[fi].rows;
+    let mut stream = set.stream(
+        Cursor {
+            file: fi,
+            row: from,
+        },
+        false,
+    );
+    while stream.cursor().file == fi && stream.cursor().row < rows {
+        let Some(d) = stream.next_batch()? else { break };
+        let view = Rows::new(set, &d).map_err(|w| decoded_row_error(set, &d, 0, w))?;
+        for i in 0..d.batch.num_rows() {
+            let at = out.len();
+            out.resize(at + set.dim, 0.0);
+            view.get(i, &mut out[at..])
+                .map_err(|w| decoded_row_error(set, &d, i, w))?;
+        }
+    }
+    Ok(())
+}
+
+/// Every row of file `fi` through the Arrow path alone, as f32 (row-major).
+#[doc(hidden)]
+pub fn arrow_rows(set: &SignalSet, fi: usize) -> crate::error::Result<Vec<f32>> {
+    let mut out = Vec::new();
+    arrow_from(set, fi, 0, &mut out)?;
+    Ok(out)
+}
+
+/// Every row of file `fi` as `encode` reads it: the direct decoder as far as it goes, then
+/// the Arrow path; with where (and why) the direct decoder stopped, `None` if it read the
+/// whole file. For tests and the fuzz target.
+#[doc(hidden)]
+pub fn direct_rows(
+    set: &SignalSet,
+    fi: usize,
+) -> crate::error::Result<(Vec<f32>, Option<(u64, String)>)> {
+    let mut out = Vec::new();
+    let mut direct = match Direct::open(set, fi) {
+        Ok(d) => d,
+        Err(why) => return Ok((arrow_rows(set, fi)?, Some((0, why)))),
+    };
+    loop {
+        match direct.next(&mut out) {
+            Step::Rows(_) => {}
+            Step::End => return Ok((out, None)),
+            Step::Fallback { row, why } => {
+                arrow_from(set, fi, row, &mut out)?;
+                return Ok((out, Some((row, why))));
+            }
+        }
+    }
+}
