@@ -9,7 +9,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 secs="${1:-600}"
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(las ply tile_file checkpoint manifest)
+[ ${#targets[@]} -gt 0 ] || targets=(las ply tile_file checkpoint manifest signals)
 cd "$here"
 [ -d corpus/las ] || ./seed-corpus.sh
 export RUSTC_BOOTSTRAP=1

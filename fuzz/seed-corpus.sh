@@ -10,7 +10,7 @@ bin="${PATCHDICT_BIN:-$here/../target/debug/patchdict}"
 c="$here/corpus"
 [ -d "$real" ] || { echo "error: no real data at $real (set PATCHDICT_REAL_DATA)" >&2; exit 2; }
 [ -x "$bin" ] || { echo "error: no patchdict binary at $bin (run cargo build)" >&2; exit 2; }
-mkdir -p "$c"/{las,ply,tile_file,checkpoint,manifest}
+mkdir -p "$c"/{las,ply,tile_file,checkpoint,manifest,signals}
 # Parsers stop at the end of the bytes they get, so a file's first 64 KiB (header, VLRs and
 # the first records) seeds as well as the whole file, and keeps the fuzzer's inputs short.
 for f in "$real"/*.las "$real"/*.laz; do head -c 65536 "$f" > "$c/las/$(basename "$f")"; done
@@ -32,6 +32,8 @@ done
 # that the payload mode's K and n match: the target takes K = 1 + b1 % 8, n = 1 + b2 % 8.
 "$bin" patches -q "$work/t2" --out "$work/p" --radius 0.004 --grid 2
 cp "$work/p/_manifest.json" "$c/manifest/patches-manifest.json"
+# Signals: the patch shards themselves (small ones: G = 2), for the direct page decoder.
+for f in "$work"/p/*.parquet; do cp "$f" "$c/signals/patches-$(basename "$f")"; done
 "$bin" train -q "$work/p" --out "$work/m" --atoms 4 --sparsity 1 --epochs 1
 for f in "$work"/m/checkpoints/ckpt-*.bin; do
   { printf '\x00'; cat "$f"; } > "$c/checkpoint/raw-$(basename "$f")"

@@ -102,3 +102,25 @@ pub fn manifest(bytes: &[u8]) {
     let _ = parse_json::<Journal>(&path, bytes);
     let _ = parse_json::<crate::patches::PatchManifest>(&path, bytes);
 }
+
+/// A signal file: the footer checks of `SignalSet::open`, then every row through the direct
+/// page decoder (with its hand-over to the Arrow path) and through the Arrow path alone.
+/// Where both read the file they must agree bit for bit: a direct decoder that accepts a
+/// page the Arrow path reads differently is a bug even without a panic.
+pub fn signals(bytes: &[u8]) {
+    if !bytes.starts_with(b"PAR1") {
+        return;
+    }
+    let path = scratch("parquet", bytes);
+    let Ok(set) = crate::dict::signals::SignalSet::open(&[path], "coeffs") else {
+        return;
+    };
+    let direct = crate::dict::pages::direct_rows(&set, 0);
+    let arrow = crate::dict::pages::arrow_rows(&set, 0);
+    if let (Ok((d, _)), Ok(a)) = (direct, arrow) {
+        assert!(
+            d.len() == a.len() && d.iter().zip(&a).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "the direct decoder and the Arrow path disagree"
+        );
+    }
+}

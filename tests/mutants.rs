@@ -742,3 +742,290 @@ fn every_mutant_of_every_real_file_fails_cleanly_or_succeeds() {
         assert!(jobs.len() >= 10_000, "only {} mutants", jobs.len());
     }
 }
+
+/// The first page offsets of every column chunk of a Parquet file (its dictionary page and
+/// its first data page, from the footer).
+fn parquet_pages(path: &Path) -> Vec<usize> {
+    use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
+    let f = std::fs::File::open(path).expect("open");
+    let m = ArrowReaderMetadata::load(&f, ArrowReaderOptions::new()).expect("metadata");
+    let mut out = Vec::new();
+    for rg in m.metadata().row_groups() {
+        for cc in rg.columns() {
+            out.extend(cc.dictionary_page_offset().map(|d| d as usize));
+            out.push(cc.data_page_offset() as usize);
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// Mutants of a Parquet file: truncations (evenly spaced, at every page, in the footer),
+/// the first 48 bytes after each page start (its thrift header: types, sizes, value
+/// counts; and, on an uncompressed v1 page, the 4-byte level lengths that follow) set to
+/// 0xff, 0x00 or with the top bit flipped, and random flips anywhere.
+fn parquet_mutants(b: &[u8], pages: &[usize], seed: u64) -> Vec<Mutant> {
+    let mut out = Vec::new();
+    let len = b.len();
+    let mut cuts: Vec<usize> = (1..24).map(|i| len * i / 24).collect();
+    cuts.extend(pages.iter().flat_map(|&p| [p, p + 3, p + 20]));
+    cuts.extend((1..=12).map(|k| len.saturating_sub(k)));
+    cuts.sort_unstable();
+    cuts.dedup();
+    for c in cuts.into_iter().filter(|&c| c < len) {
+        out.push(Mutant {
+            what: format!("truncated to {c} bytes"),
+            op: Op::Truncate(c),
+        });
+    }
+    for &p in pages {
+        for k in 0..48 {
+            let at = p + k;
+            if at >= len {
+                break;
+            }
+            let v = match k % 3 {
+                0 => 0xff,
+                1 => 0x00,
+                _ => b[at] ^ 0x80,
+            };
+            out.push(Mutant {
+                what: format!("byte {at} (page at {p} + {k}) set to {v:#04x}"),
+                op: Op::Set(vec![(at, vec![v])]),
+            });
+        }
+    }
+    let mut rng = Rng(seed);
+    for _ in 0..64 {
+        let at = rng.below(len);
+        let v = (rng.next() & 0xff) as u8;
+        out.push(Mutant {
+            what: format!("byte {at} set to {v:#04x}"),
+            op: Op::Set(vec![(at, vec![v])]),
+        });
+    }
+    out
+}
+
+/// A signal file as another writer makes one: the parquet crate's ArrowWriter with a small
+/// dictionary limit (dictionary pages, then PLAIN ones, as pyarrow writes real signals),
+/// uncompressed so that mutants reach the level streams, `version` 1 or 2 pages.
+fn write_signal_file(path: &Path, rows: usize, n: usize, v2: bool) {
+    use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
+    use arrow_array::RecordBatch;
+    use arrow_schema::{Field, Schema};
+    use parquet::file::properties::{WriterProperties, WriterVersion};
+    use std::sync::Arc;
+    let mut b = FixedSizeListBuilder::new(Float32Builder::new(), n as i32);
+    let mut rng = Rng(99);
+    for _ in 0..rows {
+        for _ in 0..n {
+            b.values()
+                .append_value((rng.below(2000) as f32 - 1000.0) / 250.0);
+        }
+        b.append(true);
+    }
+    let col = b.finish();
+    let schema = Arc::new(Schema::new(vec![Field::new(
+        "coeffs",
+        arrow_array::Array::data_type(&col).clone(),
+        true,
+    )]));
+    let batch = RecordBatch::try_new(schema.clone(), vec![Arc::new(col)]).expect("batch");
+    let props = WriterProperties::builder()
+        .set_dictionary_page_size_limit(1024)
+        .set_data_page_size_limit(4096)
+        .set_max_row_group_row_count(Some(rows / 2))
+        .set_writer_version(if v2 {
+            WriterVersion::PARQUET_2_0
+        } else {
+            WriterVersion::PARQUET_1_0
+        })
+        .build();
+    let f = std::fs::File::create(path).expect("create");
+    let mut w = parquet::arrow::ArrowWriter::try_new(f, schema, Some(props)).expect("writer");
+    w.write(&batch).expect("write");
+    w.close().expect("close");
+}
+
+/// Mutants of Parquet signal files (a patch shard, and v1 and v2 files from the parquet
+/// crate's writer) through `train` and `encode`: the direct page decoder and the Arrow
+/// path behind it must survive them like every other reader. Needs no real data.
+#[test]
+fn parquet_mutants_fail_cleanly_or_succeed() {
+    let full = std::env::var("PATCHDICT_FULL_SUITE").as_deref() == Ok("1");
+    let dir = tempfile::tempdir().expect("tmp");
+    let d = dir.path();
+    let ds = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let run_ok = |args: &[&str]| {
+        let o = Command::new(BIN).args(args).output().expect("spawn");
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    // A patch shard: G = 4, so n = 16 like the signal files.
+    let las = d.join("scan.las");
+    datasets_tools::write_terrain(&las, 6000, 1.0, 7).expect("terrain");
+    let tiles = d.join("t");
+    run_ok(&[
+        "tile",
+        &ds(&las),
+        "--out",
+        &ds(&tiles),
+        "--halo",
+        "14",
+        "--quiet",
+    ]);
+    let patches = d.join("p");
+    run_ok(&[
+        "patches",
+        &ds(&tiles),
+        "--out",
+        &ds(&patches),
+        "--radius",
+        "2",
+        "--grid",
+        "4",
+        "--min-points",
+        "3",
+        "--quiet",
+    ]);
+    let mut shards: Vec<PathBuf> = std::fs::read_dir(&patches)
+        .expect("list")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    shards.sort();
+    let shard = d.join("shard.parquet");
+    std::fs::copy(&shards[0], &shard).expect("copy shard");
+    let (v1, v2) = (d.join("signals-v1.parquet"), d.join("signals-v2.parquet"));
+    write_signal_file(&v1, 600, 16, false);
+    write_signal_file(&v2, 600, 16, true);
+    let model = d.join("model");
+    run_ok(&[
+        "train",
+        &ds(&v1),
+        "--out",
+        &ds(&model),
+        "--atoms",
+        "8",
+        "--sparsity",
+        "2",
+        "--epochs",
+        "1",
+        "--quiet",
+    ]);
+    let files = [shard, v1, v2];
+    // Every `stride`-th mutant by default: about 130 mutants, two commands each.
+    let stride = if full { 1 } else { 24 };
+    let mut jobs = Vec::new();
+    let originals: Vec<Vec<u8>> = files
+        .iter()
+        .map(|f| std::fs::read(f).expect("read"))
+        .collect();
+    for (fi, f) in files.iter().enumerate() {
+        let b = &originals[fi];
+        let pages = parquet_pages(f);
+        assert!(pages.len() >= 3, "{}: {} pages", f.display(), pages.len());
+        for (mi, m) in parquet_mutants(b, &pages, 0x7071 ^ fi as u64)
+            .into_iter()
+            .enumerate()
+        {
+            if mi % stride == fi % stride {
+                jobs.push((fi, m));
+            }
+        }
+    }
+    let next = AtomicUsize::new(0);
+    let failures = Mutex::new(Vec::new());
+    let counts = Mutex::new([0usize; 2]);
+    let workers = std::thread::available_parallelism()
+        .map_or(2, |n| n.get())
+        .min(4);
+    std::thread::scope(|s| {
+        for w in 0..workers {
+            let (jobs, files, originals, next, failures, counts, model) =
+                (&jobs, &files, &originals, &next, &failures, &counts, &model);
+            let root = d.join(format!("w{w}"));
+            s.spawn(move || {
+                std::fs::create_dir_all(&root).expect("mkdir");
+                while let Some((fi, m)) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let (what, bytes) = (&m.what, &m.op.apply(&originals[*fi]));
+                    let name = files[*fi]
+                        .file_name()
+                        .expect("name")
+                        .to_string_lossy()
+                        .into_owned();
+                    let mutant = root.join(&name);
+                    std::fs::write(&mutant, bytes).expect("write mutant");
+                    let m = mutant.to_str().expect("utf-8");
+                    let (out_m, out_c) = (root.join("m"), root.join("c"));
+                    let _ = std::fs::remove_dir_all(&out_m);
+                    let (om, oc) = (
+                        out_m.to_str().expect("utf-8"),
+                        out_c.to_str().expect("utf-8"),
+                    );
+                    let mdl = model.to_str().expect("utf-8");
+                    let runs: [Vec<&str>; 2] = [
+                        vec![
+                            "train",
+                            m,
+                            "--out",
+                            om,
+                            "--atoms",
+                            "8",
+                            "--sparsity",
+                            "2",
+                            "--epochs",
+                            "1",
+                            "--quiet",
+                        ],
+                        vec!["encode", m, "--model", mdl, "--out", oc, "--quiet"],
+                    ];
+                    for args in runs {
+                        let o = run_limited(&args, &root.join("stderr"));
+                        let why = judge(&o).or_else(|| {
+                            // A refusal must name the file it refuses.
+                            (o.code == Some(2) && !o.stderr.contains(&name)).then(|| {
+                                format!("error without the file name: {}", o.stderr.trim())
+                            })
+                        });
+                        match why {
+                            None => {
+                                counts.lock().expect("counts")[usize::from(o.code != Some(0))] += 1
+                            }
+                            Some(why) => {
+                                let keep = d.join(format!("failed-{fi}-{name}"));
+                                let _ = std::fs::write(&keep, bytes);
+                                failures
+                                    .lock()
+                                    .expect("failures")
+                                    .push(format!("{name} ({what}), `{}`: {why}", args[0]));
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+    let failures = failures.into_inner().expect("failures");
+    let [succeeded, refused] = counts.into_inner().expect("counts");
+    eprintln!(
+        "{} Parquet mutants of {} files: {succeeded} command runs succeeded, {refused} refused with exit 2, {} failed",
+        jobs.len(),
+        files.len(),
+        failures.len()
+    );
+    if !failures.is_empty() {
+        let kept = dir.keep();
+        panic!(
+            "{} Parquet mutant runs misbehaved (bytes kept in {}):\n{}",
+            failures.len(),
+            kept.display(),
+            failures[..failures.len().min(30)].join("\n")
+        );
+    }
+}

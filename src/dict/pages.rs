@@ -536,6 +536,9 @@ pub fn arrow_rows(set: &SignalSet, fi: usize) -> crate::error::Result<Vec<f32>> 
     Ok(out)
 }
 
+/// Where the direct decoder handed over to the Arrow path: the row, and why.
+pub type Handover = (u64, String);
+
 /// Every row of file `fi` as `encode` reads it: the direct decoder as far as it goes, then
 /// the Arrow path; with where (and why) the direct decoder stopped, `None` if it read the
 /// whole file. For tests and the fuzz target.
@@ -543,7 +546,7 @@ pub fn arrow_rows(set: &SignalSet, fi: usize) -> crate::error::Result<Vec<f32>> 
 pub fn direct_rows(
     set: &SignalSet,
     fi: usize,
-) -> crate::error::Result<(Vec<f32>, Option<(u64, String)>)> {
+) -> crate::error::Result<(Vec<f32>, Option<Handover>)> {
     let mut out = Vec::new();
     let mut direct = match Direct::open(set, fi) {
         Ok(d) => d,
