@@ -30,6 +30,9 @@ use parquet::file::serialized_reader::SerializedPageReader;
 use std::fs::File;
 use std::sync::Arc;
 
+/// The most values one page may hold here (64 MiB of f32).
+const MAX_PAGE_VALUES: usize = 1 << 24;
+
 /// What one call to [`Direct::next`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Step {
@@ -268,6 +271,12 @@ impl Direct {
             }
         };
         let nv = nv as usize;
+        // A header's value count is unchecked input, and a few bytes of RLE can claim
+        // billions of levels or dictionary indices: past this the page goes to the Arrow
+        // path, which decodes in bounded batches. Writers' pages are ~1 MiB.
+        if nv > MAX_PAGE_VALUES {
+            return Err(format!("{nv} values in one page"));
+        }
         let n = self.dim;
         // Levels first, before any value is written: a page either passes whole or not.
         let pos = self.tail.len();
