@@ -160,6 +160,11 @@ fn cases() -> Vec<Case> {
                 .set_compression(zstd)
                 .build(),
         ),
+        // Snappy: pyarrow's and DuckDB's default codec.
+        base(
+            "v1-dict-snappy",
+            props().set_compression(Compression::SNAPPY).build(),
+        ),
         base(
             "v2-plain-uncompressed",
             props()
