@@ -549,6 +549,10 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         grid.runs()
             .par_iter()
             .flat_map_iter(|&run| {
+                // Later rounds have few candidates left: a cell without one costs no block.
+                if !grid.points_of(run).any(|i| state[i as usize] == CAND) {
+                    return Vec::new();
+                }
                 let mut block = Vec::new();
                 grid.block(grid.key_of(run), |j| {
                     if state[j as usize] == of {
