@@ -14,7 +14,9 @@
 //! whole-file read; the reader counts the points of skipped nodes as outside the window.
 
 use super::copc::{CopcInfo, Entry};
-use super::laz::{check_chunk_points, check_layer_sizes, laz_selection, read_chunk_table};
+use super::laz::{
+    check_chunk_points, check_layer_sizes, decode_guarded, laz_selection, read_chunk_table,
+};
 use super::record::RecordLayout;
 use crate::error::{Error, Location, Result};
 use crate::points::window::Window;
@@ -231,9 +233,7 @@ impl CopcStream {
         }
         self.decoded.clear();
         self.decoded.resize(points as usize * self.layout.len, 0);
-        // The LAZ decoder panics on some corrupt streams rather than returning an error (see
-        // `laz.rs`); a panic on input is a bug for us.
-        let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let failed = decode_guarded(|| {
             laz::par_decompress_selective(
                 &self.compressed,
                 &mut self.decoded,
@@ -241,13 +241,8 @@ impl CopcStream {
                 &table,
                 self.selection,
             )
-        }));
-        let detail = match got {
-            Ok(Ok(())) => None,
-            Ok(Err(e)) => Some(format!("the LAZ decoder stopped: {e}")),
-            Err(_) => Some("the LAZ decoder failed on corrupt data".to_string()),
-        };
-        if let Some(detail) = detail {
+        });
+        if let Some(detail) = failed {
             return Err(Error::Truncated {
                 path: self.path.clone(),
                 what: "point",

@@ -31,17 +31,8 @@ impl LazStream {
         }
         let want = (max as u64).min(self.total - self.next) as usize;
         self.buffer.resize(want * self.layout.len, 0);
-        // The LAZ decoder panics on some corrupt streams rather than returning an error;
-        // a panic on input is a bug for us, so it becomes the error it should have been.
-        let got = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            self.decompressor.decompress_many(&mut self.buffer)
-        }));
-        let detail = match got {
-            Ok(Ok(())) => None,
-            Ok(Err(e)) => Some(format!("the LAZ decoder stopped: {e}")),
-            Err(_) => Some("the LAZ decoder failed on corrupt data".to_string()),
-        };
-        if let Some(detail) = detail {
+        if let Some(detail) = decode_guarded(|| self.decompressor.decompress_many(&mut self.buffer))
+        {
             return Err(Error::Truncated {
                 path: self.path.clone(),
                 what: "point",
@@ -53,6 +44,19 @@ impl LazStream {
         self.layout.decode(&self.buffer, out);
         self.next += want as u64;
         Ok(want)
+    }
+}
+
+/// Runs a decode of LAZ data and says what went wrong, if anything. The LAZ decoder panics
+/// on some corrupt streams rather than returning an error; a panic on input is a bug for
+/// us, so it becomes the error it should have been.
+pub(super) fn decode_guarded<E: std::fmt::Display>(
+    decode: impl FnOnce() -> std::result::Result<(), E>,
+) -> Option<String> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)) {
+        Ok(Ok(())) => None,
+        Ok(Err(e)) => Some(format!("the LAZ decoder stopped: {e}")),
+        Err(_) => Some("the LAZ decoder failed on corrupt data".to_string()),
     }
 }
 
