@@ -11,7 +11,7 @@ use crate::points::PointChunk;
 use crate::tiles::format::encode;
 use crate::tiles::grid::{Grid, Key};
 use crate::tiles::inputs::Input;
-use crate::tiles::manifest::{Journal, Normalize, SpillEntry};
+use crate::tiles::manifest::{Journal, Normalize, SpillEntry, Stats};
 use crossbeam::channel::{bounded, Sender};
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
@@ -249,43 +249,37 @@ impl Binner<'_> {
             normals: self.normals,
             rb: self.rb,
         };
-        let mut binned = 0u64;
         let outcome = pool.install(|| -> Result<()> {
             if let Some(&(from, to)) = blocks.first() {
                 cur.fill(&prep, input, batch, from, to);
             }
             for b in 0..blocks.len() {
                 let (placed, ()) = rayon::join(
-                    || self.place(&cur, input, batch, journal),
+                    || self.place(&cur, input, batch, &mut journal.stats),
                     || {
                         if let Some(&(from, to)) = blocks.get(b + 1) {
                             next.fill(&prep, input, batch, from, to);
                         }
                     },
                 );
-                binned += placed?;
+                placed?;
                 std::mem::swap(&mut cur, &mut next);
             }
             Ok(())
         });
         self.stages = [cur, next];
-        outcome?;
-        // Records of this batch at or after `skip` that were not binned were dropped.
-        let span = batch.end - batch.begin.max(skip).min(batch.end);
-        journal.stats.dropped += span - binned;
-        Ok(())
+        outcome
     }
 
     /// The sequential phase for one staged block: statistics in input order, then each run
-    /// of points in one core tile as one copy, then the run's halo copies. Returns the
-    /// points placed.
+    /// of points in one core tile as one copy, then the run's halo copies.
     fn place(
         &mut self,
         stage: &Stage,
         input: &Input,
         batch: &Batch,
-        journal: &mut Journal,
-    ) -> Result<u64> {
+        stats: &mut Stats,
+    ) -> Result<()> {
         let rb = self.rb;
         let origin = self.grid.origin;
         let n = stage.keys.len();
@@ -312,9 +306,7 @@ impl Binner<'_> {
                 e += 1;
             }
             for p in &stage.points[j..e] {
-                journal
-                    .stats
-                    .add(*p, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]);
+                stats.add(*p, [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]]);
             }
             let id = self.id(key);
             self.push_run(id, CORE, &stage.recs[j * rb..e * rb])?;
@@ -330,7 +322,7 @@ impl Binner<'_> {
                             if k != key {
                                 let id = self.id(k);
                                 self.push_run(id, HALO, rec)?;
-                                journal.stats.halo_points += 1;
+                                stats.halo_points += 1;
                             }
                         }
                     }
@@ -338,7 +330,7 @@ impl Binner<'_> {
             }
             j = e;
         }
-        Ok(n as u64)
+        Ok(())
     }
 }
 

@@ -112,9 +112,8 @@ pub(super) fn bin_inputs<'s, 'e>(
                 "a reader thread stopped before the end of its input".into(),
             ));
         };
-        // The input is done. While it was binned, the running count lumped the points left
-        // out for either reason (and none of the chunks the reader skipped as empty); the
-        // reader's own counts are exact.
+        // The input is done: its dropped and outside points are the reader's counts (the
+        // binner cannot tell the two apart, nor see the chunks the reader skipped).
         let before: u64 = journal.done.iter().map(|d| d.dropped).sum();
         journal.stats.dropped = before + dropped;
         journal.done.push(InputDone { dropped, outside });
