@@ -11,6 +11,7 @@
 //! factorisation in `O(G²·b²)` instead of the dense `O(G⁶)`.
 
 use super::basis::{Banded, Basis};
+use crate::dict::simd::multiversion;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -207,15 +208,27 @@ impl Fitter {
                 }
             }
         }
+        // Φ's rows (centre, φ) once: the solves and the residual below all need them, and
+        // the exponentials are a sizeable part of a small support's fit.
+        self.rows.clear();
+        self.starts.clear();
+        for p in uv {
+            self.starts.push(self.rows.len());
+            let rows = &mut self.rows;
+            b.each(p[0] / self.r, p[1] / self.r, |c, phi| rows.push((c, phi)));
+        }
+        self.starts.push(self.rows.len());
         let c = if self.smoothness > 0.0 {
             self.solve_smooth(uv, h)
         } else {
             self.solve_ridge(uv, h)
         };
         let mut sse = 0.0;
-        for (p, &hv) in uv.iter().zip(h) {
+        for (w, &hv) in self.starts.windows(2).zip(h) {
             let mut f = 0.0;
-            self.each(p[0], p[1], |ci, phi| f += c[ci] * phi);
+            for &(ci, phi) in &self.rows[w[0]..w[1]] {
+                f += c[ci] * phi;
+            }
             sse += (f - hv) * (f - hv);
         }
         Fit {
@@ -235,34 +248,35 @@ impl Fitter {
         let np = uv.len();
         let mu = self.smoothness * np as f64 / std::f64::consts::PI;
         let binv = self.prior.inverse(mu, self.lambda);
-        self.rows.clear();
-        self.starts.clear();
-        for p in uv {
-            self.starts.push(self.rows.len());
-            let rows = &mut self.rows;
-            self.prior
-                .basis
-                .each(p[0] / self.r, p[1] / self.r, |c, phi| rows.push((c, phi)));
-        }
-        self.starts.push(self.rows.len());
         // G = ΦB⁻¹, N × G².
         self.g.clear();
         self.g.resize(np * n, 0.0);
-        for p in 0..np {
-            let gp = &mut self.g[p * n..(p + 1) * n];
-            for &(c, phi) in &self.rows[self.starts[p]..self.starts[p + 1]] {
-                crate::dict::simd::axpy_f64(gp, phi, &binv[c * n..(c + 1) * n]);
-            }
-        }
-        // K = I + GΦᵀ (symmetric; the lower triangle is filled, then factorised).
+        phi_times(&mut self.g, &self.rows, &self.starts, &binv, n);
+        // K = I + GΦᵀ (symmetric; the lower triangle is filled, then factorised). Column q
+        // is made four rows at a time: four independent sums share each (centre, φ) of q,
+        // instead of one chain of dependent additions; each sum keeps its own order.
         self.k.clear();
         self.k.resize(np * np, 0.0);
-        for p in 0..np {
-            let gp = &self.g[p * n..(p + 1) * n];
-            for q in 0..=p {
+        for q in 0..np {
+            let rq = &self.rows[self.starts[q]..self.starts[q + 1]];
+            let mut p = q;
+            while p + 4 <= np {
+                let mut s = [0.0; 4];
+                s[0] = f64::from(u8::from(p == q));
+                for &(c, phi) in rq {
+                    for (t, st) in s.iter_mut().enumerate() {
+                        *st += self.g[(p + t) * n + c] * phi;
+                    }
+                }
+                for (t, st) in s.iter().enumerate() {
+                    self.k[(p + t) * np + q] = *st;
+                }
+                p += 4;
+            }
+            for p in p..np {
                 let mut s = f64::from(u8::from(p == q));
-                for &(c, phi) in &self.rows[self.starts[q]..self.starts[q + 1]] {
-                    s += gp[c] * phi;
+                for &(c, phi) in rq {
+                    s += self.g[p * n + c] * phi;
                 }
                 self.k[p * np + q] = s;
             }
@@ -270,9 +284,7 @@ impl Fitter {
         let w = solve_dense_spd(&mut self.k, h, np);
         // c = B⁻¹Φᵀw = Gᵀw.
         let mut c = vec![0.0; n];
-        for (p, &wp) in w.iter().enumerate() {
-            crate::dict::simd::axpy_f64(&mut c, wp, &self.g[p * n..(p + 1) * n]);
-        }
+        combine_rows(&mut c, &w, &self.g);
         c
     }
 
@@ -292,10 +304,8 @@ impl Fitter {
         }
         self.rhs.clear();
         self.rhs.resize(n, 0.0);
-        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
-        for (p, &hv) in uv.iter().zip(h) {
-            idx.clear();
-            self.each(p[0], p[1], |c, phi| idx.push((c, phi)));
+        for (w, &hv) in self.starts.windows(2).zip(h) {
+            let idx = &self.rows[w[0]..w[1]];
             for (x, &(ci, pi)) in idx.iter().enumerate() {
                 self.rhs[ci] += pi * hv;
                 for &(cj, pj) in &idx[x..] {
@@ -371,6 +381,37 @@ impl Fitter {
     }
 }
 
+multiversion! {
+    /// `g` (N rows of `n`) += Φ·`m` for the sparse rows of Φ (`rows[starts[p]..starts[p + 1]]`
+    /// for point p) and the dense `n`×`n` row-major `m`: N·(touched centres) AXPYs of `n`
+    /// doubles, the data-space solve's main cost, so compiled for AVX2 where the CPU has
+    /// it (no FMA: the same bits either way).
+    fn phi_times(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) => phi_times_body
+}
+
+#[inline(always)]
+fn phi_times_body(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) {
+    for (gp, w) in g.chunks_exact_mut(n).zip(starts.windows(2)) {
+        for &(c, phi) in &rows[w[0]..w[1]] {
+            crate::dict::simd::axpy_f64(gp, phi, &m[c * n..(c + 1) * n]);
+        }
+    }
+}
+
+multiversion! {
+    /// `c` += Σ_p `w[p]`·(row p of the row-major `g`, rows of `c.len()`): AXPYs of G²
+    /// doubles, compiled for AVX2 where the CPU has it (no FMA: the same bits).
+    fn combine_rows(c: &mut [f64], w: &[f64], g: &[f64]) => combine_rows_body
+}
+
+#[inline(always)]
+fn combine_rows_body(c: &mut [f64], w: &[f64], g: &[f64]) {
+    let n = c.len();
+    for (&wp, row) in w.iter().zip(g.chunks_exact(n)) {
+        crate::dict::simd::axpy_f64(c, wp, row);
+    }
+}
+
 /// Solves the `n`×`n` banded SPD system whose row `i` holds `A[i][i..=i+band]` in
 /// `a[i·(band+1)..]` (overwritten by its Cholesky factor `U = Lᵀ`), for right-hand side
 /// `rhs`.
@@ -379,9 +420,15 @@ fn solve_banded(a: &mut [f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> {
     substitute_banded(a, rhs, n, band)
 }
 
-/// The banded Cholesky factorisation in place: `a` (row `i` holding `A[i][i..=i+band]`)
-/// becomes `U` with `UᵀU = A`.
-fn factor_banded(a: &mut [f64], n: usize, band: usize) {
+multiversion! {
+    /// The banded Cholesky factorisation in place: `a` (row `i` holding
+    /// `A[i][i..=i+band]`) becomes `U` with `UᵀU = A`. Its trailing updates are AXPYs of up
+    /// to `band` doubles, compiled for AVX2 where the CPU has it (no FMA: the same bits).
+    fn factor_banded(a: &mut [f64], n: usize, band: usize) => factor_banded_body
+}
+
+#[inline(always)]
+fn factor_banded_body(a: &mut [f64], n: usize, band: usize) {
     let bw = band + 1;
     for i in 0..n {
         let d = a[i * bw].max(f64::MIN_POSITIVE).sqrt();
@@ -438,8 +485,30 @@ fn solve_dense_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
     for j in 0..n {
         let (done, rest) = k.split_at_mut(j * n);
         let row_j = &mut rest[..n];
-        // L[j][i] for i < j, then L[j][j].
-        for i in 0..j {
+        // L[j][i] for i < j, then L[j][j]. Four i at a time: their sums over m < i0 run as
+        // four independent chains, then each finishes in order (every sum keeps its order
+        // of terms, so the bits are those of the one-at-a-time loop).
+        let mut i0 = 0;
+        while i0 + 4 <= j {
+            let mut s = [row_j[i0], row_j[i0 + 1], row_j[i0 + 2], row_j[i0 + 3]];
+            for m in 0..i0 {
+                let v = row_j[m];
+                for (t, st) in s.iter_mut().enumerate() {
+                    *st -= v * done[(i0 + t) * n + m];
+                }
+            }
+            for (t, &st) in s.iter().enumerate() {
+                let i = i0 + t;
+                let row_i = &done[i * n..i * n + i + 1];
+                let mut st = st;
+                for m in i0..i {
+                    st -= row_j[m] * row_i[m];
+                }
+                row_j[i] = st / row_i[i];
+            }
+            i0 += 4;
+        }
+        for i in i0..j {
             let row_i = &done[i * n..i * n + i + 1];
             let mut s = row_j[i];
             for m in 0..i {
