@@ -5,11 +5,12 @@
 //! run in tile order, which differs between tilings: ~1e-16 relative).
 
 use super::fit::{Fit, Fitter, Prior};
+use super::knn::CellGrid;
 use super::params::Support;
 use crate::error::{Error, Location, Result};
 use crate::params::ParamError;
 use crate::tiles::format::TileFile;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use kiddo::ImmutableKdTree;
 use nalgebra::{Matrix3, Vector3};
 
 use rayon::prelude::*;
@@ -154,27 +155,22 @@ pub fn process(
         return Ok(result);
     }
     let seed_pts: Vec<[f64; 3]> = seeds.iter().map(|&s| points[s]).collect();
-    let seed_tree: ImmutableKdTree<f64, 3> =
-        ImmutableKdTree::new_from_slice(&seed_pts).map_err(|e| {
-            Error::malformed(path, Location::File, format!("cannot index seeds: {e:?}"))
-        })?;
     let r2 = p.radius * p.radius;
+    // Cells a hair wider than R: every point within R of a point lies in its cell's
+    // 3×3×3 block even when `floor((p − o)/cell)` rounds at a cell edge. The seeds go on
+    // the same cells, so a cell's block of seeds is found by the same keys.
+    let near = CellGrid::new(&points, p.radius * (1.0 + 1e-6));
+    let seed_grid = near.same_cells(&seed_pts);
     // Nearest seed within R for every point (§II.A: "the sampled points are included in
     // the nearest bounding sphere"); ties go to the seed with the smaller source index.
-    let owner: Vec<u32> = points
-        .par_iter()
-        .map(|q| {
-            let found = seed_tree
-                .query(q)
-                .within::<SquaredEuclidean<f64>>(r2)
-                .execute();
-            found
-                .iter()
-                .map(|r| (r.distance, sources[seeds[r.item as usize]], r.item))
-                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
-                .map_or(u32::MAX, |(_, _, s)| s)
-        })
-        .collect();
+    let owner = nearest_seed(
+        &near,
+        &seed_grid,
+        &points,
+        &seed_pts,
+        |s| sources[seeds[s]],
+        r2,
+    );
     result.unassigned = owner.iter().filter(|&&o| o == u32::MAX).count() as u64;
     result.seconds[2] = clock.elapsed().as_secs_f64() - t_normals - t_seeds;
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); seeds.len()];
@@ -191,19 +187,31 @@ pub fn process(
     let row_bytes = p.prior.basis().len() * 4 + 128;
     let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
     for batch in core_seeds.chunks(per_batch) {
-        let rows: Vec<(usize, Option<Vec<Row>>)> = batch
+        let balls: Vec<Vec<u32>> = match p.support {
+            Support::Cell => Vec::new(),
+            Support::Ball => batch
+                .par_iter()
+                .map(|&s| ball(&near, &points, &points[seeds[s]], r2, &sources))
+                .collect(),
+        };
+        let support_of = |x: usize| -> &[u32] {
+            match p.support {
+                Support::Cell => &members[batch[x]],
+                Support::Ball => &balls[x],
+            }
+        };
+        // Fitted in order of support size: supports of one size share the fit's cached
+        // prior inverse (512 KiB at G = 16, an L2 cache), so it stays in cache from one
+        // fit to the next. Each fit is independent, so the order changes no bit.
+        let mut order: Vec<usize> = (0..batch.len()).collect();
+        order.sort_by_key(|&x| support_of(x).len());
+        let fitted: Vec<(usize, Option<Vec<Row>>)> = order
             .par_iter()
             .map_init(
                 || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
-                |fitter, &s| {
-                    let found;
-                    let support: &[u32] = match p.support {
-                        Support::Cell => &members[s],
-                        Support::Ball => {
-                            found = ball(&tree, &points[seeds[s]], r2, &sources);
-                            &found
-                        }
-                    };
+                |fitter, &x| {
+                    let s = batch[x];
+                    let support = support_of(x);
                     if support.len() < p.min_points {
                         return (support.len(), None);
                     }
@@ -224,6 +232,11 @@ pub fn process(
                 },
             )
             .collect();
+        let mut rows: Vec<(usize, Option<Vec<Row>>)> =
+            (0..batch.len()).map(|_| (0, None)).collect();
+        for (&x, r) in order.iter().zip(fitted) {
+            rows[x] = r;
+        }
         let mut kept = Vec::with_capacity(rows.len() * p.rotations);
         for (size, r) in rows {
             let size = (size as u32).min(super::manifest::SUPPORT_SIZES_CAP);
@@ -273,16 +286,70 @@ pub(super) fn index(path: &Path, points: &[[f64; 3]]) -> Result<ImmutableKdTree<
 
 /// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that
 /// the fit's sums, and so its bits, do not depend on the tiling.
-fn ball(tree: &ImmutableKdTree<f64, 3>, centre: &[f64; 3], r2: f64, sources: &[u64]) -> Vec<u32> {
-    let mut found: Vec<u32> = tree
-        .query(centre)
-        .within::<SquaredEuclidean<f64>>(r2)
-        .execute()
-        .iter()
-        .map(|n| n.item)
-        .collect();
+fn ball(
+    near: &CellGrid,
+    points: &[[f64; 3]],
+    centre: &[f64; 3],
+    r2: f64,
+    sources: &[u64],
+) -> Vec<u32> {
+    let mut found = Vec::new();
+    near.block(near.cell_of(centre), |j| {
+        if dist2(&points[j as usize], centre) <= r2 {
+            found.push(j);
+        }
+    });
     found.sort_by_key(|&i| sources[i as usize]);
     found
+}
+
+/// For every point, the index of its nearest seed within `r2` (squared), ties to the
+/// smaller `source(seed)`; `u32::MAX` where none is. `near` holds the points on cells at
+/// least R wide and `seed_grid` the seeds on the same cells, so a point's candidates are
+/// the seeds of its cell's 3×3×3 block, gathered once per cell: a scan of a few tens of
+/// seeds instead of a tree descent per point.
+fn nearest_seed(
+    near: &CellGrid,
+    seed_grid: &CellGrid,
+    points: &[[f64; 3]],
+    seed_pts: &[[f64; 3]],
+    source: impl Fn(usize) -> u64 + Sync,
+    r2: f64,
+) -> Vec<u32> {
+    let per_cell: Vec<Vec<(u32, u32)>> = near
+        .runs()
+        .par_iter()
+        .map_init(Vec::new, |cand: &mut Vec<([f64; 3], u64, u32)>, &run| {
+            cand.clear();
+            seed_grid.block(near.key_of(run), |s| {
+                cand.push((seed_pts[s as usize], source(s as usize), s));
+            });
+            near.points_of(run)
+                .map(|i| {
+                    let q = &points[i as usize];
+                    let mut best = (f64::INFINITY, u64::MAX, u32::MAX);
+                    for &(sp, src, s) in cand.iter() {
+                        let d = dist2(&sp, q);
+                        if d <= r2 && (d < best.0 || (d == best.0 && src < best.1)) {
+                            best = (d, src, s);
+                        }
+                    }
+                    (i, best.2)
+                })
+                .collect()
+        })
+        .collect();
+    let mut owner = vec![u32::MAX; points.len()];
+    for (i, s) in per_cell.into_iter().flatten() {
+        owner[i as usize] = s;
+    }
+    owner
+}
+
+/// The squared distance of two points.
+#[inline]
+fn dist2(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)
 }
 
 /// The frame, height field and fit of one patch, for each rotation. The frame's normal

@@ -42,13 +42,23 @@ pub fn for_each_knn<T: Send + Clone + Default>(
             });
             let (lo, hi) = grid.block_bounds(c);
             let mut out = Vec::with_capacity((run.1 - run.0) as usize);
+            // The previous query of the cell and its k-th distance: its k neighbours lie
+            // within `d + |q − q_prev|` of q (the triangle inequality), so the k nearest
+            // of q do too, and candidates beyond that bound cannot be among them. Only the
+            // survivors are kept and selected (about a third of the block on a surface).
+            let mut prev: Option<([f64; 3], f64)> = None;
             for qi in grid.points_of(run) {
                 let q = points[qi as usize];
-                sc.best.clear();
-                sc.best.extend(sc.pts.iter().enumerate().map(|(x, p)| {
-                    let d = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
-                    (d, x as u32)
-                }));
+                let bound = prev.map_or(f64::INFINITY, |(p, d)| {
+                    let t = d + dist2(&p, &q).sqrt();
+                    // A relative margin for the rounding of the distances and the root.
+                    t * t * (1.0 + 1e-9)
+                });
+                sc.fill(q, bound);
+                if sc.best.len() < k && bound.is_finite() {
+                    // The bound's k points were the tree's, outside the block: scan it all.
+                    sc.fill(q, f64::INFINITY);
+                }
                 let src = &sc.src;
                 let by = |a: &(f64, u32), b: &(f64, u32)| -> Ordering {
                     a.0.total_cmp(&b.0)
@@ -96,6 +106,7 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     sc.nb.extend(found.iter().map(|r| points[r.2 as usize]));
                     found.last().map_or(0.0, |r| r.0)
                 };
+                prev = Some((q, kth.sqrt()));
                 out.push((qi, f(qi as usize, &sc.nb, kth)));
             }
             out
@@ -153,6 +164,22 @@ impl CellGrid {
             cell
         };
         let origin = if points.is_empty() { [0.0; 3] } else { lo };
+        CellGrid::with_origin(points, cell, origin)
+    }
+
+    /// The grid of `subset` (points inside this grid's span) on this grid's cells, so that
+    /// a cell key of one is the same cell in the other.
+    pub fn same_cells(&self, subset: &[[f64; 3]]) -> CellGrid {
+        CellGrid::with_origin(subset, self.cell, self.origin)
+    }
+
+    /// The cell key of `p` (which must lie within the grid's span).
+    #[inline]
+    pub fn cell_of(&self, p: &[f64; 3]) -> [i64; 3] {
+        [0, 1, 2].map(|a| ((p[a] - self.origin[a]) / self.cell).floor() as i64 + 1)
+    }
+
+    fn with_origin(points: &[[f64; 3]], cell: f64, origin: [f64; 3]) -> CellGrid {
         // Index + 1, so the block's neighbours at −1 stay non-negative.
         let key = |p: &[f64; 3]| -> u64 {
             pack([0, 1, 2].map(|a| ((p[a] - origin[a]) / cell).floor() as i64 + 1))
@@ -235,6 +262,27 @@ struct Scratch {
     src: Vec<u64>,
     best: Vec<(f64, u32)>,
     nb: Vec<[f64; 3]>,
+}
+
+impl Scratch {
+    /// `best` = (squared distance to `q`, index) of the block's points within `bound`
+    /// (squared).
+    #[inline]
+    fn fill(&mut self, q: [f64; 3], bound: f64) {
+        self.best.clear();
+        for (x, p) in self.pts.iter().enumerate() {
+            let d = dist2(p, &q);
+            if d <= bound {
+                self.best.push((d, x as u32));
+            }
+        }
+    }
+}
+
+/// The squared distance of two points.
+#[inline]
+fn dist2(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)
 }
 
 /// The smallest and largest coordinates per axis (infinite when `points` is empty).
