@@ -588,7 +588,7 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
 /// Seeds are more than S apart.
 pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     let prio: Vec<(u64, u64)> = points
-        .iter()
+        .par_iter()
         .zip(sources)
         .map(|(p, &s)| {
             let mut h = twox_hash::XxHash64::with_seed(0x7365_6564);
