@@ -64,7 +64,7 @@ pub(crate) fn params<T: DeserializeOwned + Serialize + Default>(
             if pythonize::depythonize::<T>(one.as_any()).is_err() {
                 let key = k.to_string();
                 let value = v.repr().map(|r| r.to_string()).unwrap_or_default();
-                return errors::param(py, &key, &value, &e.to_string());
+                return errors::param_serde(py, &key, &value, &e.to_string());
             }
         }
         PyValueError::new_err(format!("{function}(): {e}"))

@@ -140,22 +140,35 @@ pub(crate) fn to_py(py: Python<'_>, e: &Error) -> PyErr {
     })
 }
 
-/// A Python `ParamError` for a keyword argument the library's parameter types refuse
-/// before `check()` sees it (a value of the wrong type, an unknown enum name).
+/// A Python `ParamError` for a value the library refuses before `check()` sees it: a
+/// keyword argument of the wrong type or an unknown enum name (`message`: serde's words,
+/// as a config's `key = value: message`), or an array `omp_encode` cannot code.
 pub(crate) fn param(py: Python<'_>, key: &str, value: &str, expected: &str) -> PyErr {
+    raise_param(
+        py,
+        key,
+        value,
+        expected,
+        format!("{key} = {value}: expected {expected}"),
+    )
+}
+
+/// [`param`] for a deserialiser's message, which says what it expected in its own words.
+pub(crate) fn param_serde(py: Python<'_>, key: &str, value: &str, why: &str) -> PyErr {
+    raise_param(py, key, value, why, format!("{key} = {value}: {why}"))
+}
+
+fn raise_param(py: Python<'_>, key: &str, value: &str, expected: &str, message: String) -> PyErr {
     let build = || -> PyResult<PyErr> {
         let attrs = PyDict::new(py);
         attrs.set_item("key", key)?;
         attrs.set_item("value", value)?;
         attrs.set_item("expected", expected)?;
         attrs.set_item("input_error", true)?;
-        let message = format!("{key} = {value}: expected {expected}");
-        let exc = factory(py)?.call1(("Param", message, attrs))?;
+        let exc = factory(py)?.call1(("Param", &message, attrs))?;
         Ok(PyErr::from_value(exc))
     };
     build().unwrap_or_else(|why| {
-        PyRuntimeError::new_err(format!(
-            "{key} = {value}: expected {expected} (and patchdict.errors failed: {why})"
-        ))
+        PyRuntimeError::new_err(format!("{message} (and patchdict.errors failed: {why})"))
     })
 }

@@ -244,7 +244,7 @@ pub(crate) fn read_points(
                 }
             };
             Some(text.parse().map_err(|why: String| {
-                crate::errors::param(py, "bounds", &format!("{text:?}"), &why)
+                crate::errors::param_serde(py, "bounds", &format!("{text:?}"), &why)
             })?)
         }
     };

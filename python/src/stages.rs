@@ -52,7 +52,7 @@ fn budget(py: Python<'_>, v: Option<&Bound<'_, PyAny>>, default: ByteSize) -> Py
         None => Ok(default),
         Some(v) => pythonize::depythonize::<ByteSize>(v).map_err(|e| {
             let value = v.repr().map(|r| r.to_string()).unwrap_or_default();
-            errors::param(py, "memory_budget", &value, &e.to_string())
+            errors::param_serde(py, "memory_budget", &value, &e.to_string())
         }),
     }
 }
