@@ -216,11 +216,15 @@ def check_run(patchdict, dig, exe, work):
         os.symlink(os.path.join(REPO, "configs"), os.path.join(d, "configs"))
     r = sh([exe, "--quiet", "run", "configs/demo.toml", "--work", "out", "--json"], cwd=cli)
     cli_summary = json.loads(r.stdout)
-    code = ("import json, sys, patchdict\n"
+    code = ("import json, logging, sys, patchdict\n"
+            "logging.basicConfig(level=logging.INFO, format='%(name)s: %(message)s')\n"
             "s = patchdict.run('configs/demo.toml', work='out')\n"
             "json.dump(s, sys.stdout)\n")
     r = sh([sys.executable, "-c", code], cwd=py)
     py_summary = json.loads(r.stdout)
+    logged = [l for l in r.stderr.splitlines() if l.startswith("patchdict: [")]
+    check(len(logged) == 4 and "tile terrain" in logged[0],
+          f"run() logs each stage's line to the patchdict logger ({logged[:1]} ...)")
     same_tree(dig, os.path.join(cli, "out"), os.path.join(py, "out"), "run(configs/demo.toml) vs patchdict run")
     check(dig.scrub(cli_summary) == dig.scrub(py_summary),
           "run() returns the summary `patchdict run --json` prints (timings aside)")
