@@ -34,12 +34,53 @@ pub fn forgetting(seen: u64, m: u64, rho: f64) -> f64 {
     (seen as f64 / (seen + m) as f64).powf(rho)
 }
 
-/// Folds a coded batch into A and B after scaling them by β. Rows of B (atoms) are split
-/// among threads; each row sums its signals in batch order, so any thread count gives the
-/// same bits.
+/// Signals of one sub-batch: a mini-batch is cut into sub-batches of this many signals
+/// (the last may be shorter), the coder's own blocks, and each sub-batch's statistics
+/// ΔA = Σ ααᵀ and ΔB = Σ x αᵀ are summed from zero and then added to A and B in sub-batch
+/// order. So the sums do not depend on who computed which sub-batch: workers that each
+/// code some sub-batches and return their ΔA, ΔB give the same bits as one machine
+/// (issue 17; ARCHITECTURE.md, "dict").
+pub(crate) const SUB_BATCH: usize = omp::BLOCK;
+
+/// One sub-batch's statistics, summed from zero in signal order: ΔA (K×K) and ΔB (K×n).
+/// Rows of ΔB (atoms) are split among threads; each row sums its signals in order, so any
+/// thread count gives the same bits.
+pub(crate) fn sub_batch_statistics(
+    da: &mut [f64],
+    db: &mut [f64],
+    codes: &Codes,
+    range: std::ops::Range<usize>,
+    signals: &[f32],
+    k: usize,
+    n: usize,
+) {
+    da.fill(0.0);
+    db.par_chunks_mut(n * 64).for_each(|c| c.fill(0.0));
+    for i in range.clone() {
+        let (at, va) = codes.get(i);
+        for (p, &ap) in at.iter().enumerate() {
+            let row = &mut da[ap as usize * k..(ap as usize + 1) * k];
+            for (q, &aq) in at.iter().enumerate() {
+                row[aq as usize] += va[p] as f64 * va[q] as f64;
+            }
+        }
+    }
+    const ROWS: usize = 16;
+    db.par_chunks_mut(ROWS * n)
+        .enumerate()
+        .for_each(|(c, chunk)| {
+            accumulate_b(chunk, (c * ROWS) as u32, codes, range.clone(), signals, n)
+        });
+}
+
+/// Folds a coded batch into A and B: scales them by β, then adds each sub-batch's ΔA,
+/// ΔB (see [`SUB_BATCH`]) in order. `da`, `db` are scratch of K×K and K×n.
+#[allow(clippy::too_many_arguments)]
 fn accumulate(
     a: &mut [f64],
     b: &mut [f64],
+    da: &mut [f64],
+    db: &mut [f64],
     beta: f64,
     codes: &Codes,
     signals: &[f32],
@@ -51,31 +92,41 @@ fn accumulate(
         b.par_chunks_mut(n * 64)
             .for_each(|c| c.iter_mut().for_each(|v| *v *= beta));
     }
-    for i in 0..codes.len() {
-        let (at, va) = codes.get(i);
-        for (p, &ap) in at.iter().enumerate() {
-            let row = &mut a[ap as usize * k..(ap as usize + 1) * k];
-            for (q, &aq) in at.iter().enumerate() {
-                row[aq as usize] += va[p] as f64 * va[q] as f64;
-            }
-        }
+    let m = codes.len();
+    for lo in (0..m).step_by(SUB_BATCH) {
+        let range = lo..(lo + SUB_BATCH).min(m);
+        sub_batch_statistics(da, db, codes, range, signals, k, n);
+        a.iter_mut().zip(da.iter()).for_each(|(v, d)| *v += d);
+        b.par_chunks_mut(n * 64)
+            .zip(db.par_chunks(n * 64))
+            .for_each(|(c, d)| c.iter_mut().zip(d).for_each(|(v, d)| *v += d));
     }
-    const ROWS: usize = 16;
-    b.par_chunks_mut(ROWS * n)
-        .enumerate()
-        .for_each(|(c, chunk)| accumulate_b(chunk, (c * ROWS) as u32, codes, signals, n));
 }
 
 multiversion! {
-    /// B's rows `lo..` (the atoms in `chunk`) += Σ_i x_ij f_i, signals in batch order.
-    fn accumulate_b(chunk: &mut [f64], lo: u32, codes: &Codes, signals: &[f32], n: usize)
-        => accumulate_b_impl
+    /// B's rows `lo..` (the atoms in `chunk`) += Σ_i x_ij f_i over the signals `range`, in
+    /// order.
+    fn accumulate_b(
+        chunk: &mut [f64],
+        lo: u32,
+        codes: &Codes,
+        range: std::ops::Range<usize>,
+        signals: &[f32],
+        n: usize,
+    ) => accumulate_b_impl
 }
 
 #[inline(always)]
-fn accumulate_b_impl(chunk: &mut [f64], lo: u32, codes: &Codes, signals: &[f32], n: usize) {
+fn accumulate_b_impl(
+    chunk: &mut [f64],
+    lo: u32,
+    codes: &Codes,
+    range: std::ops::Range<usize>,
+    signals: &[f32],
+    n: usize,
+) {
     let hi = lo + (chunk.len() / n) as u32;
-    for i in 0..codes.len() {
+    for i in range {
         let (at, va) = codes.get(i);
         let x = &signals[i * n..(i + 1) * n];
         for (&j, &v) in at.iter().zip(va) {
@@ -103,6 +154,7 @@ pub(super) fn run_online(
     let mut held_codes = Codes::default();
     let mut buf: Vec<f32> = Vec::with_capacity(batch * n);
     let mut p_buf: Vec<f64> = Vec::new();
+    let (mut da, mut db) = (vec![0.0; k * k], vec![0.0; k * n]);
     let mut cadence = Cadence {
         last: Instant::now(),
     };
@@ -140,8 +192,11 @@ pub(super) fn run_online(
             .install(|| omp::encode(&dict, chunk, s, &mut codes));
         let batch_rmse = rmse(&codes, n);
         let beta = forgetting(st.seen, got as u64, ctx.params.forgetting);
-        ctx.pool
-            .install(|| accumulate(&mut st.a, &mut st.b, beta, &codes, chunk, k, n));
+        ctx.pool.install(|| {
+            accumulate(
+                &mut st.a, &mut st.b, &mut da, &mut db, beta, &codes, chunk, k, n,
+            )
+        });
         for i in 0..got {
             for &j in codes.get(i).0 {
                 st.usage_window[j as usize] += 1;
@@ -239,6 +294,69 @@ mod tests {
                 max_coherence: 0.0,
             })
             .collect()
+    }
+
+    /// The distribution invariant: sub-batch statistics computed separately (by "workers",
+    /// in any order, one of them twice) and added to βA, βB in sub-batch order give
+    /// `accumulate`'s bits, on 1 and 2 threads.
+    #[test]
+    fn sub_batches_summed_in_order_equal_the_batch_whoever_computes_them() {
+        let (k, n, s, m) = (24, 16, 3, 2 * SUB_BATCH + 37);
+        let mut seed = 3u64;
+        let mut rnd = || {
+            seed = crate::hash::lcg(seed);
+            crate::hash::unit(seed) - 0.5
+        };
+        let atoms: Vec<f32> = (0..k * n).map(|_| rnd() as f32).collect();
+        let dict = omp::Dictionary::new(n, k, atoms);
+        let signals: Vec<f32> = (0..m * n).map(|_| rnd() as f32).collect();
+        let mut codes = Codes::default();
+        omp::encode(&dict, &signals, s, &mut codes);
+        let a0: Vec<f64> = (0..k * k).map(|_| rnd()).collect();
+        let b0: Vec<f64> = (0..k * n).map(|_| rnd()).collect();
+        let beta = 0.75;
+        let pool = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        };
+        let whole = |threads| {
+            let (mut a, mut b) = (a0.clone(), b0.clone());
+            let (mut da, mut db) = (vec![0.0; k * k], vec![0.0; k * n]);
+            pool(threads).install(|| {
+                accumulate(
+                    &mut a, &mut b, &mut da, &mut db, beta, &codes, &signals, k, n,
+                )
+            });
+            (a, b)
+        };
+        let (a1, b1) = whole(1);
+        assert_eq!(whole(2), (a1.clone(), b1.clone()));
+        // Workers: sub-batches 2, 0, 1, 0 (0 twice), each from zero on its own pool.
+        let ranges: Vec<_> = (0..m)
+            .step_by(SUB_BATCH)
+            .map(|lo| lo..(lo + SUB_BATCH).min(m))
+            .collect();
+        assert_eq!(ranges.len(), 3);
+        let mut parts: Vec<Option<(Vec<f64>, Vec<f64>)>> = vec![None; 3];
+        for (w, &i) in [2usize, 0, 1, 0].iter().enumerate() {
+            let (mut da, mut db) = (vec![f64::NAN; k * k], vec![f64::NAN; k * n]);
+            pool(1 + w % 2).install(|| {
+                sub_batch_statistics(&mut da, &mut db, &codes, ranges[i].clone(), &signals, k, n)
+            });
+            parts[i] = Some((da, db));
+        }
+        let mut a: Vec<f64> = a0.iter().map(|v| v * beta).collect();
+        let mut b: Vec<f64> = b0.iter().map(|v| v * beta).collect();
+        for (da, db) in parts.into_iter().flatten() {
+            a.iter_mut().zip(&da).for_each(|(v, d)| *v += d);
+            b.iter_mut().zip(&db).for_each(|(v, d)| *v += d);
+        }
+        assert!(a.iter().zip(&a1).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(b.iter().zip(&b1).all(|(x, y)| x.to_bits() == y.to_bits()));
+        // And the statistics are not trivially zero.
+        assert!(a.iter().zip(&a0).any(|(x, y)| (x - y * beta).abs() > 1e-6));
     }
 
     #[test]

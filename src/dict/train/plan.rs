@@ -50,6 +50,10 @@ pub(super) fn plan_memory(
         ("statistics A (f64)".to_string(), k64 * k64 * 8),
         ("statistics B (f64)".to_string(), k64 * n64 * 8),
         (
+            "one sub-batch's ΔA, ΔB (f64)".to_string(),
+            k64 * k64 * 8 + k64 * n64 * 8,
+        ),
+        (
             "coding scratch".to_string(),
             threads as u64 * omp::scratch_bytes(n, k, s),
         ),
