@@ -5,7 +5,7 @@
 //! run in tile order, which differs between tilings: ~1e-16 relative).
 
 use super::fit::{Fit, Fitter, Prior};
-use super::knn::CellGrid;
+use super::knn::{CellGrid, LazyTree};
 use super::params::Support;
 use crate::error::{Error, Location, Result};
 use crate::params::ParamError;
@@ -134,7 +134,7 @@ pub fn process(
     if n == 0 || core == 0 {
         return Ok(TileResult::default());
     }
-    let tree = index(path, &points)?;
+    let tree = LazyTree::new(&points);
     let clock = std::time::Instant::now();
     let (normals, at_edge, estimated) =
         normals(path, &tile, &points, &sources, &tree, core, min, max, p)?;
@@ -451,7 +451,7 @@ fn normals(
     tile: &TileFile,
     points: &[[f64; 3]],
     sources: &[u64],
-    tree: &ImmutableKdTree<f64, 3>,
+    tree: &LazyTree<'_>,
     core: usize,
     min: &[f64],
     max: &[f64],
@@ -516,7 +516,8 @@ fn normals(
                 (0..p.dims).any(|a| q[a] - r < min[a] - p.halo || q[a] + r > max[a] + p.halo)
             };
             (narrow(n.into()), 2 | u8::from(edge))
-        });
+        })
+        .map_err(|e| Error::malformed(path, Location::File, e))?;
     let at_edge = out.iter().filter(|(_, e)| e & 1 != 0).count() as u64;
     let estimated = out.iter().filter(|(_, e)| e & 2 != 0).count() as u64;
     Ok((

@@ -15,17 +15,20 @@ use std::cmp::Ordering;
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
 use std::num::NonZeroUsize;
+use std::sync::OnceLock;
 
 /// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
 /// the k nearest points' coordinates (the point itself included, in no particular order)
 /// and `kth²` the squared distance of the farthest, and returns the results in point order.
+///
+/// Fails only when the k-d tree a fallback query needs cannot be built (its message).
 pub fn for_each_knn<T: Send + Clone + Default>(
     points: &[[f64; 3]],
     sources: &[u64],
-    tree: &ImmutableKdTree<f64, 3>,
+    tree: &LazyTree<'_>,
     k: usize,
     f: impl Fn(usize, &[[f64; 3]], f64) -> T + Sync,
-) -> Vec<T> {
+) -> Result<Vec<T>, String> {
     let n = points.len();
     let k = k.min(n).max(1);
     let grid = CellGrid::new(points, cell_size(points, k));
@@ -92,6 +95,11 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     // Rare: a sparse neighbourhood. Ask the tree for more than k, then
                     // apply the same tie rule.
                     let more = NonZeroUsize::new((2 * k).min(n)).unwrap_or(NonZeroUsize::MIN);
+                    let Ok(tree) = tree.get() else {
+                        // Reported after the scan (the tree's error is kept).
+                        out.push((qi, T::default()));
+                        continue;
+                    };
                     let mut found: Vec<(f64, u64, u32)> = tree
                         .query(&q)
                         .nearest_n::<SquaredEuclidean<f64>>(more)
@@ -112,13 +120,45 @@ pub fn for_each_knn<T: Send + Clone + Default>(
             out
         })
         .collect();
+    if let Some(Err(e)) = tree.tree.get() {
+        return Err(e.clone());
+    }
     let mut all = vec![T::default(); n];
     for v in per_cell {
         for (i, t) in v {
             all[i as usize] = t;
         }
     }
-    all
+    Ok(all)
+}
+
+/// The k-d tree of a tile's points, built on first use: the kNN scan needs it only for
+/// the rare query whose k-th neighbour lies beyond its block, and a tile whose normals
+/// all come from the input not at all (building it was 7 % of the non-fit time at R = 1).
+pub struct LazyTree<'a> {
+    points: &'a [[f64; 3]],
+    tree: OnceLock<Result<ImmutableKdTree<f64, 3>, String>>,
+}
+
+impl<'a> LazyTree<'a> {
+    /// The tree of `points`, not built yet.
+    pub fn new(points: &'a [[f64; 3]]) -> LazyTree<'a> {
+        LazyTree {
+            points,
+            tree: OnceLock::new(),
+        }
+    }
+
+    /// The tree, built by the first caller (the others wait for it).
+    pub fn get(&self) -> Result<&ImmutableKdTree<f64, 3>, &str> {
+        self.tree
+            .get_or_init(|| {
+                ImmutableKdTree::new_from_slice(self.points)
+                    .map_err(|e| format!("cannot index the tile's points: {e:?}"))
+            })
+            .as_ref()
+            .map_err(|e| e.as_str())
+    }
 }
 
 /// Points bucketed into cubic cells of (at least) a given size, for neighbourhood scans:
@@ -329,8 +369,8 @@ mod tests {
             .collect();
         pts.extend((0..20).map(|i| [50.0 + i as f64 * 7.0, -30.0, 9.0]));
         let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
-        let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
-        let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth));
+        let tree = LazyTree::new(&pts);
+        let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
         for (i, q) in pts.iter().enumerate() {
             let mut all: Vec<(f64, u64, usize)> = pts
                 .iter()
