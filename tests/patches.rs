@@ -864,3 +864,107 @@ fn radius_auto_aims_the_median_support_at_its_target_records_it_and_resumes() {
         "an output folder was made before the refusal"
     );
 }
+
+/// Issue 17: a shard is a fixed group of tiles, so the groups run one by one, in any
+/// order and some twice, into a fresh folder give `patches::run`'s shards byte for byte,
+/// and their results added in group order give its manifest.
+#[test]
+fn groups_run_in_any_order_give_the_shards_and_manifest_of_run() {
+    use patchdict::patches::{self, PatchManifest, PatchParams, Radius};
+    use patchdict::progress::Silent;
+    let dir = tempfile::tempdir().unwrap();
+    let (p, n) = sphere(20_000, 1.0);
+    let ply = dir.path().join("s.ply");
+    write_ply(&ply, &p, Some(&n));
+    let tiles = dir.path().join("t");
+    ok(&[
+        "tile",
+        s(&ply),
+        "--out",
+        s(&tiles),
+        "--halo",
+        "1.4",
+        "--tile-size",
+        "0.75",
+        "--quiet",
+    ]);
+    let params = PatchParams {
+        radius: Radius::Value(0.2),
+        rotations: 3,
+        shard_rows: 200,
+        ..Default::default()
+    }
+    .check()
+    .unwrap();
+    let whole = dir.path().join("whole");
+    patches::run(
+        &tiles,
+        &whole,
+        &params,
+        patches::params::DEFAULT_BUDGET,
+        2,
+        &Silent,
+    )
+    .unwrap();
+    let plan = patches::plan(&tiles, &params).unwrap();
+    assert!(
+        plan.groups.len() >= 4,
+        "{} groups: too few to shuffle",
+        plan.groups.len()
+    );
+    // Some group holds more than one tile, or the plan would not be grouping at all.
+    assert!(plan.groups.iter().any(|g| g.tiles[1] - g.tiles[0] > 1));
+    // A fixed shuffle (reversed halves interleaved), with group 1 run a second time.
+    let k = plan.groups.len();
+    let mut order: Vec<usize> = (0..k).rev().step_by(2).collect();
+    order.extend((0..k).filter(|g| (k - 1 - g) % 2 == 1));
+    order.push(1);
+    assert_ne!(order[..k], (0..k).collect::<Vec<_>>()[..]);
+    let parts = dir.path().join("parts");
+    let mut results = vec![None; k];
+    for (i, &g) in order.iter().enumerate() {
+        let threads = 1 + i % 3;
+        let r = patches::run_group(&tiles, &parts, &params, &plan, g, threads, &Silent).unwrap();
+        results[g] = Some(r);
+    }
+    let shard_files = |d: &Path| -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+            .map(|p| {
+                (
+                    p.file_name().unwrap().to_string_lossy().into_owned(),
+                    std::fs::read(&p).unwrap(),
+                )
+            })
+            .collect()
+    };
+    let (a, b) = (shard_files(&whole), shard_files(&parts));
+    assert_eq!(a.len(), k);
+    assert_eq!(a, b);
+    // The folder holds the shards and nothing else: no temporary is left behind.
+    assert_eq!(std::fs::read_dir(&parts).unwrap().count(), k);
+    let m: PatchManifest = patchdict::io::read_json(&whole.join("_manifest.json")).unwrap();
+    assert!(m.complete);
+    let mut totals = patches::Totals::default();
+    let mut entries = Vec::new();
+    for r in results.into_iter().map(|r| r.unwrap()) {
+        totals.add(&r.totals);
+        entries.push(r.shard);
+    }
+    assert_eq!(entries, m.shards);
+    assert_eq!(totals, m.totals);
+    assert_eq!(totals.tiles, m.params.tiles);
+    // A plan for other parameters is refused rather than run against these.
+    let other = PatchParams {
+        radius: Radius::Value(0.2),
+        rotations: 3,
+        shard_rows: 400,
+        ..Default::default()
+    }
+    .check()
+    .unwrap();
+    let e = patches::run_group(&tiles, &parts, &other, &plan, 0, 1, &Silent).unwrap_err();
+    assert!(e.to_string().contains("plan"), "{e}");
+}

@@ -125,6 +125,21 @@ pub struct Totals {
 pub const SUPPORT_SIZES_CAP: u32 = 4096;
 
 impl Totals {
+    /// Adds the totals of the tiles after these (a later shard's), so that the groups'
+    /// totals added in order give the run's.
+    pub fn add(&mut self, o: &Totals) {
+        self.tiles += o.tiles;
+        self.patches += o.patches;
+        self.few_points += o.few_points;
+        for (&size, &count) in &o.support_sizes {
+            *self.support_sizes.entry(size).or_insert(0) += count;
+        }
+        self.rows += o.rows;
+        self.points += o.points;
+        self.normals_at_halo_edge += o.normals_at_halo_edge;
+        self.unassigned += o.unassigned;
+    }
+
     /// The median support size over every patch (the lower median), if any.
     pub fn median_support(&self) -> Option<u32> {
         let n: u64 = self.support_sizes.values().sum();

@@ -1,12 +1,16 @@
 //! Patch extraction (stage 3, paper §II.A–B): `patchdict patches TILES_DIR --out DIR`.
 //!
-//! Tiles are taken in key order, one at a time, each processed in parallel inside
-//! ([`extract`]); results go through a bounded crossbeam channel to one writer thread
-//! that appends them to Parquet shards ([`shards`]) and rolls a shard, at a tile boundary,
-//! once it holds `--shard-rows` rows. `DIR/_manifest.json` (atomic) records the
-//! parameters, the closed shards, how many tiles they cover and the totals; a rerun after
-//! a kill deletes any shard it does not list and resumes at the first tile not covered, so
-//! it ends with the same rows (and bytes) as an uninterrupted run.
+//! A shard is a fixed group of consecutive tiles, decided from the tiles manifest and the
+//! parameters before any patch is computed ([`plan`](mod@plan)), so its bytes depend only on
+//! the tiles, the parameters and its index, and [`run_group`] can make any one of them
+//! anywhere (issue 17: a distributed runner). [`run`] runs the groups in order: a group's
+//! tiles are taken in key order, one at a time, each processed in parallel inside
+//! ([`extract`]); results go through a bounded crossbeam channel to one writer thread that
+//! appends them to the group's Parquet shard ([`shards`]). `DIR/_manifest.json` (atomic)
+//! records the parameters, the closed shards, the tiles they cover and the totals, the sum
+//! of the groups' in group order; a rerun after a kill deletes any shard it does not list
+//! and resumes at the first group without one, so it ends with the same rows (and bytes)
+//! as an uninterrupted run.
 
 pub mod auto;
 pub mod basis;
@@ -15,12 +19,14 @@ pub mod fit;
 pub mod knn;
 pub mod manifest;
 pub mod params;
+pub mod plan;
 pub mod shards;
 
 pub use manifest::{verify_folder, PatchManifest, RunParams, ShardEntry, Totals};
 pub use params::{
     AutoRadius, NormalSource, OrientChoice, PatchParams, Radius, ValidPatchParams, DEFAULT_SPACING,
 };
+pub use plan::{Group, Plan};
 
 use crate::error::{Error, Location, Result};
 use crate::geoparquet::GeoContext;
@@ -48,10 +54,10 @@ pub const OUTPUT_RESERVE: u64 = shards::ROW_GROUP_BYTES as u64 + 3 * extract::BA
 
 /// From the tile loop to the writer.
 enum Msg {
-    /// Rows of tile `.0`, in order.
-    Rows(usize, Vec<extract::Row>),
-    /// Tile `.0` is complete.
-    Done(usize, TileResult),
+    /// Rows of the current tile, in order.
+    Rows(Vec<extract::Row>),
+    /// The current tile is complete.
+    Done(TileResult),
 }
 
 /// What a run did.
@@ -94,6 +100,17 @@ pub struct Timing {
     pub assign_s: f64,
     /// Frames, height fields and fits, seconds.
     pub fit_s: f64,
+}
+
+impl Timing {
+    /// Adds `o`'s seconds and counts (`normals_per_sec` is derived, so left as it is).
+    pub fn add(&mut self, o: &Timing) {
+        self.normals_s += o.normals_s;
+        self.normals_estimated += o.normals_estimated;
+        self.seeds_s += o.seeds_s;
+        self.assign_s += o.assign_s;
+        self.fit_s += o.fit_s;
+    }
 }
 
 /// The tiles manifest of `tiles`, checked, and its bytes.
@@ -222,7 +239,21 @@ pub fn run(
     if m.complete {
         return Ok(summary(out, &m, started, false));
     }
+    let plan = plan_for(&tm, &tm_bytes, params);
     if resumed {
+        // A folder a version with another shard layout left unfinished (its parameters
+        // are the same): resuming would mix the layouts.
+        let agrees = m.shards.len() <= plan.groups.len()
+            && m.shards
+                .iter()
+                .zip(&plan.groups)
+                .all(|(s, g)| s.file == g.file && s.tiles == g.tiles);
+        if !agrees {
+            return Err(Error::Usage(format!(
+                "{} holds an unfinished patch run whose shards are not this version's fixed groups of tiles; delete the folder and run again",
+                out.display()
+            )));
+        }
         // The shards kept become part of the finished folder, which `train` trusts: check
         // each before building on them.
         for s in &m.shards {
@@ -235,33 +266,7 @@ pub fn run(
             tm.tiles.len()
         ));
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))?;
-    let p = Params {
-        radius: params.radius,
-        spacing: params.seed_spacing,
-        knn: params.knn,
-        normals: params.normals,
-        orient: match params.orient {
-            OrientChoice::Auto if tm.mode == Mode::Xy => Orient::Up,
-            OrientChoice::Auto | OrientChoice::Outward => Orient::Outward(tm.centroid),
-            OrientChoice::Up => Orient::Up,
-            OrientChoice::Viewpoint(v) => Orient::Viewpoint(v),
-        },
-        prior: Arc::new(fit::Prior::new(
-            params.grid,
-            params.rbf_width / params.radius,
-        )),
-        support: params.support,
-        min_points: params.min_points,
-        smoothness: params.smoothness,
-        lambda: params.lambda,
-        rotations: params.rotations,
-        dims: tm.mode.dims(),
-        halo: tm.halo,
-    };
+    let pool = thread_pool(threads)?;
     // The budget: one tile in flight (its results queue behind it, two at most).
     for t in &tm.tiles {
         let need = (t.core.saturating_add(t.halo))
@@ -278,14 +283,7 @@ pub fn run(
             )));
         }
     }
-    let sources = Arc::new(StringArray::from_iter_values(tm.inputs.iter().map(|i| {
-        Path::new(&i.path)
-            .file_name()
-            .map_or(i.path.clone(), |f| f.to_string_lossy().into_owned())
-    })));
-    let firsts: Vec<u64> = tm.inputs.iter().map(|i| i.first).collect();
-    let metadata = metadata(params, &tm);
-    let geo = Arc::new(geo_context(tiles, &tm, observer));
+    let ctx = Context::new(tiles, &tm, params, observer);
     observer.begin(
         Phase::Patches,
         tm.tiles.iter().map(|t| t.core + t.halo).sum(),
@@ -297,82 +295,242 @@ pub fn run(
             .map(|t| t.core + t.halo)
             .sum(),
     );
-    let start_tile = m.totals.tiles;
-    let (tx, rx) = bounded::<Msg>(2);
-    let mut totals = m.totals.clone();
     let mut timing = Timing::default();
-    let result = std::thread::scope(|s| -> Result<()> {
-        let writer = s.spawn(|| -> Result<()> {
+    // The groups in order, the manifest the sum of their results in that order: what a
+    // distributed runner that ran the groups anywhere, in any order, assembles too.
+    for (index, group) in plan.groups.iter().enumerate().skip(m.shards.len()) {
+        let r = write_group(tiles, out, params, &ctx, &tm, group, &pool, observer)?;
+        timing.add(&r.timing);
+        m.shards.push(r.shard);
+        m.totals.add(&r.totals);
+        m.complete = index + 1 == plan.groups.len();
+        folder.write(MANIFEST, &m)?;
+    }
+    if tm.tiles.is_empty() {
+        let mut m = manifest::empty(recorded, tiles_dir);
+        m.complete = true;
+        folder.write(MANIFEST, &m)?;
+    }
+    let m: PatchManifest = read_json(&folder.join(MANIFEST))?;
+    timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
+    observer.end(Phase::Patches);
+    if let Some(w) = sparse_support_warning(&m.totals, params) {
+        observer.warn(&w);
+    }
+    let mut s = summary(out, &m, started, resumed);
+    s.timing = timing;
+    Ok(s)
+}
+
+fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Internal(format!("cannot start threads: {e}")))
+}
+
+/// The shard plan for the tiling in `tiles` ([`plan`](mod@plan)): which tiles each shard
+/// holds, from the tiles manifest and `params` alone, before any patch is computed.
+pub fn plan(tiles: &Path, params: &ValidPatchParams) -> Result<Plan> {
+    let (tm, bytes) = tiles_manifest(tiles)?;
+    Ok(plan_for(&tm, &bytes, params))
+}
+
+fn plan_for(tm: &TilesManifest, bytes: &[u8], params: &ValidPatchParams) -> Plan {
+    let core_points = plan::core_points_per_shard(tm, params);
+    Plan {
+        core_points,
+        groups: plan::groups(tm, core_points),
+        tiles_manifest: crate::hash::xxh64_hex(bytes),
+    }
+}
+
+/// What one group gave: its shard, its totals (`tiles` its tile count, so that adding the
+/// groups' totals in order gives the manifest's) and its time per phase.
+#[derive(Debug, Clone)]
+pub struct GroupResult {
+    /// The shard, as `_manifest.json` lists it.
+    pub shard: ShardEntry,
+    /// The group's totals.
+    pub totals: Totals,
+    /// The group's time per phase (not in any output).
+    pub timing: Timing,
+}
+
+/// Processes group `group` of `plan` (from [`plan`] for the same `tiles` and `params`) and
+/// writes its shard `out/part-{group:05}.parquet` under a temporary name, fsynced and
+/// renamed: the unit of work of a distributed run. The shard's bytes depend only on the
+/// tiles, `params` and `group` (not on `threads`, the order groups run in or how often), so
+/// a group run twice writes the same file, and [`run`] writes it through the same code.
+/// A temporary of this shard that a killed run on this machine left is removed first.
+///
+/// Takes no lock and writes no manifest: the caller runs each group once at a time and
+/// assembles `_manifest.json` from the results in group order. No memory budget is
+/// checked (the caller sizes its workers). Progress: [`Observer::advance`] of
+/// [`Phase::Patches`] by each tile's points, no `begin` or `end`.
+pub fn run_group(
+    tiles: &Path,
+    out: &Path,
+    params: &ValidPatchParams,
+    plan: &Plan,
+    group: usize,
+    threads: usize,
+    observer: &dyn Observer,
+) -> Result<GroupResult> {
+    let (tm, bytes) = tiles_manifest(tiles)?;
+    if *plan != plan_for(&tm, &bytes, params) {
+        return Err(Error::Usage(format!(
+            "the shard plan was made for another tiling or other parameters than {} with these: make it again with patches::plan",
+            tiles.display()
+        )));
+    }
+    let Some(g) = plan.groups.get(group) else {
+        return Err(Error::Usage(format!(
+            "group {group} is not in the plan, which has {} groups",
+            plan.groups.len()
+        )));
+    };
+    check_halo(tiles, &tm, params)?;
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, "cannot create", e))?;
+    // Only this shard's, and only those of dead processes: other groups may be running
+    // into the same folder.
+    crate::io::remove_dead_temporaries(out, &[g.file.as_str()])?;
+    let pool = thread_pool(threads)?;
+    let ctx = Context::new(tiles, &tm, params, observer);
+    write_group(tiles, out, params, &ctx, &tm, g, &pool, observer)
+}
+
+/// What every group of a run shares, derived from the tiling and the parameters.
+struct Context {
+    p: Params,
+    sources: Arc<StringArray>,
+    firsts: Vec<u64>,
+    metadata: Vec<(String, String)>,
+    geo: Arc<GeoContext>,
+}
+
+impl Context {
+    /// Warns `observer` when the shards' GeoParquet metadata cannot name a CRS.
+    fn new(
+        tiles: &Path,
+        tm: &TilesManifest,
+        params: &ValidPatchParams,
+        observer: &dyn Observer,
+    ) -> Context {
+        let p = Params {
+            radius: params.radius,
+            spacing: params.seed_spacing,
+            knn: params.knn,
+            normals: params.normals,
+            orient: match params.orient {
+                OrientChoice::Auto if tm.mode == Mode::Xy => Orient::Up,
+                OrientChoice::Auto | OrientChoice::Outward => Orient::Outward(tm.centroid),
+                OrientChoice::Up => Orient::Up,
+                OrientChoice::Viewpoint(v) => Orient::Viewpoint(v),
+            },
+            prior: Arc::new(fit::Prior::new(
+                params.grid,
+                params.rbf_width / params.radius,
+            )),
+            support: params.support,
+            min_points: params.min_points,
+            smoothness: params.smoothness,
+            lambda: params.lambda,
+            rotations: params.rotations,
+            dims: tm.mode.dims(),
+            halo: tm.halo,
+        };
+        let sources = Arc::new(StringArray::from_iter_values(tm.inputs.iter().map(|i| {
+            Path::new(&i.path)
+                .file_name()
+                .map_or(i.path.clone(), |f| f.to_string_lossy().into_owned())
+        })));
+        Context {
+            p,
+            sources,
+            firsts: tm.inputs.iter().map(|i| i.first).collect(),
+            metadata: metadata(params, tm),
+            geo: Arc::new(geo_context(tiles, tm, observer)),
+        }
+    }
+}
+
+/// The tiles of `group`, one at a time, each in parallel on `pool`, their rows through a
+/// bounded channel to a writer thread that fills the group's shard.
+#[allow(clippy::too_many_arguments)]
+fn write_group(
+    tiles: &Path,
+    out: &Path,
+    params: &ValidPatchParams,
+    ctx: &Context,
+    tm: &TilesManifest,
+    group: &Group,
+    pool: &rayon::ThreadPool,
+    observer: &dyn Observer,
+) -> Result<GroupResult> {
+    let [first, end] = group.tiles;
+    let Some(entries) = tm.tiles.get(first..end) else {
+        return Err(Error::Internal(format!(
+            "group {} covers tiles {first}..{end} of {}",
+            group.file,
+            tm.tiles.len()
+        )));
+    };
+    let (tx, rx) = bounded::<Msg>(2);
+    let mut timing = Timing::default();
+    let result = std::thread::scope(|s| -> Result<(ShardEntry, Totals)> {
+        let writer = s.spawn(|| -> Result<Option<(ShardEntry, Totals)>> {
             // Owned by this thread, so that a writer that fails (a full disk) drops the
             // receiver and the tile loop's next send fails instead of blocking for ever.
             let rx = rx;
             let source_of =
-                |src: u64| -> i32 { (firsts.partition_point(|&f| f <= src).max(1) - 1) as i32 };
-            let mut shard: Option<(shards::Shard, usize)> = None;
-            // The open shard, created at the first tile it will hold; `count` is the
-            // number of shards already closed, which names the next one.
-            let open = |shard: &mut Option<(shards::Shard, usize)>, index: usize, count: usize| {
-                if shard.is_none() {
-                    let sh = shards::Shard::create(
-                        &out.join(format!("part-{count:05}.parquet")),
-                        params.grid * params.grid,
-                        params.radius as f32,
-                        sources.clone(),
-                        metadata.clone(),
-                        geo.clone(),
-                    )?;
-                    *shard = Some((sh, index));
-                }
-                Ok::<(), Error>(())
-            };
+                |src: u64| -> i32 { (ctx.firsts.partition_point(|&f| f <= src).max(1) - 1) as i32 };
+            // Created before the first tile: a group without rows still has its shard.
+            let mut shard = shards::Shard::create(
+                &out.join(&group.file),
+                params.grid * params.grid,
+                params.radius as f32,
+                ctx.sources.clone(),
+                ctx.metadata.clone(),
+                ctx.geo.clone(),
+            )?;
+            let mut totals = Totals::default();
             for msg in rx.iter() {
-                let (index, r) = match msg {
-                    Msg::Rows(index, rows) => {
-                        open(&mut shard, index, m.shards.len())?;
-                        if let Some((sh, _)) = shard.as_mut() {
-                            sh.write(&rows, &source_of)?;
+                match msg {
+                    Msg::Rows(rows) => shard.write(&rows, &source_of)?,
+                    Msg::Done(r) => {
+                        totals.tiles += 1;
+                        totals.patches += r.patches;
+                        totals.few_points += r.few_points;
+                        for (&size, &count) in &r.support_sizes {
+                            *totals.support_sizes.entry(size).or_insert(0) += count;
                         }
-                        continue;
-                    }
-                    Msg::Done(index, r) => (index, r),
-                };
-                // A tile without rows still belongs to a shard.
-                open(&mut shard, index, m.shards.len())?;
-                totals.tiles = index + 1;
-                totals.patches += r.patches;
-                totals.few_points += r.few_points;
-                for (&size, &count) in &r.support_sizes {
-                    *totals.support_sizes.entry(size).or_insert(0) += count;
-                }
-                totals.rows += r.rows;
-                totals.points += r.points;
-                totals.normals_at_halo_edge += r.normals_at_halo_edge;
-                totals.unassigned += r.unassigned;
-                let last = index + 1 == tm.tiles.len();
-                let full = shard
-                    .as_ref()
-                    .is_some_and(|(sh, _)| sh.rows() >= params.shard_rows);
-                if full || last {
-                    if let Some((sh, first)) = shard.take() {
-                        let name = format!("part-{:05}.parquet", m.shards.len());
-                        let closed = sh.close()?;
-                        m.shards.push(ShardEntry {
-                            file: name,
-                            rows: closed.rows,
-                            tiles: [first, index + 1],
-                            bytes: closed.bytes,
-                            xxh64: format!("{:016x}", closed.xxh64),
-                        });
-                        m.totals = totals.clone();
-                        m.complete = last;
-                        folder.write(MANIFEST, &m)?;
+                        totals.rows += r.rows;
+                        totals.points += r.points;
+                        totals.normals_at_halo_edge += r.normals_at_halo_edge;
+                        totals.unassigned += r.unassigned;
                     }
                 }
             }
-            Ok(())
+            // The tile loop stopped early (its error is the one to report): the shard is
+            // dropped uncommitted, which deletes its temporary.
+            if totals.tiles != entries.len() {
+                return Ok(None);
+            }
+            let closed = shard.close()?;
+            Ok(Some((
+                ShardEntry {
+                    file: group.file.clone(),
+                    rows: closed.rows,
+                    tiles: [first, end],
+                    bytes: closed.bytes,
+                    xxh64: format!("{:016x}", closed.xxh64),
+                },
+                totals,
+            )))
         });
         let mut outcome = Ok(());
-        for (index, t) in tm.tiles.iter().enumerate().skip(start_tile) {
+        for t in entries {
             let path = tiles.join(&t.file);
             let r = (|| {
                 let tile = open_tile(&path, t)?;
@@ -381,10 +539,12 @@ pub fn run(
                     key[a] = *k;
                 }
                 let mut emit = |rows: Vec<extract::Row>| {
-                    tx.send(Msg::Rows(index, rows))
+                    tx.send(Msg::Rows(rows))
                         .map_err(|_| Error::Internal("the shard writer stopped".into()))
                 };
-                pool.install(|| extract::process(&path, tile, key, &t.min, &t.max, &p, &mut emit))
+                pool.install(|| {
+                    extract::process(&path, tile, key, &t.min, &t.max, &ctx.p, &mut emit)
+                })
             })();
             match r {
                 Ok(r) => {
@@ -394,7 +554,7 @@ pub fn run(
                     timing.assign_s += r.seconds[2];
                     timing.fit_s += r.seconds[3];
                     timing.normals_estimated += r.normals_estimated;
-                    if tx.send(Msg::Done(index, r)).is_err() {
+                    if tx.send(Msg::Done(r)).is_err() {
                         break;
                     }
                 }
@@ -411,24 +571,19 @@ pub fn run(
         // The writer's own error (a full disk) explains a "writer stopped".
         match (outcome, w) {
             (_, Err(e)) => Err(e),
-            (o, Ok(())) => o,
+            (Err(e), Ok(_)) => Err(e),
+            (Ok(()), Ok(Some(done))) => Ok(done),
+            (Ok(()), Ok(None)) => Err(Error::Internal(
+                "the shard writer stopped before the group's last tile".into(),
+            )),
         }
     });
-    result?;
-    if tm.tiles.is_empty() {
-        let mut m = manifest::empty(recorded, tiles_dir);
-        m.complete = true;
-        folder.write(MANIFEST, &m)?;
-    }
-    let m: PatchManifest = read_json(&folder.join(MANIFEST))?;
-    timing.normals_per_sec = timing.normals_estimated as f64 / timing.normals_s.max(1e-9);
-    observer.end(Phase::Patches);
-    if let Some(w) = sparse_support_warning(&m.totals, params) {
-        observer.warn(&w);
-    }
-    let mut s = summary(out, &m, started, resumed);
-    s.timing = timing;
-    Ok(s)
+    let (shard, totals) = result?;
+    Ok(GroupResult {
+        shard,
+        totals,
+        timing,
+    })
 }
 
 /// The median support a suggested radius aims at, as a multiple of `min_points`.

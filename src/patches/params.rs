@@ -39,7 +39,7 @@ pub const DEFAULT_SMOOTHNESS: f64 = 4e-5;
 /// The default fewest support points a written patch has: a quadric (6 parameters) with
 /// margin, and one point per grid row at G = 16.
 pub const DEFAULT_MIN_POINTS: usize = 16;
-/// The default rows per shard.
+/// The default rows per shard (about: shards are fixed groups of tiles).
 pub const DEFAULT_SHARD_ROWS: u64 = 1_000_000;
 /// The default seed spacing as a fraction of R, calibrated on the paper's Experiment A
 /// (§III.A, 5,500-point unit sphere): with our seed rule it gives the paper's 196/74/38
@@ -346,7 +346,9 @@ pub struct PatchParams {
     /// Ridge λ of the least-squares fit (ΦᵀΦ + μT + λI)c = Φᵀh.
     #[arg(long, default_value_t = DEFAULT_LAMBDA)]
     pub lambda: f64,
-    /// Rows per shard; shards close at a tile boundary once they reach it.
+    /// About this many rows a shard: a shard is a fixed group of consecutive tiles, closed
+    /// at the tile where its core points reach the points that an estimate from the tiles
+    /// manifest (area and seed spacing) says give this many rows.
     #[arg(long, default_value_t = DEFAULT_SHARD_ROWS)]
     pub shard_rows: u64,
 }
@@ -406,7 +408,7 @@ pub struct ValidPatchParams {
     pub smoothness: f64,
     /// λ.
     pub lambda: f64,
-    /// Rows per shard.
+    /// About this many rows a shard (the shard plan's target: [`super::plan`]).
     pub shard_rows: u64,
 }
 
