@@ -408,7 +408,7 @@ pub struct ValidPatchParams {
     pub smoothness: f64,
     /// λ.
     pub lambda: f64,
-    /// About this many rows a shard (the shard plan's target: [`super::plan`]).
+    /// About this many rows a shard (the shard plan's target: [`super::plan`](mod@super::plan)).
     pub shard_rows: u64,
 }
 
