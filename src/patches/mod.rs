@@ -357,7 +357,7 @@ pub struct GroupResult {
     pub timing: Timing,
 }
 
-/// Processes group `group` of `plan` (from [`plan`] for the same `tiles` and `params`) and
+/// Processes group `group` of `plan` (from [`plan()`] for the same `tiles` and `params`) and
 /// writes its shard `out/part-{group:05}.parquet` under a temporary name, fsynced and
 /// renamed: the unit of work of a distributed run. The shard's bytes depend only on the
 /// tiles, `params` and `group` (not on `threads`, the order groups run in or how often), so
