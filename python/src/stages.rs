@@ -73,30 +73,8 @@ pub(crate) fn run<'py>(
         .map_err(|m: String| to_py(py, &Error::Usage(format!("from_stage: {m}"))))?;
     let observer = PyObserver::default();
     let result = py.detach(|| {
-        // As `patchdict run` reads its config (src/cli/mod.rs): relative inputs against
-        // the config's folder, the built-in demo without one.
-        let (cfg, base, origin) = match &config {
-            Some(p) => {
-                let text =
-                    std::fs::read_to_string(p).map_err(|e| Error::io(p, "cannot read", e))?;
-                let base = p.parent().map(|b| b.to_path_buf()).unwrap_or_default();
-                let origin = p.display().to_string();
-                (pipeline::parse(&text, &origin)?, base, origin)
-            }
-            None => {
-                let origin = "the built-in demo config".to_string();
-                (
-                    pipeline::parse(pipeline::DEMO, &origin)?,
-                    PathBuf::new(),
-                    origin,
-                )
-            }
-        };
-        cfg.check_inputs(&base, &origin)?;
-        let work = work
-            .clone()
-            .or_else(|| cfg.work.clone())
-            .unwrap_or_else(|| PathBuf::from("patchdict-work"));
+        // As `patchdict run` reads its config.
+        let (cfg, base, work) = pipeline::load(config.as_deref(), work.clone())?;
         pipeline::run(&cfg, &base, &work, from, force, &observer)
     });
     finish(py, &observer, result)

@@ -296,26 +296,7 @@ fn run_pipeline(
     quiet: bool,
 ) -> Result<()> {
     use patchdict::pipeline;
-    let (cfg, base, origin) = match &config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, "cannot read", e))?;
-            let base = p.parent().map(|b| b.to_path_buf()).unwrap_or_default();
-            let origin = p.display().to_string();
-            (pipeline::parse(&text, &origin)?, base, origin)
-        }
-        None => {
-            let origin = "the built-in demo config".to_string();
-            (
-                pipeline::parse(pipeline::DEMO, &origin)?,
-                PathBuf::new(),
-                origin,
-            )
-        }
-    };
-    cfg.check_inputs(&base, &origin)?;
-    let work = work
-        .or_else(|| cfg.work.clone())
-        .unwrap_or_else(|| PathBuf::from("patchdict-work"));
+    let (cfg, base, work) = pipeline::load(config.as_deref(), work)?;
     let bars = Bars::new(quiet).with_info(!quiet);
     let s = pipeline::run(&cfg, &base, &work, from, force, &bars)?;
     bars.clear();

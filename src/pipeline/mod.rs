@@ -24,3 +24,31 @@ pub use run::{run, From, RunResult, RunSummary, StageReport};
 
 /// The embedded default: `configs/demo.toml`, which `patchdict run` with no argument runs.
 pub const DEMO: &str = include_str!("../../configs/demo.toml");
+
+/// A config as `patchdict run [CONFIG] [--work DIR]` reads it, for every front end (the
+/// command line, the Python package): the file, whose relative inputs are taken against its
+/// folder, or the built-in [`DEMO`] without one; its inputs checked; and the work folder,
+/// `work`, else the config's, else `patchdict-work`. Returns (config, base folder, work).
+pub fn load(
+    config: Option<&std::path::Path>,
+    work: Option<std::path::PathBuf>,
+) -> crate::Result<(Config, std::path::PathBuf, std::path::PathBuf)> {
+    let (cfg, base, origin) = match config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| crate::Error::io(p, "cannot read", e))?;
+            let base = p.parent().map(|b| b.to_path_buf()).unwrap_or_default();
+            let origin = p.display().to_string();
+            (parse(&text, &origin)?, base, origin)
+        }
+        None => {
+            let origin = "the built-in demo config".to_string();
+            (parse(DEMO, &origin)?, std::path::PathBuf::new(), origin)
+        }
+    };
+    cfg.check_inputs(&base, &origin)?;
+    let work = work
+        .or_else(|| cfg.work.clone())
+        .unwrap_or_else(|| std::path::PathBuf::from("patchdict-work"));
+    Ok((cfg, base, work))
+}
