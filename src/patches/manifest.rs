@@ -140,6 +140,20 @@ impl Totals {
         self.unassigned += o.unassigned;
     }
 
+    /// The totals of one tile's result.
+    pub fn of_tile(r: &super::extract::TileResult) -> Totals {
+        Totals {
+            tiles: 1,
+            patches: r.patches,
+            few_points: r.few_points,
+            support_sizes: r.support_sizes.clone(),
+            rows: r.rows,
+            points: r.points,
+            normals_at_halo_edge: r.normals_at_halo_edge,
+            unassigned: r.unassigned,
+        }
+    }
+
     /// The median support size over every patch (the lower median), if any.
     pub fn median_support(&self) -> Option<u32> {
         let n: u64 = self.support_sizes.values().sum();

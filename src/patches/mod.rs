@@ -498,18 +498,7 @@ fn write_group(
             for msg in rx.iter() {
                 match msg {
                     Msg::Rows(rows) => shard.write(&rows, &source_of)?,
-                    Msg::Done(r) => {
-                        totals.tiles += 1;
-                        totals.patches += r.patches;
-                        totals.few_points += r.few_points;
-                        for (&size, &count) in &r.support_sizes {
-                            *totals.support_sizes.entry(size).or_insert(0) += count;
-                        }
-                        totals.rows += r.rows;
-                        totals.points += r.points;
-                        totals.normals_at_halo_edge += r.normals_at_halo_edge;
-                        totals.unassigned += r.unassigned;
-                    }
+                    Msg::Done(r) => totals.add(&Totals::of_tile(&r)),
                 }
             }
             // The tile loop stopped early (its error is the one to report): the shard is
