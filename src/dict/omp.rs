@@ -30,6 +30,9 @@ pub struct Dictionary {
     pub atoms: Vec<f32>,
     /// K × K, G = D Dᵀ in this layout (symmetric).
     pub gram: Vec<f32>,
+    /// The atoms transposed (n × K, row-major): the GEMM's B operand with unit stride along
+    /// K, which its packing reads as contiguous runs instead of gathering across atoms.
+    atoms_t: Vec<f32>,
 }
 
 impl Dictionary {
@@ -58,7 +61,19 @@ impl Dictionary {
                 1,
             );
         }
-        Dictionary { n, k, atoms, gram }
+        let mut atoms_t = vec![0f32; n * k];
+        for (j, a) in atoms.chunks_exact(n).enumerate() {
+            for (p, &v) in a.iter().enumerate() {
+                atoms_t[p * k + j] = v;
+            }
+        }
+        Dictionary {
+            n,
+            k,
+            atoms,
+            gram,
+            atoms_t,
+        }
     }
 
     /// Atom `j`.
@@ -219,8 +234,8 @@ fn encode_block_impl(
 ) {
     let (n, k) = (dict.n, dict.k);
     let rows = f.len() / n;
-    // SAFETY: `f` is rows×n row-major (strides n, 1); the atoms are read as Dᵀ, an n×K
-    // matrix with strides (1, n); `corr` holds BLOCK×K ≥ rows×K values written with strides
+    // SAFETY: `f` is rows×n row-major (strides n, 1); `atoms_t` is Dᵀ, an n×K row-major
+    // matrix (strides K, 1); `corr` holds BLOCK×K ≥ rows×K values written with strides
     // (K, 1). Every index touched lies inside its buffer.
     unsafe {
         matrixmultiply::sgemm(
@@ -231,9 +246,9 @@ fn encode_block_impl(
             f.as_ptr(),
             n as isize,
             1,
-            dict.atoms.as_ptr(),
+            dict.atoms_t.as_ptr(),
+            k as isize,
             1,
-            n as isize,
             0.0,
             scr.corr.as_mut_ptr(),
             k as isize,

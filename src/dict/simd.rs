@@ -74,9 +74,21 @@ pub fn axpy_f64_f32(y: &mut [f64], a: f64, x: &[f32]) {
     }
 }
 
-/// max |x_i| (0 for an empty slice).
+/// max |x_i| (0 for an empty slice). The maximum is exact, so the AVX2 path and the lane
+/// loop give the same value; the compiler does not vectorise the loop's select at
+/// opt-level 2, hence the explicit path.
 #[inline(always)]
 pub fn max_abs(x: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: AVX2 (which implies AVX) was just detected on this CPU.
+        return unsafe { avx2::max_abs(x) };
+    }
+    max_abs_lanes(x)
+}
+
+#[inline(always)]
+fn max_abs_lanes(x: &[f32]) -> f32 {
     let mut m = [0f32; LANES];
     let mut chunks = x.chunks_exact(LANES);
     for c in &mut chunks {
@@ -94,44 +106,86 @@ pub fn max_abs(x: &[f32]) -> f32 {
 }
 
 /// The first index of the largest |x_i|, and that value; `None` when every |x_i| ≤ `floor`.
-/// Each chunk of [`LANES`] values gets its maximum by a lane reduction (no index tracking
-/// in the hot loop); the first chunk holding the overall maximum is then searched. That
-/// picks what a scalar "first strictly greater" scan picks.
+/// Two passes, both vectorisable: the maximum by lanes ([`max_abs`]), then the first chunk
+/// holding a value of that size. That picks what a scalar "first strictly greater" scan
+/// picks (NaNs are never chosen: no comparison with one holds).
 #[inline(always)]
 pub fn argmax_abs(x: &[f32], floor: f32) -> Option<(usize, f32)> {
-    let (mut best, mut at) = (floor, usize::MAX);
-    let mut chunks = x.chunks_exact(LANES);
-    for (ci, c) in (&mut chunks).enumerate() {
-        let mut m = [0f32; LANES];
-        for l in 0..LANES {
-            m[l] = c[l].abs();
+    let best = max_abs(x);
+    if best <= floor || best.is_nan() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: AVX2 (which implies AVX) was just detected on this CPU.
+        return Some((unsafe { avx2::first_abs_eq(x, best) }, best));
+    }
+    Some((x.iter().position(|v| v.abs() == best).unwrap_or(0), best))
+}
+
+/// Explicit AVX kernels for the loops above whose results are exact (maxima and
+/// comparisons), so that they equal the plain loops bit for bit.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// |x| of 8 lanes: the sign bit cleared.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn abs8(v: __m256) -> __m256 {
+        _mm256_andnot_ps(_mm256_set1_ps(-0.0), v)
+    }
+
+    /// max |x_i|, 0 for an empty slice. `_mm256_max_ps(v, m)` is `v > m ? v : m` per lane,
+    /// the plain loop's rule (a NaN is never taken).
+    #[target_feature(enable = "avx2")]
+    pub(super) fn max_abs(x: &[f32]) -> f32 {
+        let mut m0 = _mm256_setzero_ps();
+        let mut m1 = _mm256_setzero_ps();
+        let mut chunks = x.chunks_exact(16);
+        for c in &mut chunks {
+            // SAFETY: `c` holds 16 f32s; unaligned loads of 8 from offsets 0 and 8.
+            let (a, b) = unsafe {
+                (
+                    _mm256_loadu_ps(c.as_ptr()),
+                    _mm256_loadu_ps(c.as_ptr().add(8)),
+                )
+            };
+            m0 = _mm256_max_ps(abs8(a), m0);
+            m1 = _mm256_max_ps(abs8(b), m1);
         }
-        let mut w = LANES / 2;
-        while w > 0 {
-            for l in 0..w {
-                m[l] = if m[l + w] > m[l] { m[l + w] } else { m[l] };
+        let m = _mm256_max_ps(m1, m0);
+        let mut lanes = [0f32; 8];
+        // SAFETY: `lanes` has room for 8 f32s.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), m) };
+        let mut best = 0f32;
+        for &v in lanes.iter().chain(chunks.remainder()) {
+            let v = v.abs();
+            best = if v > best { v } else { best };
+        }
+        best
+    }
+
+    /// The first i with |x_i| == `best`, which the caller knows exists (0 otherwise).
+    #[target_feature(enable = "avx2")]
+    pub(super) fn first_abs_eq(x: &[f32], best: f32) -> usize {
+        let b = _mm256_set1_ps(best);
+        let mut chunks = x.chunks_exact(8);
+        for (ci, c) in (&mut chunks).enumerate() {
+            // SAFETY: `c` holds 8 f32s.
+            let v = unsafe { _mm256_loadu_ps(c.as_ptr()) };
+            let hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(abs8(v), b));
+            if hit != 0 {
+                return ci * 8 + hit.trailing_zeros() as usize;
             }
-            w /= 2;
         }
-        if m[0] > best {
-            best = m[0];
-            at = ci;
-        }
+        let base = x.len() - chunks.remainder().len();
+        chunks
+            .remainder()
+            .iter()
+            .position(|v| v.abs() == best)
+            .map_or(0, |p| base + p)
     }
-    let mut found = (at != usize::MAX).then(|| {
-        let c = &x[at * LANES..(at + 1) * LANES];
-        let p = c.iter().position(|v| v.abs() == best).unwrap_or(0);
-        (at * LANES + p, best)
-    });
-    let base = x.len() - chunks.remainder().len();
-    for (t, &v) in chunks.remainder().iter().enumerate() {
-        let v = v.abs();
-        if v > best {
-            best = v;
-            found = Some((base + t, v));
-        }
-    }
-    found
 }
 
 /// Σ x_i² in f64.
@@ -193,5 +247,49 @@ mod tests {
         assert_eq!(argmax_abs(&y, 3.0), None);
         let z = [0f32, 1.0, -1.0];
         assert_eq!(argmax_abs(&z, 0.0), Some((1, 1.0)));
+    }
+
+    /// The dispatched kernels (AVX2 where the CPU has it) against plain scalar scans, on
+    /// lengths around the lane widths, with ties, signed zeros and NaNs.
+    #[test]
+    fn dispatched_max_and_argmax_match_scalar_scans() {
+        let mut st = 7u64;
+        for len in [0usize, 1, 7, 8, 9, 15, 16, 17, 31, 33, 256, 257] {
+            for trial in 0..20 {
+                let x: Vec<f32> = (0..len)
+                    .map(|_| {
+                        st = crate::hash::lcg(st);
+                        match st >> 60 {
+                            0 => f32::NAN,
+                            1 => -0.0,
+                            2 => 0.5,
+                            3 => -0.5,
+                            _ => ((st >> 40) as f32 / (1u64 << 24) as f32) - 0.5,
+                        }
+                    })
+                    .collect();
+                let mut best = 0f32;
+                for &v in &x {
+                    let v = v.abs();
+                    best = if v > best { v } else { best };
+                }
+                assert_eq!(max_abs(&x), best, "len {len} trial {trial}");
+                assert_eq!(max_abs_lanes(&x), best, "len {len} trial {trial}");
+                for floor in [0.0f32, 0.25, 0.5] {
+                    let (mut b, mut at) = (floor, None);
+                    for (i, &v) in x.iter().enumerate() {
+                        if v.abs() > b {
+                            b = v.abs();
+                            at = Some((i, b));
+                        }
+                    }
+                    assert_eq!(
+                        argmax_abs(&x, floor),
+                        at,
+                        "len {len} trial {trial} floor {floor}"
+                    );
+                }
+            }
+        }
     }
 }

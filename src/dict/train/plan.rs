@@ -43,8 +43,8 @@ pub(super) fn plan_memory(
     let code = Codes::bytes_per_signal(s);
     let mut fixed = vec![
         (
-            "dictionary (f64 master, f32 copy)".to_string(),
-            k64 * n64 * 12,
+            "dictionary (f64 master, f32 copy and its transpose)".to_string(),
+            k64 * n64 * 16,
         ),
         ("Gram matrix G".to_string(), k64 * k64 * 4),
         ("statistics A (f64)".to_string(), k64 * k64 * 8),
