@@ -967,4 +967,78 @@ fn groups_run_in_any_order_give_the_shards_and_manifest_of_run() {
     .unwrap();
     let e = patches::run_group(&tiles, &parts, &other, &plan, 0, 1, &Silent).unwrap_err();
     assert!(e.to_string().contains("plan"), "{e}");
+
+    // `run_on` with a runner (the distributed front ends' hook) that processes the groups
+    // last first: the folder, manifest included, is `run`'s byte for byte.
+    struct Reversed;
+    impl patches::Groups for Reversed {
+        fn run(
+            &self,
+            tiles: &Path,
+            out: &Path,
+            params: &patches::ValidPatchParams,
+            plan: &patches::Plan,
+            groups: &[usize],
+        ) -> patchdict::Result<Vec<patches::GroupResult>> {
+            let mut r = Vec::new();
+            for &g in groups.iter().rev() {
+                r.push(patches::run_group(tiles, out, params, plan, g, 1, &Silent)?);
+            }
+            r.reverse();
+            Ok(r)
+        }
+    }
+    let hooked = dir.path().join("hooked");
+    let budget = patches::params::DEFAULT_BUDGET;
+    patches::run_on(
+        &tiles,
+        &hooked,
+        &params,
+        budget,
+        2,
+        &Silent,
+        Some(&Reversed),
+    )
+    .unwrap();
+    let all = |d: &Path| -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                !p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with(".lock")
+            })
+            .map(|p| {
+                let name = p.file_name().unwrap().to_string_lossy().into_owned();
+                (name, std::fs::read(&p).unwrap())
+            })
+            .collect()
+    };
+    assert_eq!(all(&whole), all(&hooked));
+    // A runner that hands back another group's result is refused, naming both.
+    struct Wrong;
+    impl patches::Groups for Wrong {
+        fn run(
+            &self,
+            tiles: &Path,
+            out: &Path,
+            params: &patches::ValidPatchParams,
+            plan: &patches::Plan,
+            groups: &[usize],
+        ) -> patchdict::Result<Vec<patches::GroupResult>> {
+            let first = patches::run_group(tiles, out, params, plan, groups[0], 1, &Silent)?;
+            Ok(vec![first; groups.len()])
+        }
+    }
+    let wrong = dir.path().join("wrong");
+    let e = patches::run_on(&tiles, &wrong, &params, budget, 2, &Silent, Some(&Wrong)).unwrap_err();
+    assert!(e.to_string().contains("for group 1"), "{e}");
+    assert!(
+        !wrong.join("_manifest.json").exists() || {
+            let m: PatchManifest = patchdict::io::read_json(&wrong.join("_manifest.json")).unwrap();
+            !m.complete
+        }
+    );
 }

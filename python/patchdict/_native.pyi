@@ -23,6 +23,7 @@ import pyarrow as pa
 _Path = str | os.PathLike[str]
 _Paths = _Path | Sequence[_Path]
 _Size = str | int
+_GroupRunner = Any  # (str, str, str, str, list[int]) -> Sequence[str]
 
 __version__: str
 
@@ -32,6 +33,7 @@ def run(
     work: _Path | None = None,
     from_stage: Literal["tile", "patches", "train", "report"] = "tile",
     force: bool = False,
+    patch_groups: _GroupRunner | None = None,
 ) -> dict[str, Any]:
     """Runs every run of a ``patchdict run`` config, as ``patchdict run CONFIG --work WORK``.
 
@@ -47,7 +49,37 @@ def run(
     ``seconds``, ``detail`` each) and ``results`` (per run: ``rows``, ``rmse``,
     ``heldout_rmse``, ``heldout_surface_error``, ``pca_surface_error``, ``report``).
     A stage's error is raised as its own kind, with ``run`` and ``stage`` set.
+
+    ``patch_groups`` hands each patch stage's groups of tiles (one shard each) to a runner
+    instead of processing them here: it is called as ``patch_groups(tiles, out, params,
+    plan, groups)`` (folders as ``str``, the checked parameters and the shard plan as JSON
+    text, ``groups`` the indices left to do) and returns, in the order of ``groups``, what
+    :func:`patches_group` returned for each, wherever it ran. The folders are the same
+    bytes either way. An exception it raises is raised by ``run`` as it is.
+    (:mod:`patchdict.dask` passes one that runs the groups as Dask tasks.)
     """
+
+def patches_group(
+    tiles: _Path,
+    out: _Path,
+    params: str,
+    plan: str,
+    group: int,
+    *,
+    threads: int | None = None,
+) -> str:
+    """Processes group ``group`` of a patch stage and writes its shard into ``out``.
+
+    The patch stage's unit of work, for a ``patch_groups`` runner of :func:`run`:
+    ``params`` and ``plan`` are the JSON texts the runner was given. The shard is written
+    to a temporary file, fsynced and renamed, and its bytes depend only on the tiles, the
+    parameters and ``group``: a group run twice, on any worker, writes the same file.
+    Returns the group's result (its shard entry, totals and timings) as JSON text, to be
+    returned to :func:`run` unchanged.
+    """
+
+def _work_folder(config: _Path | None = None, work: _Path | None = None) -> str:
+    """The work folder ``run(config, work=work)`` uses (what a runner checks workers see)."""
 
 def tile(
     inputs: _Paths,

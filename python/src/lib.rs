@@ -9,6 +9,7 @@
 //! are in `patchdict/_native.pyi`.
 
 mod convert;
+mod distributed;
 mod errors;
 mod omp;
 mod points;
@@ -28,6 +29,8 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stages::report, m)?)?;
     m.add_function(wrap_pyfunction!(stages::info, m)?)?;
     m.add_function(wrap_pyfunction!(stages::_param_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::patches_group, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::_work_folder, m)?)?;
     m.add_function(wrap_pyfunction!(points::read_points, m)?)?;
     m.add_class::<points::PyPointReader>()?;
     m.add_function(wrap_pyfunction!(omp::omp_encode, m)?)?;

@@ -86,7 +86,7 @@ pub struct PatchSummary {
 }
 
 /// Where this run's time went. Not in the manifest, so that stays deterministic.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
 pub struct Timing {
     /// Normal estimation (k-NN + PCA), seconds.
     pub normals_s: f64,
@@ -196,6 +196,37 @@ pub fn run(
     threads: usize,
     observer: &dyn Observer,
 ) -> Result<PatchSummary> {
+    run_on(tiles, out, params, budget, threads, observer, None)
+}
+
+/// Where a patch run's groups are processed when not on this machine: a distributed front
+/// end (the Python package's Dask runner) runs each group with [`run_group`] wherever it
+/// likes, in any order, and hands back the results.
+pub trait Groups: Sync {
+    /// Runs groups `groups` (indices into `plan.groups`, ascending) of the patch stage from
+    /// `tiles` into `out` with `params`; returns their results in the order of `groups`.
+    fn run(
+        &self,
+        tiles: &Path,
+        out: &Path,
+        params: &ValidPatchParams,
+        plan: &Plan,
+        groups: &[usize],
+    ) -> Result<Vec<GroupResult>>;
+}
+
+/// [`run`], with the groups left to do processed by `groups` when given (else here, in
+/// order). The folder protocol is the same either way (lock, resume, the manifest as the
+/// sum of the groups' results in group order), so the folder's bytes are too.
+pub fn run_on(
+    tiles: &Path,
+    out: &Path,
+    params: &ValidPatchParams,
+    budget: ByteSize,
+    threads: usize,
+    observer: &dyn Observer,
+    groups: Option<&dyn Groups>,
+) -> Result<PatchSummary> {
     let started = Instant::now();
     let (tm, tm_bytes) = tiles_manifest(tiles)?;
     let recorded = RunParams {
@@ -296,6 +327,34 @@ pub fn run(
             .sum(),
     );
     let mut timing = Timing::default();
+    if let Some(runner) = groups.filter(|_| m.shards.len() < plan.groups.len()) {
+        let pending: Vec<usize> = (m.shards.len()..plan.groups.len()).collect();
+        let results = runner.run(tiles, out, params, &plan, &pending)?;
+        if results.len() != pending.len() {
+            return Err(Error::Internal(format!(
+                "the group runner returned {} results for {} groups",
+                results.len(),
+                pending.len()
+            )));
+        }
+        for (&index, r) in pending.iter().zip(results) {
+            let g = &plan.groups[index];
+            if r.shard.file != g.file || r.shard.tiles != g.tiles {
+                return Err(Error::Internal(format!(
+                    "the group runner returned shard {} (tiles {:?}) for group {index}, which is {} (tiles {:?})",
+                    r.shard.file, r.shard.tiles, g.file, g.tiles
+                )));
+            }
+            // Written elsewhere: the shard must be here, as the worker described it (a
+            // worker that wrote to another folder than this one is caught here).
+            r.shard.verify(out)?;
+            timing.add(&r.timing);
+            m.shards.push(r.shard);
+            m.totals.add(&r.totals);
+        }
+        m.complete = true;
+        folder.write(MANIFEST, &m)?;
+    }
     // The groups in order, the manifest the sum of their results in that order: what a
     // distributed runner that ran the groups anywhere, in any order, assembles too.
     for (index, group) in plan.groups.iter().enumerate().skip(m.shards.len()) {
@@ -347,7 +406,7 @@ fn plan_for(tm: &TilesManifest, bytes: &[u8], params: &ValidPatchParams) -> Plan
 
 /// What one group gave: its shard, its totals (`tiles` its tile count, so that adding the
 /// groups' totals in order gives the manifest's) and its time per phase.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct GroupResult {
     /// The shard, as `_manifest.json` lists it.
     pub shard: ShardEntry,

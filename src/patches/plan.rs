@@ -9,7 +9,7 @@
 
 use super::params::ValidPatchParams;
 use crate::tiles::manifest::Manifest as TilesManifest;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Surface area a seed stands for, in units of S²: seeds are more than S apart and
 /// maximal, which on a surface packs like discs of diameter S laid at random until none
@@ -19,7 +19,7 @@ use serde::Serialize;
 pub const SEED_AREA: f64 = 1.436;
 
 /// One shard's tiles.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Group {
     /// Tiles `[first, end)` in the tiles manifest's order; never empty.
     pub tiles: [usize; 2],
@@ -28,7 +28,7 @@ pub struct Group {
 }
 
 /// The shards of a patch run over one tiling.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
     /// Core points a shard gathers before it closes (at a tile boundary), from
     /// `shard_rows` through [`core_points_per_shard`].

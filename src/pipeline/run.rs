@@ -136,6 +136,21 @@ pub fn run(
     force: bool,
     observer: &dyn Observer,
 ) -> Result<RunSummary> {
+    run_with(config, base, work, from, force, observer, None)
+}
+
+/// [`run`], with each patch stage's groups processed by `groups` when given
+/// ([`crate::patches::run_on`]): how a distributed front end runs the same chain, writing
+/// the same folders.
+pub fn run_with(
+    config: &Config,
+    base: &Path,
+    work: &Path,
+    from: From,
+    force: bool,
+    observer: &dyn Observer,
+    groups: Option<&dyn crate::patches::Groups>,
+) -> Result<RunSummary> {
     let say = |m: String| observer.info(&m);
     std::fs::create_dir_all(work).map_err(|e| Error::io(work, "cannot create", e))?;
     // Each stage locks its own folder; this lock covers the rest (generated data, --force's
@@ -236,13 +251,14 @@ pub fn run(
                 say(format!("{} patches {dname} → {}", step(), pdir.display()));
                 let s = context(
                     crate::patches::resolve(&tiles, &patch, threads, observer).and_then(|p| {
-                        crate::patches::run(
+                        crate::patches::run_on(
                             &tiles,
                             &pdir,
                             &p,
                             budget.unwrap_or(PATCH_BUDGET),
                             threads,
                             observer,
+                            groups,
                         )
                     }),
                     name,

@@ -1,0 +1,193 @@
+"""Run a ``patchdict run`` config on a Dask cluster, writing the same bytes.
+
+    python -m patchdict.dask run CONFIG.toml --local 2
+    python -m patchdict.dask run CONFIG.toml --scheduler tcp://host:8786 --work /shared/work
+
+The chain is the library's own (:func:`patchdict.run`, with its manifests, resume and
+checks); this module only hands out its units of work. Each patch stage's fixed groups of
+tiles (one shard each) run as Dask tasks, anywhere, in any order, and the client adds
+their results up in group order, so the folders equal ``patchdict run``'s byte for byte
+for any number of workers. Tiling, training and the report run on the client.
+
+Storage: the work folder must be a POSIX folder every worker sees at the same path (NFS,
+Lustre, GPFS; on one machine, any folder). This is checked before any work: each worker
+must read a token the client writes there. Object stores are not supported.
+
+Faults: a task writes its shard through a temporary file and a rename, and a group run
+twice writes the same bytes, so a worker killed mid-task is simply rerun by Dask. A client
+killed mid-run resumes on rerun from the stage manifests and training checkpoints. A task
+that fails on bad input fails the run with the task's own exception (e.g.
+:class:`patchdict.InputError`, whose message names the file).
+
+Importing :mod:`patchdict` never imports Dask; this module does, and needs
+``pip install 'dask[distributed]'``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import uuid
+
+from . import _native
+
+
+def _patch_group(tiles: str, out: str, params: str, plan: str, group: int) -> str:
+    """One patch group, on a worker, with the worker's threads."""
+    threads = None
+    try:
+        from distributed import get_worker
+
+        threads = get_worker().state.nthreads
+    except (ImportError, ValueError, AttributeError):
+        pass
+    return _native.patches_group(tiles, out, params, plan, group, threads=threads)
+
+
+def _can_see(path: str, token: str) -> str | None:
+    """None when `path` holds `token` as this worker sees it, else what went wrong."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            got = f.read()
+    except OSError as e:
+        return f"cannot read {path}: {e.strerror or e}"
+    return None if got == token else f"{path} holds another token"
+
+
+def check_storage(client, work: str) -> None:
+    """Refuses a cluster on which some worker cannot see the work folder `work`."""
+    os.makedirs(work, exist_ok=True)
+    token = uuid.uuid4().hex
+    path = os.path.join(os.path.abspath(work), f".dask-storage-check-{token}")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(token)
+    try:
+        seen = client.run(_can_see, path, token)
+    finally:
+        os.remove(path)
+    if not seen:
+        raise RuntimeError("the Dask cluster has no workers")
+    bad = {w: why for w, why in seen.items() if why is not None}
+    if bad:
+        lines = "\n".join(f"  {w}: {why}" for w, why in sorted(bad.items()))
+        raise RuntimeError(
+            f"{len(bad)} of {len(seen)} Dask workers cannot see the work folder "
+            f"{os.path.abspath(work)}, which must be a POSIX folder shared by every "
+            f"worker at the same path (NFS, Lustre, GPFS):\n{lines}"
+        )
+
+
+class PatchGroups:
+    """The ``patch_groups`` hook of :func:`patchdict.run`: one Dask task per group."""
+
+    def __init__(self, client):
+        self.client = client
+        self.tasks = 0
+
+    def __call__(self, tiles, out, params, plan, groups):
+        # Absolute paths: workers may start in other folders.
+        tiles, out = os.path.abspath(tiles), os.path.abspath(out)
+        files = [g["file"] for g in json.loads(plan)["groups"]]
+        futures = [
+            self.client.submit(
+                _patch_group,
+                tiles,
+                out,
+                params,
+                plan,
+                g,
+                key=f"patches-{uuid.uuid4().hex[:8]}-{files[g]}",
+                pure=False,
+            )
+            for g in groups
+        ]
+        self.tasks += len(futures)
+        # In group order; the first failure raises the task's own exception, and the
+        # groups still queued are cancelled (a shard already renamed into place is not
+        # listed by any manifest, so a rerun removes it).
+        try:
+            return self.client.gather(futures)
+        except BaseException:
+            self.client.cancel(futures)
+            raise
+
+
+def run(config, *, client, work=None, from_stage="tile", force=False):
+    """:func:`patchdict.run` on the cluster of `client` (a ``distributed.Client``)."""
+    check_storage(client, os.fspath(_native._work_folder(config, work)))
+    return _native.run(
+        config,
+        work=work,
+        from_stage=from_stage,
+        force=force,
+        patch_groups=PatchGroups(client),
+    )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m patchdict.dask",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="The outputs equal `patchdict run CONFIG` byte for byte, for any number of workers.",
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a `patchdict run` config on a Dask cluster")
+    r.add_argument("config", nargs="?", help="the TOML config (default: the built-in demo)")
+    where = r.add_mutually_exclusive_group(required=True)
+    where.add_argument("--scheduler", metavar="ADDRESS", help="a running scheduler, e.g. tcp://host:8786")
+    where.add_argument("--local", metavar="N", type=int, help="start a LocalCluster of N worker processes")
+    r.add_argument("--threads-per-worker", type=int, default=1, metavar="T", help="with --local: threads of each worker (default 1)")
+    r.add_argument("--work", help="the work folder (default: the config's, else patchdict-work); shared by every worker")
+    r.add_argument("--from", dest="from_stage", default="tile", choices=["tile", "patches", "train", "report"], help="skip the stages before this one")
+    r.add_argument("--force", action="store_true", help="discard each run's earlier outputs first")
+    r.add_argument("--json", action="store_true", help="print the summary as JSON")
+    a = ap.parse_args(argv)
+
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        print("error: patchdict.dask needs Dask: pip install 'dask[distributed]'", file=sys.stderr)
+        return 2
+    from .errors import PatchdictError
+
+    cluster = None
+    try:
+        if a.local is not None:
+            if a.local < 1:
+                print("error: --local needs at least 1 worker", file=sys.stderr)
+                return 2
+            cluster = LocalCluster(
+                n_workers=a.local,
+                threads_per_worker=a.threads_per_worker,
+                processes=True,
+                dashboard_address=None,
+            )
+            client = Client(cluster)
+        else:
+            client = Client(a.scheduler)
+        with client:
+            summary = run(a.config, client=client, work=a.work, from_stage=a.from_stage, force=a.force)
+    except PatchdictError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2 if e.input_error or isinstance(e, (ValueError,)) else 1
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if cluster is not None:
+            cluster.close()
+    if a.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for s in summary["stages"]:
+            where = f" {s['dataset']}" if s.get("dataset") else ""
+            print(f"{s['run']}: {s['stage']}{where}: {s['detail']} ({s['seconds']:.1f} s)")
+        print(f"work folder: {summary['work']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
