@@ -714,3 +714,96 @@ fn encode_writes_codes_that_reconstruct_and_join_back() {
         "{e}"
     );
 }
+
+/// A distributed step's coding (issue 17): the batch cut into parts at sub-batch
+/// boundaries, each coded by `code_part` on its own pool (as a worker would), gives the
+/// model of one machine, bit for bit; a part of the wrong size is refused.
+#[test]
+fn steps_coded_in_parts_give_the_same_model() {
+    use patchdict::dict::omp::Dictionary;
+    use patchdict::dict::train::{code_part, train_with, CodedPart, StepCoder, SUB_BATCH_SIGNALS};
+    struct Parts {
+        per_part: usize,
+        calls: std::sync::atomic::AtomicUsize,
+    }
+    impl StepCoder for Parts {
+        fn code(
+            &self,
+            dict: &Dictionary,
+            signals: &[f32],
+            s: usize,
+        ) -> patchdict::Result<Vec<CodedPart>> {
+            self.calls
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let rows = self.per_part * SUB_BATCH_SIGNALS;
+            Ok(signals
+                .chunks(rows * dict.n)
+                .enumerate()
+                .map(|(i, part)| {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(1 + i % 2)
+                        .build()
+                        .expect("pool");
+                    pool.install(|| code_part(dict, part, s))
+                })
+                .collect())
+        }
+    }
+    struct Quiet;
+    impl patchdict::progress::Observer for Quiet {
+        fn warn(&self, _: &str) {}
+    }
+    let dir = tempfile::tempdir().expect("tmp");
+    let (data, _) = medium_data(dir.path());
+    let p = TrainParams {
+        atoms: 32,
+        sparsity: 4,
+        batch_size: Some(1000),
+        ..Default::default()
+    }
+    .check()
+    .expect("parameters");
+    let whole = dir.path().join("whole");
+    train(std::slice::from_ref(&data), &whole, &p, false, &Quiet).expect("train");
+    let coder = Parts {
+        per_part: 1,
+        calls: Default::default(),
+    };
+    let parts = dir.path().join("parts");
+    train_with(
+        std::slice::from_ref(&data),
+        &parts,
+        &p,
+        false,
+        &Quiet,
+        Some(&coder),
+    )
+    .expect("train");
+    assert!(coder.calls.load(std::sync::atomic::Ordering::Relaxed) > 3);
+    for f in ["dictionary.npy", "dictionary.parquet"] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).expect("read"),
+            std::fs::read(parts.join(f)).expect("read"),
+            "{f}"
+        );
+    }
+    // Parts that do not start at sub-batch boundaries are refused, not added.
+    struct Ragged;
+    impl StepCoder for Ragged {
+        fn code(
+            &self,
+            dict: &Dictionary,
+            signals: &[f32],
+            s: usize,
+        ) -> patchdict::Result<Vec<CodedPart>> {
+            let cut = 100 * dict.n;
+            Ok(vec![
+                code_part(dict, &signals[..cut], s),
+                code_part(dict, &signals[cut..], s),
+            ])
+        }
+    }
+    let ragged = dir.path().join("ragged");
+    let e = train_with(&[data], &ragged, &p, false, &Quiet, Some(&Ragged)).unwrap_err();
+    assert!(e.to_string().contains("do not match"), "{e}");
+}

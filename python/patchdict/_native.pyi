@@ -24,6 +24,7 @@ _Path = str | os.PathLike[str]
 _Paths = _Path | Sequence[_Path]
 _Size = str | int
 _GroupRunner = Any  # (str, str, str, str, list[int]) -> Sequence[str]
+_StepRunner = Any  # (ndarray, ndarray, int) -> Sequence[dict[str, ndarray]]
 
 __version__: str
 
@@ -34,6 +35,7 @@ def run(
     from_stage: Literal["tile", "patches", "train", "report"] = "tile",
     force: bool = False,
     patch_groups: _GroupRunner | None = None,
+    train_steps: _StepRunner | None = None,
 ) -> dict[str, Any]:
     """Runs every run of a ``patchdict run`` config, as ``patchdict run CONFIG --work WORK``.
 
@@ -56,7 +58,33 @@ def run(
     text, ``groups`` the indices left to do) and returns, in the order of ``groups``, what
     :func:`patches_group` returned for each, wherever it ran. The folders are the same
     bytes either way. An exception it raises is raised by ``run`` as it is.
-    (:mod:`patchdict.dask` passes one that runs the groups as Dask tasks.)
+
+    ``train_steps`` has each online training step's mini-batch coded by a runner: it is
+    called as ``train_steps(dictionary, signals, sparsity)`` (float32 arrays K × n and
+    m × n) and returns the batch's parts in order, each what :func:`train_code` returned
+    for consecutive rows cut at multiples of :data:`TRAIN_SUB_BATCH`. ``run`` adds the
+    parts' sub-batch statistics in order and updates the dictionary itself, so the model
+    is the same bits. (:mod:`patchdict.dask` passes runners that use Dask tasks for both.)
+    """
+
+TRAIN_SUB_BATCH: int
+"""Rows of a training sub-batch: where a ``train_steps`` runner may cut a mini-batch."""
+
+def train_code(
+    dictionary: npt.NDArray[np.float32],
+    signals: npt.NDArray[np.float32],
+    sparsity: int,
+    *,
+    threads: int | None = None,
+) -> dict[str, npt.NDArray[Any]]:
+    """Codes a part of a training mini-batch and sums its sub-batches' statistics.
+
+    The training step's unit of work, for a ``train_steps`` runner of :func:`run`: the
+    arrays it was given (C-contiguous and aligned; ``signals`` a row range starting at a
+    multiple of :data:`TRAIN_SUB_BATCH`). Returns flat arrays: ``atoms`` (uint32, m·s),
+    ``values`` (float32, m·s), ``nnz`` (uint16, m), ``residual2`` (float64, m), ``da``
+    (float64, one K × K block per sub-batch) and ``db`` (float64, one K × n block per
+    sub-batch), to be returned to :func:`run` unchanged.
     """
 
 def patches_group(

@@ -6,8 +6,11 @@
 The chain is the library's own (:func:`patchdict.run`, with its manifests, resume and
 checks); this module only hands out its units of work. Each patch stage's fixed groups of
 tiles (one shard each) run as Dask tasks, anywhere, in any order, and the client adds
-their results up in group order, so the folders equal ``patchdict run``'s byte for byte
-for any number of workers. Tiling, training and the report run on the client.
+their results up in group order; each online training step's mini-batch is coded in
+parts on the workers, which return their sub-batches' statistics, added by the client in
+sub-batch order before it updates D and writes the checkpoints. So the folders equal
+``patchdict run``'s byte for byte for any number of workers. Tiling and the report run on
+the client.
 
 Storage: the work folder must be a POSIX folder every worker sees at the same path (NFS,
 Lustre, GPFS; on one machine, any folder). This is checked before any work: each worker
@@ -36,14 +39,27 @@ from . import _native
 
 def _patch_group(tiles: str, out: str, params: str, plan: str, group: int) -> str:
     """One patch group, on a worker, with the worker's threads."""
-    threads = None
+    return _native.patches_group(tiles, out, params, plan, group, threads=_worker_threads())
+
+
+def _worker_threads():
     try:
         from distributed import get_worker
 
-        threads = get_worker().state.nthreads
+        return get_worker().state.nthreads
     except (ImportError, ValueError, AttributeError):
-        pass
-    return _native.patches_group(tiles, out, params, plan, group, threads=threads)
+        return None
+
+
+def _train_part(dictionary, signals, sparsity):
+    """One part of a training step's mini-batch, on a worker."""
+    import numpy as np
+
+    # Dask's deserialisation hands over arrays that may not be aligned (a view at an odd
+    # offset of the message's buffer), which the native side cannot borrow as a slice.
+    d = np.require(dictionary, np.float32, ["C_CONTIGUOUS", "ALIGNED"])
+    x = np.require(signals, np.float32, ["C_CONTIGUOUS", "ALIGNED"])
+    return _native.train_code(d, x, sparsity, threads=_worker_threads())
 
 
 def _can_see(path: str, token: str) -> str | None:
@@ -114,6 +130,40 @@ class PatchGroups:
             raise
 
 
+class TrainSteps:
+    """The ``train_steps`` hook of :func:`patchdict.run`: each online training step's
+    mini-batch cut into one part per worker, at sub-batch boundaries, coded as Dask tasks.
+    What travels per step: D (K·n float32) and the part's signals to each worker, and back
+    the part's codes and one ΔA, ΔB (K² + K·n float64) per sub-batch."""
+
+    def __init__(self, client):
+        self.client = client
+        self.steps = 0
+
+    def __call__(self, dictionary, signals, sparsity):
+        sub = _native.TRAIN_SUB_BATCH
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        subs = -(-len(signals) // sub)
+        per = -(-subs // workers) * sub
+        futures = [
+            self.client.submit(
+                _train_part,
+                dictionary,
+                signals[lo : lo + per],
+                sparsity,
+                key=f"train-{self.steps}-{uuid.uuid4().hex[:8]}-{lo // sub}",
+                pure=False,
+            )
+            for lo in range(0, len(signals), per)
+        ]
+        self.steps += 1
+        try:
+            return self.client.gather(futures)
+        except BaseException:
+            self.client.cancel(futures)
+            raise
+
+
 def run(config, *, client, work=None, from_stage="tile", force=False):
     """:func:`patchdict.run` on the cluster of `client` (a ``distributed.Client``)."""
     check_storage(client, os.fspath(_native._work_folder(config, work)))
@@ -123,6 +173,7 @@ def run(config, *, client, work=None, from_stage="tile", force=False):
         from_stage=from_stage,
         force=force,
         patch_groups=PatchGroups(client),
+        train_steps=TrainSteps(client),
     )
 
 

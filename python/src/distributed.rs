@@ -8,11 +8,14 @@
 
 use crate::convert::PyObserver;
 use crate::errors::to_py;
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use patchdict::dict::omp::{Codes, Dictionary};
+use patchdict::dict::train::{code_part, CodedPart, StepCoder};
 use patchdict::error::Error;
 use patchdict::params::threads_or_all;
 use patchdict::patches::{self, GroupResult, Groups, Plan, ValidPatchParams};
 use pyo3::prelude::*;
-use pyo3::types::PyList;
+use pyo3::types::{PyDict, PyList};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -138,5 +141,141 @@ impl Groups for PyGroups {
             .iter()
             .map(|t| from_json::<GroupResult>("a patch group's result", t))
             .collect()
+    }
+}
+
+/// Codes `signals` (m × n float32, a part of a training mini-batch starting at a sub-batch
+/// boundary) with `dictionary` (K × n float32) at `sparsity`, and sums each sub-batch's
+/// statistics: the unit of work of a distributed training step
+/// (`patchdict::dict::train::code_part`). Returns a dict of flat NumPy arrays, which a
+/// `train_steps` runner returns to `run` unchanged: `atoms` (uint32, m·s), `values`
+/// (float32, m·s), `nnz` (uint16, m), `residual2` (float64, m), `da` (float64, one K×K
+/// block per sub-batch), `db` (float64, one K×n block per sub-batch).
+#[pyfunction]
+#[pyo3(signature = (dictionary, signals, sparsity, *, threads=None))]
+pub(crate) fn train_code<'py>(
+    py: Python<'py>,
+    dictionary: PyReadonlyArray2<'py, f32>,
+    signals: PyReadonlyArray2<'py, f32>,
+    sparsity: usize,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (k, n) = dictionary.as_array().dim();
+    let (_, n2) = signals.as_array().dim();
+    let bad = |what: &str| {
+        to_py(
+            py,
+            &Error::Usage(format!(
+                "train_code: {what}; pass the arrays the train_steps runner was given"
+            )),
+        )
+    };
+    if k == 0 || n == 0 || n2 != n || sparsity == 0 || sparsity > k.min(n) {
+        return Err(bad(
+            "the dictionary, signals and sparsity do not fit together",
+        ));
+    }
+    let atoms = dictionary
+        .as_slice()
+        .map_err(|_| bad("the dictionary is not a C-contiguous, aligned array"))?;
+    let f = signals
+        .as_slice()
+        .map_err(|_| bad("the signals are not a C-contiguous, aligned array"))?;
+    let threads = threads_or_all(threads);
+    let part = py
+        .detach(|| {
+            let dict = Dictionary::new(n, k, atoms.to_vec());
+            // A pool of its own, as omp_encode: a forked worker has no global pool threads.
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| Error::Internal(format!("cannot start {threads} threads: {e}")))?;
+            Ok::<_, Error>(pool.install(|| code_part(&dict, f, sparsity)))
+        })
+        .map_err(|e| to_py(py, &e))?;
+    let out = PyDict::new(py);
+    out.set_item("atoms", PyArray1::from_vec(py, part.codes.atoms))?;
+    out.set_item("values", PyArray1::from_vec(py, part.codes.values))?;
+    out.set_item("nnz", PyArray1::from_vec(py, part.codes.nnz))?;
+    out.set_item("residual2", PyArray1::from_vec(py, part.codes.residual2))?;
+    out.set_item("da", PyArray1::from_vec(py, part.da))?;
+    out.set_item("db", PyArray1::from_vec(py, part.db))?;
+    Ok(out)
+}
+
+/// `train_steps`, a Python callable, as the library's [`StepCoder`]: called with
+/// `(dictionary, signals, sparsity)` (NumPy float32 arrays K × n and m × n, an int), it
+/// returns the parts of the batch in order, each what [`train_code`] returned for
+/// consecutive rows starting at a sub-batch boundary (multiples of `SUB_BATCH` rows but
+/// for the last). Its exception is kept, as [`PyGroups`]'s.
+pub(crate) struct PyStepCoder {
+    pub(crate) callable: Py<PyAny>,
+    pub(crate) failed: Mutex<Option<PyErr>>,
+}
+
+impl PyStepCoder {
+    pub(crate) fn new(callable: Py<PyAny>) -> PyStepCoder {
+        PyStepCoder {
+            callable,
+            failed: Mutex::new(None),
+        }
+    }
+
+    /// The exception the callable raised, if it did.
+    pub(crate) fn take_error(&self) -> Option<PyErr> {
+        self.failed.lock().ok().and_then(|mut f| f.take())
+    }
+}
+
+/// A flat array of a part's dict as a Vec.
+fn field<T: numpy::Element + Copy>(d: &Bound<'_, PyAny>, key: &str) -> PyResult<Vec<T>> {
+    let a = d.get_item(key)?;
+    let a: PyReadonlyArray1<'_, T> = a.extract().map_err(|e| {
+        pyo3::exceptions::PyTypeError::new_err(format!(
+            "a train_steps part's {key:?} is not the array train_code returned: {e}"
+        ))
+    })?;
+    Ok(a.as_array().iter().copied().collect())
+}
+
+impl StepCoder for PyStepCoder {
+    fn code(
+        &self,
+        dict: &Dictionary,
+        signals: &[f32],
+        s: usize,
+    ) -> patchdict::Result<Vec<CodedPart>> {
+        let (k, n) = (dict.k, dict.n);
+        let m = signals.len() / n;
+        let got: Result<Vec<CodedPart>, PyErr> = Python::attach(|py| {
+            let d = PyArray1::from_slice(py, &dict.atoms).reshape([k, n])?;
+            let x = PyArray1::from_slice(py, signals).reshape([m, n])?;
+            let parts = self.callable.call1(py, (d, x, s))?;
+            let mut out = Vec::new();
+            for p in parts.bind(py).try_iter()? {
+                let p = p?;
+                let mut codes = Codes {
+                    s,
+                    atoms: field(&p, "atoms")?,
+                    values: field(&p, "values")?,
+                    nnz: field(&p, "nnz")?,
+                    residual2: field(&p, "residual2")?,
+                };
+                codes.s = s;
+                out.push(CodedPart {
+                    codes,
+                    da: field(&p, "da")?,
+                    db: field(&p, "db")?,
+                });
+            }
+            Ok(out)
+        });
+        got.map_err(|e| {
+            let msg = Python::attach(|py| e.value(py).to_string());
+            if let Ok(mut f) = self.failed.lock() {
+                *f = Some(e);
+            }
+            Error::Internal(format!("the train_steps runner failed: {msg}"))
+        })
     }
 }

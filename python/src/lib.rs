@@ -21,6 +21,8 @@ use pyo3::prelude::*;
 #[pyo3(name = "_native")]
 fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // Rows of a training sub-batch: where a train_steps runner may cut a mini-batch.
+    m.add("TRAIN_SUB_BATCH", patchdict::dict::train::SUB_BATCH_SIGNALS)?;
     m.add_function(wrap_pyfunction!(stages::run, m)?)?;
     m.add_function(wrap_pyfunction!(stages::tile, m)?)?;
     m.add_function(wrap_pyfunction!(stages::patches, m)?)?;
@@ -31,6 +33,7 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stages::_param_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(distributed::patches_group, m)?)?;
     m.add_function(wrap_pyfunction!(distributed::_work_folder, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::train_code, m)?)?;
     m.add_function(wrap_pyfunction!(points::read_points, m)?)?;
     m.add_class::<points::PyPointReader>()?;
     m.add_function(wrap_pyfunction!(omp::omp_encode, m)?)?;

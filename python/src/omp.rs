@@ -20,8 +20,8 @@ fn contiguous<'a>(
         param(
             py,
             name,
-            "a strided array",
-            "a C-contiguous float32 array (numpy.ascontiguousarray(a, dtype=numpy.float32))",
+            "a strided or unaligned array",
+            "a C-contiguous, aligned float32 array (numpy.require(a, numpy.float32, [\"C\", \"A\"]))",
         )
     })
 }

@@ -3,7 +3,7 @@
 //! `[[run]]` table; each returns the stage's summary (what `--json` prints) as a dict.
 
 use crate::convert::{self, paths, to_dict, PyObserver};
-use crate::distributed::PyGroups;
+use crate::distributed::{PyGroups, PyStepCoder};
 use crate::errors::{self, to_py};
 use patchdict::dict::encode::EncodeParams;
 use patchdict::dict::train::TrainParams;
@@ -63,7 +63,7 @@ fn budget(py: Python<'_>, v: Option<&Bound<'_, PyAny>>, default: ByteSize) -> Py
 /// `patch_groups`, each patch stage's groups of tiles are handed to that callable to run
 /// anywhere (see `distributed.rs`; `patchdict.dask` passes one that runs them on a cluster).
 #[pyfunction]
-#[pyo3(signature = (config=None, *, work=None, from_stage="tile", force=false, patch_groups=None))]
+#[pyo3(signature = (config=None, *, work=None, from_stage="tile", force=false, patch_groups=None, train_steps=None))]
 pub(crate) fn run<'py>(
     py: Python<'py>,
     config: Option<PathBuf>,
@@ -71,23 +71,34 @@ pub(crate) fn run<'py>(
     from_stage: &str,
     force: bool,
     patch_groups: Option<Py<PyAny>>,
+    train_steps: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let from: pipeline::From = from_stage
         .parse()
         .map_err(|m: String| to_py(py, &Error::Usage(format!("from_stage: {m}"))))?;
     let observer = PyObserver::default();
     let groups = patch_groups.map(PyGroups::new);
+    let steps = train_steps.map(PyStepCoder::new);
     let result = py.detach(|| {
         // As `patchdict run` reads its config.
         let (cfg, base, work) = pipeline::load(config.as_deref(), work.clone())?;
-        let hook = groups
-            .as_ref()
-            .map(|g| g as &dyn patchdict::patches::Groups);
-        pipeline::run_with(&cfg, &base, &work, from, force, &observer, hook)
+        let hooks = pipeline::Hooks {
+            patch_groups: groups
+                .as_ref()
+                .map(|g| g as &dyn patchdict::patches::Groups),
+            train_steps: steps
+                .as_ref()
+                .map(|c| c as &dyn patchdict::dict::train::StepCoder),
+        };
+        pipeline::run_with(&cfg, &base, &work, from, force, &observer, hooks)
     });
-    // The runner's own exception (a worker's error, as the worker raised it) wins over the
+    // A runner's own exception (a worker's error, as the worker raised it) wins over the
     // library's report that the runner failed.
-    if let Some(e) = groups.as_ref().and_then(|g| g.take_error()) {
+    let raised = groups
+        .as_ref()
+        .and_then(|g| g.take_error())
+        .or_else(|| steps.as_ref().and_then(|c| c.take_error()));
+    if let Some(e) = raised {
         let _ = observer.emit(py);
         return Err(e);
     }

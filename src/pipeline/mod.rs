@@ -20,7 +20,7 @@ mod generate;
 mod run;
 
 pub use config::{parse, Config, Dataset, Generate, Run, RunHead};
-pub use run::{run, run_with, From, RunResult, RunSummary, StageReport};
+pub use run::{run, run_with, From, Hooks, RunResult, RunSummary, StageReport};
 
 /// The embedded default: `configs/demo.toml`, which `patchdict run` with no argument runs.
 pub const DEMO: &str = include_str!("../../configs/demo.toml");

@@ -3,7 +3,7 @@
 
 use super::config::Config;
 use super::generate::dataset_inputs;
-use crate::dict::train::train;
+use crate::dict::train::train_with;
 use crate::error::{Error, Result};
 use crate::io::{lock, unseal};
 use crate::params::threads_or_all;
@@ -136,12 +136,20 @@ pub fn run(
     force: bool,
     observer: &dyn Observer,
 ) -> Result<RunSummary> {
-    run_with(config, base, work, from, force, observer, None)
+    run_with(config, base, work, from, force, observer, Hooks::default())
 }
 
-/// [`run`], with each patch stage's groups processed by `groups` when given
-/// ([`crate::patches::run_on`]): how a distributed front end runs the same chain, writing
-/// the same folders.
+/// Where a run's units of work go when not on this machine; each `None` runs here.
+#[derive(Clone, Copy, Default)]
+pub struct Hooks<'a> {
+    /// Each patch stage's groups of tiles ([`crate::patches::run_on`]).
+    pub patch_groups: Option<&'a dyn crate::patches::Groups>,
+    /// The coding of each online training step ([`crate::dict::train::train_with`]).
+    pub train_steps: Option<&'a dyn crate::dict::train::StepCoder>,
+}
+
+/// [`run`], with units of work handed to `hooks`: how a distributed front end runs the
+/// same chain, writing the same folders.
 pub fn run_with(
     config: &Config,
     base: &Path,
@@ -149,7 +157,7 @@ pub fn run_with(
     from: From,
     force: bool,
     observer: &dyn Observer,
-    groups: Option<&dyn crate::patches::Groups>,
+    hooks: Hooks<'_>,
 ) -> Result<RunSummary> {
     let say = |m: String| observer.info(&m);
     std::fs::create_dir_all(work).map_err(|e| Error::io(work, "cannot create", e))?;
@@ -258,7 +266,7 @@ pub fn run_with(
                             budget.unwrap_or(PATCH_BUDGET),
                             threads,
                             observer,
-                            groups,
+                            hooks.patch_groups,
                         )
                     }),
                     name,
@@ -284,7 +292,14 @@ pub fn run_with(
             // Checked by `Config::check` already; the model folder always resumes.
             let params = r.train_params()?;
             let s = context(
-                train(&patch_dirs, &model, &params, true, observer),
+                train_with(
+                    &patch_dirs,
+                    &model,
+                    &params,
+                    true,
+                    observer,
+                    hooks.train_steps,
+                ),
                 name,
                 "train",
             )?;

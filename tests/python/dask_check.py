@@ -12,7 +12,9 @@ into it, and runs itself inside (`--inside`) for the checks:
   and 5 patch groups (so that groups really are spread over workers);
 - the same with the groups run by a `concurrent.futures.ProcessPoolExecutor` instead of
   Dask (the hook is engine-agnostic);
-- a worker SIGKILLed while it runs a patch group: Dask reruns the group, same bytes;
+- a worker SIGKILLed while it runs a patch group, and one in the middle of a training
+  step: Dask reruns the task, same bytes;
+- the client (with its local cluster) SIGKILLed during training, then rerun: same bytes;
 - a task failing on bad input raises the task's own exception class with the library's
   message, which names the file;
 - a worker that cannot read the work folder is refused before any work.
@@ -252,6 +254,87 @@ def check_kill(ref, config, work):
     same_tree(os.path.join(ref, "out"), os.path.join(d, "out"), "worker killed mid-group vs patchdict run")
 
 
+def killing_part(marker, dictionary, signals, sparsity):
+    """A training step's part whose first run SIGKILLs its own worker process mid-task."""
+    import patchdict.dask as pdask
+
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os.kill(os.getpid(), signal.SIGKILL)
+    return pdask._train_part(dictionary, signals, sparsity)
+
+
+def check_kill_training(ref, config, work):
+    """SIGKILL a worker in the middle of a training step; Dask reruns the part."""
+    from distributed import Client, LocalCluster
+    import patchdict.dask as pdask
+    from patchdict import _native
+
+    d = fresh(work, "split-kill-train")
+    shutil.copy(os.path.join(ref, config), os.path.join(d, config))
+    marker = os.path.join(d, "killed-once")
+
+    class Killing(pdask.TrainSteps):
+        def __call__(self, dictionary, signals, sparsity):
+            if self.steps != 5:
+                return super().__call__(dictionary, signals, sparsity)
+            self.steps += 1
+            fut = self.client.submit(killing_part, marker, dictionary, signals, sparsity, pure=False)
+            return [fut.result()]
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    cwd = os.getcwd()
+    try:
+        with Client(cluster) as client:
+            os.chdir(d)
+            _native.run(config, work="out", patch_groups=pdask.PatchGroups(client), train_steps=Killing(client))
+    finally:
+        os.chdir(cwd)
+        cluster.close()
+    check(os.path.exists(marker), "a worker SIGKILLed itself in the middle of training step 6")
+    same_tree(os.path.join(ref, "out"), os.path.join(d, "out"), "worker killed mid-step vs patchdict run")
+
+
+def check_kill_client(ref, config, work):
+    """SIGKILL the client (and its local cluster) during training, then rerun."""
+    d = fresh(work, "split-kill-client")
+    shutil.copy(os.path.join(ref, config), os.path.join(d, config))
+    cmd = [sys.executable, "-m", "patchdict.dask", "run", config, "--local", "2", "--work", "out"]
+    p = subprocess.Popen(cmd, cwd=d, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    model = os.path.join(d, "out", "demo", "model")
+    ckpts = os.path.join(model, "checkpoints")
+
+    def checkpointed():
+        try:
+            return any(f.startswith("ckpt-") and f.endswith(".bin") for f in os.listdir(ckpts))
+        except OSError:
+            return False
+
+    # Killed once training has written its first checkpoint.
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None and not checkpointed():
+        time.sleep(0.005)
+    during = p.poll() is None and not os.path.exists(os.path.join(model, "dictionary.npy"))
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    check(during, "the client was SIGKILLed during training (no dictionary yet)")
+    r = dask_cli(d, config, 2)
+    if check(r.returncode == 0, "the rerun after the client's death exits 0"):
+        # train.json records the step a resumed run continued from (`resumed_from`), as a
+        # resumed `patchdict run` does: history, like the timings, so left out here.
+        DIG.VOLATILE_KEYS.add("resumed_from")
+        try:
+            same_tree(os.path.join(ref, "out"), os.path.join(d, "out"),
+                      "client killed in training, rerun, vs patchdict run (resumed_from aside)")
+        finally:
+            DIG.VOLATILE_KEYS.discard("resumed_from")
+        t = json.load(open(os.path.join(d, "out", "demo", "model", "train.json")))
+        check(t["summary"].get("resumed_from") is not None,
+              f"the rerun resumed training from a checkpoint (step {t['summary'].get('resumed_from')})")
+    else:
+        print(r.stdout[-2000:], r.stderr[-4000:])
+
+
 def check_errors(ref, work):
     """A failing task raises its own exception; a worker blind to the folder is refused."""
     from distributed import Client, LocalCluster
@@ -332,6 +415,8 @@ def inside(a):
     check(g >= 4, f"the split demo has {g} patch groups (several per worker)")
     check_pool(patchdict, ref, rel, work)
     check_kill(ref, rel, work)
+    check_kill_training(ref, rel, work)
+    check_kill_client(ref, rel, work)
     check_errors(ref, work)
     for f in failures:
         print("failed:", f)

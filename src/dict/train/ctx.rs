@@ -57,6 +57,8 @@ pub(super) struct Ctx<'a> {
     /// The norm that judges codes as surfaces, when the inputs say their basis.
     pub(super) surface: Option<&'a SurfaceNorm>,
     pub(super) observer: &'a dyn Observer,
+    /// Where the online learner's steps are coded when not here (a distributed runner).
+    pub(super) coder: Option<&'a dyn super::online::StepCoder>,
 }
 
 impl Ctx<'_> {

@@ -46,7 +46,9 @@ mod sweep;
 pub use super::record::{InputId, Metric, Params, TrainSummary};
 pub use atoms::MAX_COHERENCE;
 pub use batch::MIN_USERS;
-pub use online::{convergence_window, forgetting};
+pub use online::{
+    code_part, convergence_window, forgetting, CodedPart, StepCoder, SUB_BATCH_SIGNALS,
+};
 pub use params::{
     Algorithm, TrainParams, ValidTrainParams, DEFAULT_BATCH, DEFAULT_BUDGET,
     DEFAULT_CHECKPOINT_SECS, DEFAULT_COLUMN, DEFAULT_EPOCHS, DEFAULT_FORGETTING, DEFAULT_HOLDOUT,
@@ -84,6 +86,20 @@ pub fn train(
     params: &ValidTrainParams,
     resume: bool,
     observer: &dyn Observer,
+) -> Result<TrainSummary> {
+    train_with(inputs, out, params, resume, observer, None)
+}
+
+/// [`train`], with the online learner's steps coded by `coder` when given (a distributed
+/// runner: [`StepCoder`]); the model folder is the same bits. The batch learner
+/// ([`Algorithm::Batch`]) always codes here.
+pub fn train_with(
+    inputs: &[PathBuf],
+    out: &Path,
+    params: &ValidTrainParams,
+    resume: bool,
+    observer: &dyn Observer,
+    coder: Option<&dyn StepCoder>,
 ) -> Result<TrainSummary> {
     let (k, s) = (params.atoms, params.sparsity);
     let started = Instant::now();
@@ -209,6 +225,7 @@ pub fn train(
         metrics: &metrics_log,
         surface: surface.as_ref(),
         observer,
+        coder,
     };
     // The PCA baseline's second moments: from the rows in memory now, or in a pass of
     // their own after training when they are streamed.

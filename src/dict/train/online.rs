@@ -8,12 +8,12 @@ use super::ctx::{heldout, rmse, Cadence, Ctx};
 use super::source::Source;
 use super::state::State;
 use super::sweep::update_atoms;
-use crate::dict::omp::{self, Codes};
+use crate::dict::omp::{self, Codes, Dictionary};
 use crate::dict::output;
 use crate::dict::record::Metric;
 use crate::dict::signals::Cursor;
 use crate::dict::simd::{self, multiversion};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::progress::Phase;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -73,6 +73,121 @@ pub(crate) fn sub_batch_statistics(
         });
 }
 
+/// A coded part of a mini-batch (consecutive whole sub-batches, but for the batch's last
+/// part): its signals' codes, and each of its sub-batches' ΔA (K×K) and ΔB (K×n), summed
+/// from zero ([`sub_batch_statistics`]), one after the other in `da` and `db`.
+#[derive(Debug, Clone, Default)]
+pub struct CodedPart {
+    /// The part's codes, signal by signal.
+    pub codes: Codes,
+    /// ΔA of each sub-batch, K×K each, in order.
+    pub da: Vec<f64>,
+    /// ΔB of each sub-batch, K×n each, in order.
+    pub db: Vec<f64>,
+}
+
+/// Codes `signals` (m × n, the part of a mini-batch a worker was given, starting at a
+/// sub-batch boundary) with `dict` at sparsity `s` and sums each sub-batch's statistics,
+/// on the current rayon pool: the unit of work of a distributed training step. Its codes
+/// and sums are the bits one machine computes for the same rows, since coding blocks and
+/// sub-batches are both [`SUB_BATCH`] signals.
+pub fn code_part(dict: &Dictionary, signals: &[f32], s: usize) -> CodedPart {
+    let (k, n) = (dict.k, dict.n);
+    let mut codes = Codes::default();
+    omp::encode(dict, signals, s, &mut codes);
+    let m = codes.len();
+    let subs = m.div_ceil(SUB_BATCH);
+    let mut da = vec![0.0; subs * k * k];
+    let mut db = vec![0.0; subs * k * n];
+    for (i, (a, b)) in da.chunks_mut(k * k).zip(db.chunks_mut(k * n)).enumerate() {
+        let range = i * SUB_BATCH..((i + 1) * SUB_BATCH).min(m);
+        sub_batch_statistics(a, b, &codes, range, signals, k, n);
+    }
+    CodedPart { codes, da, db }
+}
+
+/// Where a training step's coding runs when not on this machine: a distributed front end
+/// (the Python package's Dask runner) cuts the mini-batch into parts at sub-batch
+/// boundaries, has each part coded by [`code_part`] wherever it likes and hands the parts
+/// back in order. The client then adds the sub-batches' statistics in order and updates D
+/// as it would have, so the model is the same bits.
+pub trait StepCoder: Sync {
+    /// Codes the mini-batch `signals` (m × `dict.n`) with `dict` at sparsity `s`; returns
+    /// its parts in order, together covering the batch, each but the last a whole number
+    /// of [`SUB_BATCH`] signals.
+    fn code(&self, dict: &Dictionary, signals: &[f32], s: usize) -> Result<Vec<CodedPart>>;
+}
+
+/// Signals per sub-batch, for front ends that cut batches into parts.
+pub const SUB_BATCH_SIGNALS: usize = SUB_BATCH;
+
+/// The batch's codes and its sub-batches' statistics from `parts`, checked against the
+/// batch: `m` signals of sparsity slots `s`, K atoms of dimension n.
+fn join_parts(parts: Vec<CodedPart>, m: usize, s: usize, k: usize, n: usize) -> Result<CodedPart> {
+    let bad = |why: String| Error::Internal(format!("a distributed training step returned {why}"));
+    let mut all = CodedPart::default();
+    all.codes.s = s;
+    let last = parts.len().saturating_sub(1);
+    for (i, p) in parts.into_iter().enumerate() {
+        let rows = p.codes.len();
+        let subs = rows.div_ceil(SUB_BATCH);
+        if p.codes.s != s && rows > 0 {
+            return Err(bad(format!(
+                "codes of {} slots for sparsity {s}",
+                p.codes.s
+            )));
+        }
+        if (i < last && rows % SUB_BATCH != 0)
+            || p.codes.atoms.len() != rows * s
+            || p.codes.values.len() != rows * s
+            || p.codes.residual2.len() != rows
+            || p.da.len() != subs * k * k
+            || p.db.len() != subs * k * n
+        {
+            return Err(bad(format!(
+                "a part of {rows} signals whose arrays do not match (part {i})"
+            )));
+        }
+        if p.codes.atoms.iter().any(|&a| a as usize >= k)
+            || p.codes.nnz.iter().any(|&c| c as usize > s)
+        {
+            return Err(bad(format!(
+                "an atom index or count out of range (part {i})"
+            )));
+        }
+        all.codes.atoms.extend(p.codes.atoms);
+        all.codes.values.extend(p.codes.values);
+        all.codes.nnz.extend(p.codes.nnz);
+        all.codes.residual2.extend(p.codes.residual2);
+        all.da.extend(p.da);
+        all.db.extend(p.db);
+    }
+    if all.codes.len() != m {
+        return Err(bad(format!(
+            "codes of {} signals for a batch of {m}",
+            all.codes.len()
+        )));
+    }
+    Ok(all)
+}
+
+/// Adds ΔA, ΔB (one sub-batch's) to A and B, element by element.
+fn add_statistics(a: &mut [f64], b: &mut [f64], da: &[f64], db: &[f64], n: usize) {
+    a.iter_mut().zip(da.iter()).for_each(|(v, d)| *v += d);
+    b.par_chunks_mut(n * 64)
+        .zip(db.par_chunks(n * 64))
+        .for_each(|(c, d)| c.iter_mut().zip(d).for_each(|(v, d)| *v += d));
+}
+
+/// Scales A and B by β (the forgetting factor) before a batch is added.
+fn forget(a: &mut [f64], b: &mut [f64], beta: f64, n: usize) {
+    if beta != 1.0 {
+        a.iter_mut().for_each(|v| *v *= beta);
+        b.par_chunks_mut(n * 64)
+            .for_each(|c| c.iter_mut().for_each(|v| *v *= beta));
+    }
+}
+
 /// Folds a coded batch into A and B: scales them by β, then adds each sub-batch's ΔA,
 /// ΔB (see [`SUB_BATCH`]) in order. `da`, `db` are scratch of K×K and K×n.
 #[allow(clippy::too_many_arguments)]
@@ -87,19 +202,12 @@ fn accumulate(
     k: usize,
     n: usize,
 ) {
-    if beta != 1.0 {
-        a.iter_mut().for_each(|v| *v *= beta);
-        b.par_chunks_mut(n * 64)
-            .for_each(|c| c.iter_mut().for_each(|v| *v *= beta));
-    }
+    forget(a, b, beta, n);
     let m = codes.len();
     for lo in (0..m).step_by(SUB_BATCH) {
         let range = lo..(lo + SUB_BATCH).min(m);
         sub_batch_statistics(da, db, codes, range, signals, k, n);
-        a.iter_mut().zip(da.iter()).for_each(|(v, d)| *v += d);
-        b.par_chunks_mut(n * 64)
-            .zip(db.par_chunks(n * 64))
-            .for_each(|(c, d)| c.iter_mut().zip(d).for_each(|(v, d)| *v += d));
+        add_statistics(a, b, da, db, n);
     }
 }
 
@@ -188,15 +296,27 @@ pub(super) fn run_online(
             continue;
         }
         let chunk = &buf[..got * n];
-        ctx.pool
-            .install(|| omp::encode(&dict, chunk, s, &mut codes));
-        let batch_rmse = rmse(&codes, n);
         let beta = forgetting(st.seen, got as u64, ctx.params.forgetting);
-        ctx.pool.install(|| {
-            accumulate(
-                &mut st.a, &mut st.b, &mut da, &mut db, beta, &codes, chunk, k, n,
-            )
-        });
+        if let Some(coder) = ctx.coder {
+            // Coded elsewhere; the statistics are added here in sub-batch order, as below.
+            let part = join_parts(coder.code(&dict, chunk, s)?, got, s, k, n)?;
+            ctx.pool.install(|| {
+                forget(&mut st.a, &mut st.b, beta, n);
+                for (da, db) in part.da.chunks(k * k).zip(part.db.chunks(k * n)) {
+                    add_statistics(&mut st.a, &mut st.b, da, db, n);
+                }
+            });
+            codes = part.codes;
+        } else {
+            ctx.pool
+                .install(|| omp::encode(&dict, chunk, s, &mut codes));
+            ctx.pool.install(|| {
+                accumulate(
+                    &mut st.a, &mut st.b, &mut da, &mut db, beta, &codes, chunk, k, n,
+                )
+            });
+        }
+        let batch_rmse = rmse(&codes, n);
         for i in 0..got {
             for &j in codes.get(i).0 {
                 st.usage_window[j as usize] += 1;
