@@ -59,8 +59,11 @@ def main():
     reference = None
     for rep in range(a.runs):
         for who in ["cli"] + [f"dask{n}" for n in a.workers]:
-            w = os.path.join(a.work, f"{who}-{rep}")
-            shutil.rmtree(w, ignore_errors=True)
+            # Each run in its own folder, the work folder named `out` in all: outputs record
+            # the work folder's path (train.json, the report), so it must be the same.
+            d = os.path.join(a.work, f"{who}-{rep}")
+            shutil.rmtree(d, ignore_errors=True)
+            w = os.path.join(d, "out")
             os.makedirs(w)
             if reference is not None:
                 # The generated scan, made once: `run` skips generating a stamped file.
@@ -68,13 +71,13 @@ def main():
                 for f in os.listdir(os.path.join(reference, "data")):
                     os.link(os.path.join(reference, "data", f), os.path.join(w, "data", f))
             if who == "cli":
-                cmd = [a.patchdict, "--quiet", "run", cfg, "--work", w, "--json"]
+                cmd = [a.patchdict, "--quiet", "run", cfg, "--work", "out", "--json"]
             else:
                 n = int(who[4:])
                 cmd = [sys.executable, "-m", "patchdict.dask", "run", cfg, "--local", str(n),
-                       "--threads-per-worker", "1", "--work", w, "--json"]
+                       "--threads-per-worker", "1", "--work", "out", "--json"]
             t = time.monotonic()
-            r = subprocess.run(cmd, capture_output=True, text=True)
+            r = subprocess.run(cmd, capture_output=True, text=True, cwd=d)
             wall = time.monotonic() - t
             if r.returncode != 0:
                 sys.exit(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-4000:]}")
@@ -95,14 +98,14 @@ def main():
     med = {who: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for who, rs in results.items()}
     one = med.get(f"dask{a.workers[0]}")
     print(f"\n{a.points:,} points; medians of {a.runs}; seconds (speed-up over {a.workers[0]} worker)")
-    keys = [k for k in ["data", "tile", "patches", "train", "report", "wall"] if k in med["cli"]]
+    keys = [k for k in ["tile", "patches", "train", "report", "wall"] if k in med["cli"]]
     print("| | " + " | ".join(keys) + " |")
     print("|---|" + "---|" * len(keys))
     for who, m in med.items():
         cells = []
         for k in keys:
-            c = f"{m[k]:.1f}"
-            if one and who.startswith("dask") and m[k] > 0:
+            c = f"{m.get(k, float('nan')):.1f}"
+            if one and who.startswith("dask") and m.get(k, 0) > 0:
                 c += f" ({one[k] / m[k]:.2f}×)"
             cells.append(c)
         print(f"| {who} | " + " | ".join(cells) + " |")

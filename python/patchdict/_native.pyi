@@ -155,7 +155,7 @@ def patches(
     min_points: int = 16,
     smoothness: float = 4e-05,
     lambda_: float = 0.001,
-    shard_rows: int = 1000000,
+    shard_rows: int = 100000,
 ) -> dict[str, Any]:
     """Cuts the tiling in ``tiles`` into patches and fits their signals, into ``out``.
 

@@ -38,17 +38,21 @@ from . import _native
 
 
 def _patch_group(tiles: str, out: str, params: str, plan: str, group: int) -> str:
-    """One patch group, on a worker, with the worker's threads."""
+    """One patch group, on a worker (one thread: see `_worker_threads`)."""
     return _native.patches_group(tiles, out, params, plan, group, threads=_worker_threads())
 
 
 def _worker_threads():
-    try:
-        from distributed import get_worker
+    # One thread per task: a worker with T threads runs T tasks at once, so the cluster's
+    # parallelism is its thread count and nothing is oversubscribed (T tasks of T threads
+    # each would be T² threads, and T times the memory of one). No output depends on it.
+    return 1
 
-        return get_worker().state.nthreads
-    except (ImportError, ValueError, AttributeError):
-        return None
+
+def _cluster_threads(client) -> int:
+    """Tasks the cluster runs at once: the sum of its workers' threads."""
+    workers = client.scheduler_info().get("workers", {})
+    return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
 
 
 def _train_part(dictionary, signals, sparsity):
@@ -132,7 +136,8 @@ class PatchGroups:
 
 class TrainSteps:
     """The ``train_steps`` hook of :func:`patchdict.run`: each online training step's
-    mini-batch cut into one part per worker, at sub-batch boundaries, coded as Dask tasks.
+    mini-batch cut into one part per worker thread, at sub-batch boundaries, coded as Dask
+    tasks.
     What travels per step: D (K·n float32) and the part's signals to each worker, and back
     the part's codes and one ΔA, ΔB (K² + K·n float64) per sub-batch."""
 
@@ -142,9 +147,8 @@ class TrainSteps:
 
     def __call__(self, dictionary, signals, sparsity):
         sub = _native.TRAIN_SUB_BATCH
-        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
         subs = -(-len(signals) // sub)
-        per = -(-subs // workers) * sub
+        per = -(-subs // _cluster_threads(self.client)) * sub
         futures = [
             self.client.submit(
                 _train_part,

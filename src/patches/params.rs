@@ -39,8 +39,11 @@ pub const DEFAULT_SMOOTHNESS: f64 = 4e-5;
 /// The default fewest support points a written patch has: a quadric (6 parameters) with
 /// margin, and one point per grid row at G = 16.
 pub const DEFAULT_MIN_POINTS: usize = 16;
-/// The default rows per shard (about: shards are fixed groups of tiles).
-pub const DEFAULT_SHARD_ROWS: u64 = 1_000_000;
+/// The default rows per shard (about: shards are fixed groups of tiles). A shard is also
+/// the unit of work of a distributed patch stage, so this sets how many tasks a scan gives:
+/// 100k rows (about 110 MB of Parquet, in the range the readers prefer) make a 10M-point
+/// terrain at R = 2 four groups, one per tile, where 1M rows made one group for all.
+pub const DEFAULT_SHARD_ROWS: u64 = 100_000;
 /// The default seed spacing as a fraction of R, calibrated on the paper's Experiment A
 /// (§III.A, 5,500-point unit sphere): with our seed rule it gives the paper's 196/74/38
 /// patches for R = 0.3/0.5/0.7 exactly (0.7 gave 175/69/34).
