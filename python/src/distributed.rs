@@ -77,19 +77,17 @@ pub(crate) fn _work_folder(
         .map_err(|e| to_py(py, &e))
 }
 
-/// `patch_groups`, a Python callable, as the library's [`Groups`]: called with
-/// `(tiles, out, params, plan, groups)` (paths as `str`, the parameters and the plan as JSON
-/// text, the group indices as a list), it returns one [`patches_group`] result per group,
-/// in that order. An exception it raises (a worker's, e.g. an `InputError` naming the
-/// file) is kept, so that `run` raises it as it was, not a copy.
-pub(crate) struct PyGroups {
-    pub(crate) callable: Py<PyAny>,
-    pub(crate) failed: Mutex<Option<PyErr>>,
+/// A runner passed to `run` (`patch_groups`, `train_steps`): a Python callable the library
+/// calls for its units of work. An exception it raises (a worker's, e.g. an `InputError`
+/// naming the file) is kept, so that `run` raises it as it was, not a copy.
+pub(crate) struct PyHook {
+    callable: Py<PyAny>,
+    failed: Mutex<Option<PyErr>>,
 }
 
-impl PyGroups {
-    pub(crate) fn new(callable: Py<PyAny>) -> PyGroups {
-        PyGroups {
+impl PyHook {
+    pub(crate) fn new(callable: Py<PyAny>) -> PyHook {
+        PyHook {
             callable,
             failed: Mutex::new(None),
         }
@@ -99,9 +97,30 @@ impl PyGroups {
     pub(crate) fn take_error(&self) -> Option<PyErr> {
         self.failed.lock().ok().and_then(|mut f| f.take())
     }
+
+    /// Runs `f` with the GIL and the callable; its exception is kept and reported to the
+    /// library as the runner `what` failing.
+    fn call<T>(
+        &self,
+        what: &str,
+        f: impl FnOnce(Python<'_>, &Py<PyAny>) -> PyResult<T>,
+    ) -> patchdict::Result<T> {
+        Python::attach(|py| {
+            f(py, &self.callable).map_err(|e| {
+                let msg = e.value(py).to_string();
+                if let Ok(mut slot) = self.failed.lock() {
+                    *slot = Some(e);
+                }
+                Error::Internal(format!("the {what} runner failed: {msg}"))
+            })
+        })
+    }
 }
 
-impl Groups for PyGroups {
+/// As `patch_groups`: called with `(tiles, out, params, plan, groups)` (paths as `str`,
+/// the parameters and the plan as JSON text, the group indices as a list), the callable
+/// returns one [`patches_group`] result per group, in that order.
+impl Groups for PyHook {
     fn run(
         &self,
         tiles: &Path,
@@ -111,9 +130,9 @@ impl Groups for PyGroups {
         groups: &[usize],
     ) -> patchdict::Result<Vec<GroupResult>> {
         let (params, plan) = (to_json(params)?, to_json(plan)?);
-        let texts: Result<Vec<String>, PyErr> = Python::attach(|py| {
+        let texts = self.call("patch_groups", |py, callable| {
             let list = PyList::new(py, groups)?;
-            let got = self.callable.call1(
+            let got = callable.call1(
                 py,
                 (
                     tiles.display().to_string(),
@@ -124,19 +143,7 @@ impl Groups for PyGroups {
                 ),
             )?;
             got.extract::<Vec<String>>(py)
-        });
-        let texts = match texts {
-            Ok(t) => t,
-            Err(e) => {
-                let msg = Python::attach(|py| e.value(py).to_string());
-                if let Ok(mut f) = self.failed.lock() {
-                    *f = Some(e);
-                }
-                return Err(Error::Internal(format!(
-                    "the patch_groups runner failed: {msg}"
-                )));
-            }
-        };
+        })?;
         texts
             .iter()
             .map(|t| from_json::<GroupResult>("a patch group's result", t))
@@ -203,30 +210,6 @@ pub(crate) fn train_code<'py>(
     Ok(out)
 }
 
-/// `train_steps`, a Python callable, as the library's [`StepCoder`]: called with
-/// `(dictionary, signals, sparsity)` (NumPy float32 arrays K × n and m × n, an int), it
-/// returns the parts of the batch in order, each what [`train_code`] returned for
-/// consecutive rows starting at a sub-batch boundary (multiples of `SUB_BATCH` rows but
-/// for the last). Its exception is kept, as [`PyGroups`]'s.
-pub(crate) struct PyStepCoder {
-    pub(crate) callable: Py<PyAny>,
-    pub(crate) failed: Mutex<Option<PyErr>>,
-}
-
-impl PyStepCoder {
-    pub(crate) fn new(callable: Py<PyAny>) -> PyStepCoder {
-        PyStepCoder {
-            callable,
-            failed: Mutex::new(None),
-        }
-    }
-
-    /// The exception the callable raised, if it did.
-    pub(crate) fn take_error(&self) -> Option<PyErr> {
-        self.failed.lock().ok().and_then(|mut f| f.take())
-    }
-}
-
 /// A flat array of a part's dict as a Vec.
 fn field<T: numpy::Element + Copy>(d: &Bound<'_, PyAny>, key: &str) -> PyResult<Vec<T>> {
     let a = d.get_item(key)?;
@@ -238,7 +221,11 @@ fn field<T: numpy::Element + Copy>(d: &Bound<'_, PyAny>, key: &str) -> PyResult<
     Ok(a.as_array().iter().copied().collect())
 }
 
-impl StepCoder for PyStepCoder {
+/// As `train_steps`: called with `(dictionary, signals, sparsity)` (NumPy float32 arrays
+/// K × n and m × n, an int), the callable returns the parts of the batch in order, each
+/// what [`train_code`] returned for consecutive rows starting at a sub-batch boundary
+/// (multiples of `TRAIN_SUB_BATCH` rows but for the last).
+impl StepCoder for PyHook {
     fn code(
         &self,
         dict: &Dictionary,
@@ -247,21 +234,20 @@ impl StepCoder for PyStepCoder {
     ) -> patchdict::Result<Vec<CodedPart>> {
         let (k, n) = (dict.k, dict.n);
         let m = signals.len() / n;
-        let got: Result<Vec<CodedPart>, PyErr> = Python::attach(|py| {
+        self.call("train_steps", |py, callable| {
             let d = PyArray1::from_slice(py, &dict.atoms).reshape([k, n])?;
             let x = PyArray1::from_slice(py, signals).reshape([m, n])?;
-            let parts = self.callable.call1(py, (d, x, s))?;
+            let parts = callable.call1(py, (d, x, s))?;
             let mut out = Vec::new();
             for p in parts.bind(py).try_iter()? {
                 let p = p?;
-                let mut codes = Codes {
+                let codes = Codes {
                     s,
                     atoms: field(&p, "atoms")?,
                     values: field(&p, "values")?,
                     nnz: field(&p, "nnz")?,
                     residual2: field(&p, "residual2")?,
                 };
-                codes.s = s;
                 out.push(CodedPart {
                     codes,
                     da: field(&p, "da")?,
@@ -269,13 +255,6 @@ impl StepCoder for PyStepCoder {
                 });
             }
             Ok(out)
-        });
-        got.map_err(|e| {
-            let msg = Python::attach(|py| e.value(py).to_string());
-            if let Ok(mut f) = self.failed.lock() {
-                *f = Some(e);
-            }
-            Error::Internal(format!("the train_steps runner failed: {msg}"))
         })
     }
 }

@@ -3,7 +3,7 @@
 //! `[[run]]` table; each returns the stage's summary (what `--json` prints) as a dict.
 
 use crate::convert::{self, paths, to_dict, PyObserver};
-use crate::distributed::{PyGroups, PyStepCoder};
+use crate::distributed::PyHook;
 use crate::errors::{self, to_py};
 use patchdict::dict::encode::EncodeParams;
 use patchdict::dict::train::TrainParams;
@@ -77,8 +77,8 @@ pub(crate) fn run<'py>(
         .parse()
         .map_err(|m: String| to_py(py, &Error::Usage(format!("from_stage: {m}"))))?;
     let observer = PyObserver::default();
-    let groups = patch_groups.map(PyGroups::new);
-    let steps = train_steps.map(PyStepCoder::new);
+    let groups = patch_groups.map(PyHook::new);
+    let steps = train_steps.map(PyHook::new);
     let result = py.detach(|| {
         // As `patchdict run` reads its config.
         let (cfg, base, work) = pipeline::load(config.as_deref(), work.clone())?;
