@@ -721,7 +721,7 @@ fn encode_writes_codes_that_reconstruct_and_join_back() {
 #[test]
 fn steps_coded_in_parts_give_the_same_model() {
     use patchdict::dict::omp::Dictionary;
-    use patchdict::dict::train::{code_part, train_with, CodedPart, StepCoder, SUB_BATCH_SIGNALS};
+    use patchdict::dict::train::{code_part, train_with, CodedPart, StepCoder, SUB_BATCH};
     struct Parts {
         per_part: usize,
         calls: std::sync::atomic::AtomicUsize,
@@ -735,7 +735,7 @@ fn steps_coded_in_parts_give_the_same_model() {
         ) -> patchdict::Result<Vec<CodedPart>> {
             self.calls
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            let rows = self.per_part * SUB_BATCH_SIGNALS;
+            let rows = self.per_part * SUB_BATCH;
             Ok(signals
                 .chunks(rows * dict.n)
                 .enumerate()

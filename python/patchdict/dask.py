@@ -104,7 +104,6 @@ class PatchGroups:
 
     def __init__(self, client):
         self.client = client
-        self.tasks = 0
 
     def __call__(self, tiles, out, params, plan, groups):
         # Absolute paths: workers may start in other folders.
@@ -123,7 +122,6 @@ class PatchGroups:
             )
             for g in groups
         ]
-        self.tasks += len(futures)
         # In group order; the first failure raises the task's own exception, and the
         # groups still queued are cancelled (a shard already renamed into place is not
         # listed by any manifest, so a rerun removes it).

@@ -22,7 +22,7 @@ use pyo3::prelude::*;
 fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // Rows of a training sub-batch: where a train_steps runner may cut a mini-batch.
-    m.add("TRAIN_SUB_BATCH", patchdict::dict::train::SUB_BATCH_SIGNALS)?;
+    m.add("TRAIN_SUB_BATCH", patchdict::dict::train::SUB_BATCH)?;
     m.add_function(wrap_pyfunction!(stages::run, m)?)?;
     m.add_function(wrap_pyfunction!(stages::tile, m)?)?;
     m.add_function(wrap_pyfunction!(stages::patches, m)?)?;

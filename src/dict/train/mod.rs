@@ -46,9 +46,7 @@ mod sweep;
 pub use super::record::{InputId, Metric, Params, TrainSummary};
 pub use atoms::MAX_COHERENCE;
 pub use batch::MIN_USERS;
-pub use online::{
-    code_part, convergence_window, forgetting, CodedPart, StepCoder, SUB_BATCH_SIGNALS,
-};
+pub use online::{code_part, convergence_window, forgetting, CodedPart, StepCoder, SUB_BATCH};
 pub use params::{
     Algorithm, TrainParams, ValidTrainParams, DEFAULT_BATCH, DEFAULT_BUDGET,
     DEFAULT_CHECKPOINT_SECS, DEFAULT_COLUMN, DEFAULT_EPOCHS, DEFAULT_FORGETTING, DEFAULT_HOLDOUT,

@@ -40,7 +40,7 @@ pub fn forgetting(seen: u64, m: u64, rho: f64) -> f64 {
 /// order. So the sums do not depend on who computed which sub-batch: workers that each
 /// code some sub-batches and return their ΔA, ΔB give the same bits as one machine
 /// (issue 17; ARCHITECTURE.md, "dict").
-pub(crate) const SUB_BATCH: usize = omp::BLOCK;
+pub const SUB_BATCH: usize = omp::BLOCK;
 
 /// One sub-batch's statistics, summed from zero in signal order: ΔA (K×K) and ΔB (K×n).
 /// Rows of ΔB (atoms) are split among threads; each row sums its signals in order, so any
@@ -117,9 +117,6 @@ pub trait StepCoder: Sync {
     /// of [`SUB_BATCH`] signals.
     fn code(&self, dict: &Dictionary, signals: &[f32], s: usize) -> Result<Vec<CodedPart>>;
 }
-
-/// Signals per sub-batch, for front ends that cut batches into parts.
-pub const SUB_BATCH_SIGNALS: usize = SUB_BATCH;
 
 /// The batch's codes and its sub-batches' statistics from `parts`, checked against the
 /// batch: `m` signals of sparsity slots `s`, K atoms of dimension n.
