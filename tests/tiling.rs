@@ -511,3 +511,130 @@ fn folders_are_searched_without_following_link_cycles() {
     assert_eq!(m.inputs[1].first, 1000);
     assert_eq!(m.points, 2000);
 }
+
+#[test]
+fn units_in_any_order_and_twice_give_the_same_folder() {
+    // `tile_on` with a runner (the distributed front ends' hook): inputs binned last
+    // first on threads of their own, one of them twice; tiles assembled in another order
+    // on three threads, one twice. Three overlapping inputs, so that tiles hold fragments
+    // of several: the folder, manifest and journal included, is `tile`'s byte for byte.
+    use patchdict::progress::Silent;
+    use patchdict::tiles::manifest::TileEntry;
+    use patchdict::tiles::units::{self, InputPart, Plan, TileUnit, Units};
+    use patchdict::tiles::TileParams;
+    let dir = tempfile::tempdir().unwrap();
+    let inputs: Vec<_> = (0..3u64)
+        .map(|i| {
+            let p = dir.path().join(format!("in{i}.las"));
+            write_las(&p, 9_000 + 3_000 * i as usize, 40.0, 10 + i, None);
+            p
+        })
+        .collect();
+    let params = TileParams {
+        halo: 1.5,
+        tile_size: Some(6.0),
+        ..TileParams::default()
+    }
+    .check()
+    .unwrap();
+    let whole = dir.path().join("whole");
+    patchdict::tiles::tile(&inputs, &whole, &params, false, &Silent).unwrap();
+
+    struct Shuffled;
+    impl Units for Shuffled {
+        fn bin(
+            &self,
+            out: &Path,
+            plan: &Plan,
+            inputs: &[usize],
+        ) -> patchdict::Result<Vec<InputPart>> {
+            // The last input twice: the second run finds its part finished.
+            units::bin_input(out, plan, *inputs.last().unwrap(), 1, &Silent)?;
+            let mut r: Vec<InputPart> = std::thread::scope(|s| {
+                let h: Vec<_> = inputs
+                    .iter()
+                    .rev()
+                    .map(|&i| s.spawn(move || units::bin_input(out, plan, i, 2, &Silent)))
+                    .collect();
+                h.into_iter()
+                    .map(|h| h.join().unwrap())
+                    .collect::<patchdict::Result<Vec<_>>>()
+            })?;
+            r.reverse();
+            Ok(r)
+        }
+        fn assemble(
+            &self,
+            out: &Path,
+            plan: &Plan,
+            tiles: &[TileUnit],
+        ) -> patchdict::Result<Vec<TileEntry>> {
+            units::assemble_tile(out, plan, &tiles[tiles.len() / 2])?;
+            let mut got: Vec<Option<TileEntry>> = vec![None; tiles.len()];
+            std::thread::scope(|s| -> patchdict::Result<()> {
+                let h: Vec<_> = (0..3)
+                    .map(|t| {
+                        s.spawn(move || {
+                            (0..tiles.len())
+                                .rev()
+                                .filter(|i| i % 3 == t)
+                                .map(|i| Ok((i, units::assemble_tile(out, plan, &tiles[i])?)))
+                                .collect::<patchdict::Result<Vec<_>>>()
+                        })
+                    })
+                    .collect();
+                for h in h {
+                    for (i, e) in h.join().unwrap()? {
+                        got[i] = Some(e);
+                    }
+                }
+                Ok(())
+            })?;
+            Ok(got.into_iter().map(Option::unwrap).collect())
+        }
+    }
+    let hooked = dir.path().join("hooked");
+    let s = patchdict::tiles::tile_on(&inputs, &hooked, &params, false, &Silent, Some(&Shuffled))
+        .unwrap();
+    assert!(s.tiles > 20, "{} tiles", s.tiles);
+    let m = Manifest::read(&hooked.join("manifest.json")).unwrap();
+    assert_eq!(
+        m.inputs.len(),
+        3,
+        "every input overlaps the same 40 m square"
+    );
+    assert_eq!(all_bytes(&whole), all_bytes(&hooked));
+    let journal = |d: &Path| std::fs::read(d.join(".work/journal.json")).unwrap();
+    assert_eq!(journal(&whole), journal(&hooked));
+    assert!(
+        !hooked.join(".work/parts").exists(),
+        "the parts are removed"
+    );
+    check_tiling(&hooked, 36_000);
+
+    // A runner that drops a tile is refused, and no manifest is written.
+    struct Short;
+    impl Units for Short {
+        fn bin(&self, out: &Path, plan: &Plan, i: &[usize]) -> patchdict::Result<Vec<InputPart>> {
+            Shuffled.bin(out, plan, i)
+        }
+        fn assemble(
+            &self,
+            out: &Path,
+            plan: &Plan,
+            tiles: &[TileUnit],
+        ) -> patchdict::Result<Vec<TileEntry>> {
+            let mut v = Shuffled.assemble(out, plan, tiles)?;
+            v.pop();
+            Ok(v)
+        }
+    }
+    let short = dir.path().join("short");
+    let e = patchdict::tiles::tile_on(&inputs, &short, &params, false, &Silent, Some(&Short))
+        .unwrap_err();
+    assert!(e.to_string().contains("tiles for"), "{e}");
+    assert!(!short.join("manifest.json").exists());
+    // And `tile` then finishes that folder to the same bytes.
+    patchdict::tiles::tile(&inputs, &short, &params, false, &Silent).unwrap();
+    assert_eq!(all_bytes(&whole), all_bytes(&short));
+}

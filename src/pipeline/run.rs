@@ -142,6 +142,8 @@ pub fn run(
 /// Where a run's units of work go when not on this machine; each `None` runs here.
 #[derive(Clone, Copy, Default)]
 pub struct Hooks<'a> {
+    /// Each tile stage's inputs to bin and tiles to assemble ([`crate::tiles::tile_on`]).
+    pub tile_units: Option<&'a dyn crate::tiles::units::Units>,
     /// Each patch stage's groups of tiles ([`crate::patches::run_on`]).
     pub patch_groups: Option<&'a dyn crate::patches::Groups>,
     /// The coding of each online training step ([`crate::dict::train::train_with`]).
@@ -235,10 +237,16 @@ pub fn run_with(
                     ..d.tile_params()
                 };
                 let s = context(
-                    params
-                        .check()
-                        .map_err(Error::from)
-                        .and_then(|p| crate::tiles::tile(&inputs, &tiles, &p, false, observer)),
+                    params.check().map_err(Error::from).and_then(|p| {
+                        crate::tiles::tile_on(
+                            &inputs,
+                            &tiles,
+                            &p,
+                            false,
+                            observer,
+                            hooks.tile_units,
+                        )
+                    }),
                     name,
                     "tile",
                 )?;

@@ -7,7 +7,7 @@
 
 use super::bin::{spill_path, tile_name};
 use super::format::{Checksum, TileHeader, CHECKSUM_AT};
-use super::grid::Grid;
+use super::grid::{Grid, Key};
 use super::manifest::{SpillEntry, TileEntry};
 use crate::error::{Error, Location, Result};
 use crate::progress::{Observer, Phase};
@@ -62,19 +62,8 @@ fn one(
     if buf.len() < COPY_BYTES {
         buf.resize(COPY_BYTES, 0);
     }
-    let dims = grid.mode.dims();
-    let (min, max) = grid.core_box(s.key);
-    let header = TileHeader {
-        dims: dims as u32,
-        normals,
-        key: s.key,
-        core: s.core,
-        halo: s.halo,
-        min,
-        max,
-    };
-    let name = format!("{}.pdt", tile_name(s.key, dims));
-    let dest = tiles_dir.join(&name);
+    let header = header(grid, normals, s.key, s.core, s.halo);
+    let dest = tiles_dir.join(file_name(&header));
     let checksum = match existing(&dest, &header, buf)? {
         Some(sum) => sum,
         None => {
@@ -83,16 +72,41 @@ fn one(
             sum
         }
     };
-    Ok(TileEntry {
-        key: s.key[..dims].to_vec(),
-        min: min[..dims].to_vec(),
-        max: max[..dims].to_vec(),
-        core: s.core,
-        halo: s.halo,
-        file: format!("tiles/{name}"),
-        bytes: header.file_bytes(),
+    Ok(entry(&header, checksum))
+}
+
+/// The header of the tile `key` of `grid` with `core` and `halo` records.
+pub(super) fn header(grid: &Grid, normals: bool, key: Key, core: u64, halo: u64) -> TileHeader {
+    let (min, max) = grid.core_box(key);
+    TileHeader {
+        dims: grid.mode.dims() as u32,
+        normals,
+        key,
+        core,
+        halo,
+        min,
+        max,
+    }
+}
+
+/// A tile's file name in `tiles/`.
+pub(super) fn file_name(h: &TileHeader) -> String {
+    format!("{}.pdt", tile_name(h.key, h.dims as usize))
+}
+
+/// The manifest entry of the finished tile `h` with its checksum.
+pub(super) fn entry(h: &TileHeader, checksum: u64) -> TileEntry {
+    let dims = h.dims as usize;
+    TileEntry {
+        key: h.key[..dims].to_vec(),
+        min: h.min[..dims].to_vec(),
+        max: h.max[..dims].to_vec(),
+        core: h.core,
+        halo: h.halo,
+        file: format!("tiles/{}", file_name(h)),
+        bytes: h.file_bytes(),
         checksum: format!("{checksum:016x}"),
-    })
+    }
 }
 
 /// A test hook: with `PATCHDICT_TEST_ABORT_AFTER_TILES=N` in the environment the process
@@ -117,7 +131,7 @@ fn fail_point() {
 /// The checksum of a finished tile file, if `dest` exists. Tile files are renamed into
 /// place without an fsync (see ARCHITECTURE.md, "Durability"), so one found on a rerun is
 /// checked in full; a damaged one cannot be rebuilt, because its core spill became it.
-fn existing(dest: &Path, header: &TileHeader, buf: &mut [u8]) -> Result<Option<u64>> {
+pub(super) fn existing(dest: &Path, header: &TileHeader, buf: &mut [u8]) -> Result<Option<u64>> {
     if !dest.exists() {
         return Ok(None);
     }

@@ -16,7 +16,7 @@ use std::path::Path;
 /// The manifest's format version.
 pub const MANIFEST_VERSION: u32 = 1;
 /// The journal's format version.
-pub const JOURNAL_VERSION: u32 = 1;
+pub const JOURNAL_VERSION: u32 = 2;
 
 /// The `--normalize unit` transform: `tile = (input − offset) · scale`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -204,7 +204,7 @@ pub enum Phase {
 
 /// Running statistics, with compensated sums so the centroid does not drift over billions
 /// of points. Kept in the journal so a resumed run continues the exact same sums.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stats {
     /// Points binned.
     pub points: u64,
@@ -256,6 +256,28 @@ impl Stats {
         }
     }
 
+    /// Adds a later input's statistics to these (a tiling's totals are its inputs', added
+    /// in input order). Each input's compensated sum enters rounded, through one more
+    /// compensated sum: so the totals depend only on each input's points, whoever binned
+    /// them, and a single input's centroid is its own exactly.
+    pub fn merge(&mut self, other: &Stats) {
+        self.points += other.points;
+        self.halo_points += other.halo_points;
+        self.dropped += other.dropped;
+        for a in 0..3 {
+            let (s, v) = (self.sum[a], other.sum[a] + other.comp[a]);
+            let t = s + v;
+            self.comp[a] += if s.abs() >= v.abs() {
+                (s - t) + v
+            } else {
+                (v - t) + s
+            };
+            self.sum[a] = t;
+            self.min[a] = self.min[a].min(other.min[a]);
+            self.max[a] = self.max[a].max(other.max[a]);
+        }
+    }
+
     /// The mean point.
     pub fn centroid(&self, origin: [f64; 3]) -> [f64; 3] {
         if self.points == 0 {
@@ -284,13 +306,15 @@ pub struct SpillEntry {
 }
 
 /// Per-input results, filled in as inputs finish.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InputDone {
     /// Points dropped.
     pub dropped: u64,
     /// Points outside the window (`--bounds`).
     #[serde(default)]
     pub outside: u64,
+    /// The input's own statistics (its `dropped` included).
+    pub stats: Stats,
 }
 
 /// `DIR/.work/journal.json`.
@@ -308,13 +332,23 @@ pub struct Journal {
     pub next_record: u64,
     /// Finished inputs.
     pub done: Vec<InputDone>,
-    /// Running statistics.
+    /// The running statistics of the input being binned; each finished input's are in
+    /// `done` ([`Journal::totals`] adds them up).
     pub stats: Stats,
     /// Spill files and their lengths, in records, at the checkpoint.
     pub spills: Vec<SpillEntry>,
 }
 
 impl Journal {
+    /// The statistics of every finished input, added in input order.
+    pub fn totals(&self) -> Stats {
+        let mut t = Stats::default();
+        for d in &self.done {
+            t.merge(&d.stats);
+        }
+        t
+    }
+
     /// The journal of a tiling that starts binning with `params`: nothing read yet.
     pub(super) fn start(params: Params) -> Journal {
         Journal {

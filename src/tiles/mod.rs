@@ -47,6 +47,7 @@ pub mod manifest;
 pub mod params;
 mod plan;
 mod resume;
+pub mod units;
 
 pub use params::{
     Normalization, TileParams, ValidTileParams, DEFAULT_BUDGET, DEFAULT_CHECKPOINT_POINTS,
@@ -132,6 +133,20 @@ pub fn tile(
     force: bool,
     observer: &dyn Observer,
 ) -> Result<TileSummary> {
+    tile_on(inputs, out, params, force, observer, None)
+}
+
+/// [`tile`], with passes 2 and 3 handed to `units` when given: every input binned as a
+/// unit, then every tile assembled as one ([`units`]). Pass 1, the checks and the manifest
+/// stay here; the folder is [`tile`]'s byte for byte.
+pub fn tile_on(
+    inputs: &[PathBuf],
+    out: &Path,
+    params: &ValidTileParams,
+    force: bool,
+    observer: &dyn Observer,
+    units: Option<&dyn units::Units>,
+) -> Result<TileSummary> {
     let started = Instant::now();
     if inputs.is_empty() {
         return Err(Error::Usage("no input given".into()));
@@ -205,12 +220,13 @@ pub fn tile(
     };
     let summary = |j: &Journal, m: &Manifest, resumed, already, b, bin, asm| {
         let seconds = started.elapsed().as_secs_f64();
+        let totals = j.totals();
         TileSummary {
             out: out.to_path_buf(),
             tiles: m.tiles.len(),
-            points: j.stats.points,
+            points: totals.points,
             halo_points: m.halo_points,
-            dropped: j.stats.dropped,
+            dropped: totals.dropped,
             outside: m
                 .bounds_window
                 .map(|_| m.inputs.iter().filter_map(|i| i.outside).sum()),
@@ -224,7 +240,7 @@ pub fn tile(
             bin_seconds: bin,
             assemble_seconds: asm,
             points_per_sec: if seconds > 0.0 {
-                j.stats.points as f64 / seconds
+                totals.points as f64 / seconds
             } else {
                 0.0
             },
@@ -254,28 +270,77 @@ pub fn tile(
         ));
     }
 
-    let t = Instant::now();
-    if journal.phase == Phase::Binning {
-        std::fs::create_dir_all(&spill_dir)
-            .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
-        restore_spills(&journal, &spill_dir, grid.mode.dims())?;
-        let plan = plan_memory(params, &journal, &grid)?;
-        bin::run(
+    let (tiles, bin_seconds, assemble_seconds) = match units {
+        Some(u) => units::run(u, out, params, &inputs, &mut journal, observer)?,
+        None => bin_and_assemble(
             &inputs,
-            grid,
+            &grid,
+            params,
             &mut journal,
             &journal_path,
             &spill_dir,
             &work,
-            plan,
+            &tiles_dir,
             &pool,
+            observer,
+        )?,
+    };
+    let t = Instant::now();
+    let manifest = build_manifest(&journal, &inputs, tiles);
+    folder.write(MANIFEST, &manifest)?;
+    journal.phase = Phase::Complete;
+    folder.write(JOURNAL, &journal)?;
+    // What either path left: one machine's spills, the units' parts and temporaries.
+    remove_any(&spill_dir)?;
+    remove_any(&folder.join(units::PARTS))?;
+    crate::io::remove_stale_temporaries(&[&tiles_dir])?;
+    let assemble_seconds = assemble_seconds + t.elapsed().as_secs_f64();
+    Ok(summary(
+        &journal,
+        &manifest,
+        resumed,
+        false,
+        bounds_seconds,
+        bin_seconds,
+        assemble_seconds,
+    ))
+}
+
+/// Passes 2 and 3 on this machine: returns the tiles and the two passes' wall times.
+#[allow(clippy::too_many_arguments)]
+fn bin_and_assemble(
+    inputs: &[Input],
+    grid: &Grid,
+    params: &ValidTileParams,
+    journal: &mut Journal,
+    journal_path: &Path,
+    spill_dir: &Path,
+    work: &Path,
+    tiles_dir: &Path,
+    pool: &rayon::ThreadPool,
+    observer: &dyn Observer,
+) -> Result<(Vec<manifest::TileEntry>, f64, f64)> {
+    let grid = *grid;
+    let t = Instant::now();
+    if journal.phase == Phase::Binning {
+        std::fs::create_dir_all(spill_dir).map_err(|e| Error::io(spill_dir, "cannot create", e))?;
+        restore_spills(journal, spill_dir, grid.mode.dims())?;
+        let plan = plan_memory(params, journal, &grid)?;
+        bin::run(
+            inputs,
+            grid,
+            journal,
+            journal_path,
+            spill_dir,
+            work,
+            plan,
+            pool,
             observer,
         )?;
     }
     let bin_seconds = t.elapsed().as_secs_f64();
-
     let t = Instant::now();
-    std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io(&tiles_dir, "cannot create", e))?;
+    std::fs::create_dir_all(tiles_dir).map_err(|e| Error::io(tiles_dir, "cannot create", e))?;
     // A tile with halo points but no core (just outside the data) has nothing for the
     // patch stage to do: patches are seeded in cores only.
     let spills: Vec<_> = journal
@@ -291,27 +356,13 @@ pub fn tile(
         &grid,
         journal.params.normals,
         &spills,
-        &spill_dir,
-        &tiles_dir,
-        &pool,
+        spill_dir,
+        tiles_dir,
+        pool,
         observer,
     )?;
     observer.end(assembling);
-    let manifest = build_manifest(&journal, &inputs, tiles);
-    folder.write(MANIFEST, &manifest)?;
-    journal.phase = Phase::Complete;
-    folder.write(JOURNAL, &journal)?;
-    remove_any(&spill_dir)?;
-    let assemble_seconds = t.elapsed().as_secs_f64();
-    Ok(summary(
-        &journal,
-        &manifest,
-        resumed,
-        false,
-        bounds_seconds,
-        bin_seconds,
-        assemble_seconds,
-    ))
+    Ok((tiles, bin_seconds, t.elapsed().as_secs_f64()))
 }
 
 fn remove_any(p: &Path) -> Result<()> {
@@ -328,7 +379,8 @@ fn remove_any(p: &Path) -> Result<()> {
 
 fn build_manifest(j: &Journal, inputs: &[Input], tiles: Vec<manifest::TileEntry>) -> Manifest {
     let p = &j.params;
-    let empty = j.stats.points == 0;
+    let stats = j.totals();
+    let empty = stats.points == 0;
     Manifest {
         version: MANIFEST_VERSION,
         mode: p.mode,
@@ -339,13 +391,13 @@ fn build_manifest(j: &Journal, inputs: &[Input], tiles: Vec<manifest::TileEntry>
         crs: p.crs.clone(),
         normals: p.normals,
         bounds_window: p.bounds,
-        points: j.stats.points,
+        points: stats.points,
         halo_points: tiles.iter().map(|t| t.halo).sum(),
-        dropped: j.stats.dropped,
-        centroid: j.stats.centroid(p.origin),
+        dropped: stats.dropped,
+        centroid: stats.centroid(p.origin),
         bounds: BoundsEntry {
-            min: if empty { p.origin } else { j.stats.min },
-            max: if empty { p.origin } else { j.stats.max },
+            min: if empty { p.origin } else { stats.min },
+            max: if empty { p.origin } else { stats.max },
         },
         inputs: inputs
             .iter()

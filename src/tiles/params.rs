@@ -130,7 +130,7 @@ impl Default for TileParams {
 /// Checked tile parameters, threads resolved. What the grid becomes (the tile size when
 /// automatic, the mode when not given, the transform) is decided by pass 1 and recorded
 /// in the journal.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValidTileParams {
     /// The halo width H ≥ 0.
     pub halo: f64,

@@ -85,6 +85,8 @@ pub(super) fn bin_inputs<'s, 'e>(
             observer.advance(crate::progress::Phase::TileRead, span);
             since_checkpoint += span;
             journal.next_record = batch.end;
+            // Fault tests: a worker killed in the middle of an input.
+            crate::io::kill_once("bin");
             let _ = back_tx.try_send(batch.chunk);
             if binner.failed.load(Ordering::Relaxed) {
                 break;
@@ -114,9 +116,13 @@ pub(super) fn bin_inputs<'s, 'e>(
         };
         // The input is done: its dropped and outside points are the reader's counts (the
         // binner cannot tell the two apart, nor see the chunks the reader skipped).
-        let before: u64 = journal.done.iter().map(|d| d.dropped).sum();
-        journal.stats.dropped = before + dropped;
-        journal.done.push(InputDone { dropped, outside });
+        let mut stats = std::mem::take(&mut journal.stats);
+        stats.dropped = dropped;
+        journal.done.push(InputDone {
+            dropped,
+            outside,
+            stats,
+        });
         journal.next_input += 1;
         journal.next_record = 0;
         if journal.next_input == inputs.len() {
