@@ -807,3 +807,96 @@ fn steps_coded_in_parts_give_the_same_model() {
     let e = train_with(&[data], &ragged, &p, false, &Quiet, Some(&Ragged)).unwrap_err();
     assert!(e.to_string().contains("do not match"), "{e}");
 }
+
+#[test]
+fn encode_shards_coded_alone_in_any_order_are_the_same_files() {
+    // `encode_on` with a runner (the distributed front ends' hook) that codes each shard
+    // alone, last first on threads, one twice: the shards are `encode`'s byte for byte
+    // and the manifest too, timings aside. Three files with other row groups, and shards
+    // that start inside files and inside row groups and are no multiple of the block.
+    use patchdict::dict::encode::{self, EncodeParams, EncodePlan, ShardResult, Shards};
+    use patchdict::progress::Silent;
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dir.path().join("signals");
+    std::fs::create_dir_all(&data).expect("mkdir");
+    let (_, x) = synthetic(24, 32, 27_000, 4, 25.0, 7);
+    let n = 24;
+    let mut at = 0;
+    for (i, (rows, rg)) in [(9_000usize, 1_000usize), (7_000, 3_000), (11_000, 700)]
+        .into_iter()
+        .enumerate()
+    {
+        let p = data.join(format!("s{i}.parquet"));
+        write_signals(&p, n, &x[at * n..(at + rows) * n], rg);
+        at += rows;
+    }
+    let model = dir.path().join("model");
+    run_ok(train_cmd(&data, &model, &["--epochs", "1"]));
+
+    struct Alone;
+    impl Shards for Alone {
+        fn run(
+            &self,
+            out: &Path,
+            plan: &EncodePlan,
+            shards: &[usize],
+        ) -> patchdict::Result<Vec<ShardResult>> {
+            encode::encode_shard(out, plan, shards[0], 1)?;
+            let r = std::thread::scope(|s| {
+                let h: Vec<_> = shards
+                    .iter()
+                    .rev()
+                    .map(|&j| s.spawn(move || encode::encode_shard(out, plan, j, 2)))
+                    .collect();
+                h.into_iter()
+                    .map(|h| h.join().expect("join"))
+                    .collect::<patchdict::Result<Vec<_>>>()
+            })?;
+            Ok(r.into_iter().rev().collect())
+        }
+    }
+    let files = |d: &Path| -> std::collections::BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .expect("ls")
+            .map(|e| e.expect("entry").path())
+            .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+            .map(|p| {
+                let name = p.file_name().expect("name").to_string_lossy().into_owned();
+                (name, std::fs::read(&p).expect("read"))
+            })
+            .collect()
+    };
+    let manifest = |d: &Path| -> serde_json::Value {
+        let mut m: serde_json::Value =
+            patchdict::io::read_json(&d.join("_manifest.json")).expect("manifest");
+        let s = m["summary"].as_object_mut().expect("summary");
+        for k in ["seconds", "signals_per_sec", "coding_signals_per_sec"] {
+            s.remove(k);
+        }
+        m
+    };
+    for shard_rows in [5_000u64, 9_001, 100_000] {
+        let params = EncodeParams {
+            shard_rows,
+            threads: Some(2),
+            ..EncodeParams::default()
+        }
+        .check()
+        .expect("params");
+        let inputs = vec![data.clone()];
+        let whole = dir.path().join(format!("whole-{shard_rows}"));
+        let a = encode::encode(&inputs, &model, &whole, &params, &Silent).expect("encode");
+        let alone = dir.path().join(format!("alone-{shard_rows}"));
+        let b = encode::encode_on(&inputs, &model, &alone, &params, &Silent, Some(&Alone))
+            .expect("encode_on");
+        assert_eq!(a.rows, 27_000);
+        assert_eq!(a.shards.len(), 27_000usize.div_ceil(shard_rows as usize));
+        assert_eq!(a.shards, b.shards);
+        assert_eq!(files(&whole), files(&alone), "shard_rows {shard_rows}");
+        assert_eq!(
+            manifest(&whole),
+            manifest(&alone),
+            "shard_rows {shard_rows}"
+        );
+    }
+}

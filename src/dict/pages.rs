@@ -136,6 +136,23 @@ impl Direct {
         self.rows
     }
 
+    /// Before the first [`Direct::next`]: skips the row groups that end at or before row
+    /// `row`, from the footer alone. Returns how many rows before `row` the next calls
+    /// still return (those of its own row group), for the caller to drop.
+    pub fn seek(&mut self, row: u64) -> u64 {
+        let mut start = 0u64;
+        while self.next_rg < self.meta.num_row_groups() {
+            let rows = self.meta.row_group(self.next_rg).num_rows().max(0) as u64;
+            if start + rows > row {
+                break;
+            }
+            start += rows;
+            self.next_rg += 1;
+        }
+        self.rows = start;
+        row.saturating_sub(start)
+    }
+
     fn stop(&mut self, why: impl Into<String>) -> Step {
         self.done = true;
         self.pages = None;

@@ -632,13 +632,25 @@ pub struct PatchIds {
 impl PatchIds {
     /// Opens the `patch_id` column of `f` (which must have one) from its first row.
     pub fn open(f: &SignalFile) -> Result<PatchIds> {
+        Self::open_at(f, 0)
+    }
+
+    /// Opens the `patch_id` column of `f` (which must have one) from row `row`.
+    pub fn open_at(f: &SignalFile, row: u64) -> Result<PatchIds> {
         let Some(pid) = f.patch_id else {
             return Err(bad(&f.path, "no patch_id column"));
         };
         let file = File::open(&f.path).map_err(|e| Error::io(&f.path, "cannot open", e))?;
         let mask = ProjectionMask::roots(f.meta.parquet_schema(), [pid]);
+        let row = row.min(f.rows);
+        let mut sel = Vec::new();
+        if row > 0 {
+            sel.push(RowSelector::skip(row as usize));
+        }
+        sel.push(RowSelector::select((f.rows - row) as usize));
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, f.meta.clone())
             .with_projection(mask)
+            .with_row_selection(RowSelection::from(sel))
             .with_batch_size(8192)
             .build()
             .map_err(|e| bad(&f.path, format!("cannot read: {e}")))?;

@@ -22,7 +22,7 @@ pub struct SurfaceNorm {
 }
 
 /// Sums of squared surface norms over rows, to divide at the end.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SurfaceError {
     /// Σ ‖Φ(x − x̂)‖².
     pub missed: f64,

@@ -73,6 +73,8 @@ struct Manifest<'a> {
 /// A block of rows and, once coded, their codes. Blocks go back from the writer to the
 /// reader, so their buffers are reused rather than faulted in afresh.
 struct Block {
+    /// The global index (over every input, in order) of its first row.
+    start: u64,
     signals: Vec<f32>,
     file: Vec<u32>,
     row: Vec<u64>,
@@ -106,17 +108,21 @@ fn pq(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Er
     Error::parquet(path, e)
 }
 
-/// Encodes every row of `inputs` (Parquet files or folders) with the dictionary of the
-/// model folder `model` into the folder `out`, replacing any codes a previous run left
-/// there. Progress ([`Phase::Encode`]) counts rows.
-pub fn encode(
-    inputs: &[PathBuf],
-    model: &Path,
-    out: &Path,
-    params: &ValidEncodeParams,
-    observer: &dyn Observer,
-) -> Result<EncodeSummary> {
-    let started = Instant::now();
+/// What coding a span of rows needs, made by [`prepare`] the same way on every machine.
+struct Ctx {
+    dict: Dictionary,
+    s: usize,
+    n: usize,
+    column: String,
+    dict_hash: u64,
+    set: SignalSet,
+    with_pid: bool,
+    norm: Option<SurfaceNorm>,
+    shard_rows: u64,
+}
+
+/// Reads the model and opens the inputs, with every check that needs them.
+fn prepare(inputs: &[PathBuf], model: &Path, params: &ValidEncodeParams) -> Result<Ctx> {
     // A missing train.json is allowed (a dictionary from elsewhere); a corrupt one is not.
     let tj = if model.join("train.json").exists() {
         Some(output::read_train_json(model)?)
@@ -186,38 +192,284 @@ pub fn encode(
             .flat_map(|v| v.to_le_bytes())
             .collect::<Vec<u8>>(),
     );
-    let dict = Dictionary::new(n, k, atoms);
+    let with_pid = set.has_patch_id();
+    let norm = set
+        .grid
+        .zip(set.width)
+        .and_then(|(g, w)| SurfaceNorm::new(g, w));
+    Ok(Ctx {
+        dict: Dictionary::new(n, k, atoms),
+        s,
+        n,
+        column,
+        dict_hash,
+        set,
+        with_pid,
+        norm,
+        shard_rows: params.shard_rows,
+    })
+}
+
+/// One output shard written: what [`encode_shard`] returns and the client adds up, in
+/// shard order. The sums are over the shard's blocks, in row order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardResult {
+    /// The shard, `part-NNNNN.parquet`.
+    pub name: String,
+    /// Its rows.
+    pub rows: u64,
+    /// Σ ‖x − Dα‖² over its rows.
+    pub err2: f64,
+    /// Its surface error sums (zero when the inputs do not say their basis).
+    pub surface: SurfaceError,
+    /// Seconds spent coding it.
+    pub coding_seconds: f64,
+}
+
+/// What every shard of one `encode` needs: the inputs, the model and the parameters as
+/// given, and what the client found in them, which each worker checks it finds too.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EncodePlan {
+    /// The inputs, as given.
+    pub inputs: Vec<PathBuf>,
+    /// The model folder.
+    pub model: PathBuf,
+    /// The parameters.
+    pub params: ValidEncodeParams,
+    /// Rows over every input.
+    pub rows: u64,
+    /// Output shards: shard j holds rows `j·shard_rows ..` of the inputs in order.
+    pub shards: usize,
+    /// The dictionary's XXH64, as the manifest writes it.
+    pub dictionary_xxh64: String,
+}
+
+/// Where `encode`'s shards go ([`encode_on`]): returns one [`encode_shard`] result per
+/// shard given, in that order; the shards may be coded anywhere that sees the folders at
+/// the same paths, in any order, any number of times.
+pub trait Shards: Sync {
+    /// Codes `shards` (indices) of `plan` into `out`.
+    fn run(&self, out: &Path, plan: &EncodePlan, shards: &[usize]) -> Result<Vec<ShardResult>>;
+}
+
+/// Codes shard `shard` of `plan` into `out` with `threads` threads (temporary file,
+/// fsync, rename): `encode`'s unit of work. Its bytes are those of the same shard of a
+/// whole `encode`, since blocks are cut at the same rows (multiples of [`BLOCK_ROWS`] and
+/// the shard boundaries).
+pub fn encode_shard(
+    out: &Path,
+    plan: &EncodePlan,
+    shard: usize,
+    threads: usize,
+) -> Result<ShardResult> {
+    let ctx = prepare(&plan.inputs, &plan.model, &plan.params)?;
+    if format!("{:016x}", ctx.dict_hash) != plan.dictionary_xxh64 || ctx.set.total_rows != plan.rows
+    {
+        return Err(Error::Usage(format!(
+            "encode shard {shard}: this worker sees another dictionary in {} or other inputs ({} rows, the plan says {}): every worker must see the same folders at the same paths",
+            plan.model.display(),
+            ctx.set.total_rows,
+            plan.rows
+        )));
+    }
+    if shard >= plan.shards {
+        return Err(Error::Usage(format!(
+            "encode shard {shard}: the plan has {} shards",
+            plan.shards
+        )));
+    }
+    let lo = shard as u64 * ctx.shard_rows;
+    let hi = (lo + ctx.shard_rows).min(ctx.set.total_rows);
+    let pool = super::pool(threads)?;
+    let mut r = code_span(&ctx, out, lo, hi, &pool, &crate::progress::Silent)?;
+    match (r.pop(), r.is_empty()) {
+        (Some(one), true) => Ok(one),
+        _ => Err(Error::Internal(format!(
+            "encode shard {shard}: rows {lo}..{hi} did not make one shard"
+        ))),
+    }
+}
+
+/// Encodes every row of `inputs` (Parquet files or folders) with the dictionary of the
+/// model folder `model` into the folder `out`, replacing any codes a previous run left
+/// there. Progress ([`Phase::Encode`]) counts rows.
+pub fn encode(
+    inputs: &[PathBuf],
+    model: &Path,
+    out: &Path,
+    params: &ValidEncodeParams,
+    observer: &dyn Observer,
+) -> Result<EncodeSummary> {
+    encode_on(inputs, model, out, params, observer, None)
+}
+
+/// [`encode`], with the shards handed to `shards` when given: the folder is [`encode`]'s
+/// byte for byte (timings aside).
+pub fn encode_on(
+    inputs: &[PathBuf],
+    model: &Path,
+    out: &Path,
+    params: &ValidEncodeParams,
+    observer: &dyn Observer,
+    shards: Option<&dyn Shards>,
+) -> Result<EncodeSummary> {
+    let started = Instant::now();
+    let ctx = prepare(inputs, model, params)?;
     // The stage protocol (lock, a killed run's temporaries): `io::folder`. Nothing is
     // resumed: a run replaces whatever codes the folder held.
     let _folder = OutputFolder::open(out, &[])?;
     // Checked before the previous codes are cleared, so a bad input leaves them intact.
     super::signals::verify_patch_folders(inputs)?;
     clean(out)?;
-    let with_pid = set.has_patch_id();
-    let pool = super::pool(params.threads)?;
+    let total = ctx.set.total_rows;
+    let result = match shards {
+        None => super::pool(params.threads)
+            .and_then(|pool| code_span(&ctx, out, 0, total, &pool, observer)),
+        Some(runner) => {
+            // Absolute paths: the workers may run in other folders.
+            let abs =
+                |p: &Path| std::path::absolute(p).map_err(|e| Error::io(p, "cannot resolve", e));
+            let plan = EncodePlan {
+                inputs: inputs.iter().map(|p| abs(p)).collect::<Result<_>>()?,
+                model: abs(model)?,
+                params: params.clone(),
+                rows: total,
+                shards: total.div_ceil(ctx.shard_rows) as usize,
+                dictionary_xxh64: format!("{:016x}", ctx.dict_hash),
+            };
+            observer.begin(Phase::Encode, total);
+            let all: Vec<usize> = (0..plan.shards).collect();
+            runner
+                .run(out, &plan, &all)
+                .and_then(|r| check_shards(out, &ctx, &plan, r))
+        }
+    };
+    let shards = match result {
+        Ok(s) => s,
+        Err(e) => {
+            // Leave no shard set that could pass for a finished one.
+            let _ = clean(out);
+            return Err(e);
+        }
+    };
+    observer.end(Phase::Encode);
+    // A killed worker's temporary (its task ran again elsewhere); every task is over.
+    crate::io::remove_stale_temporaries(&[out])?;
+    // Each shard's sums, added in shard order: the same bits however the shards ran.
+    let (mut rows, mut err2, mut coding) = (0u64, 0f64, 0f64);
+    let mut surface = SurfaceError::default();
+    for s in &shards {
+        rows += s.rows;
+        err2 += s.err2;
+        surface.missed += s.surface.missed;
+        surface.total += s.surface.total;
+        coding += s.coding_seconds;
+    }
+    let n = ctx.n;
+    let seconds = started.elapsed().as_secs_f64();
+    let summary = EncodeSummary {
+        rows,
+        shards: shards.iter().map(|s| s.name.clone()).collect(),
+        sparsity: ctx.s,
+        rmse: if rows > 0 {
+            (err2 / (rows as f64 * n as f64)).sqrt()
+        } else {
+            f64::NAN
+        },
+        surface_error: surface.relative(),
+        seconds,
+        signals_per_sec: rows as f64 / seconds.max(1e-9),
+        coding_signals_per_sec: rows as f64 / coding.max(1e-9),
+        patch_id: ctx.with_pid,
+    };
+    let m = Manifest {
+        version: 1,
+        complete: true,
+        model: model.display().to_string(),
+        dictionary_xxh64: format!("{:016x}", ctx.dict_hash),
+        column: &ctx.column,
+        inputs: ctx
+            .set
+            .files
+            .iter()
+            .map(|f| f.path.display().to_string())
+            .collect(),
+        summary: &summary,
+    };
+    crate::io::write_json(&out.join("_manifest.json"), &m)?;
+    Ok(summary)
+}
+
+/// A runner's results, checked: one per shard, in order, of the rows the plan gives it,
+/// each file present as this process sees it.
+fn check_shards(
+    out: &Path,
+    ctx: &Ctx,
+    plan: &EncodePlan,
+    r: Vec<ShardResult>,
+) -> Result<Vec<ShardResult>> {
+    let bad = |what: String| {
+        Error::Internal(format!(
+            "the encode runner returned {what}; it must return each shard's result, in the order given"
+        ))
+    };
+    if r.len() != plan.shards {
+        return Err(bad(format!("{} shards for {}", r.len(), plan.shards)));
+    }
+    for (j, s) in r.iter().enumerate() {
+        let lo = j as u64 * ctx.shard_rows;
+        let rows = (lo + ctx.shard_rows).min(plan.rows) - lo;
+        if s.name != shard_name(j) || s.rows != rows {
+            return Err(bad(format!("{} ({} rows) for shard {j}", s.name, s.rows)));
+        }
+        let p = out.join(&s.name);
+        if !p.is_file() {
+            return Err(Error::Usage(format!(
+                "{}: the worker that wrote it reported it, but it is not here: does every worker see this folder?",
+                p.display()
+            )));
+        }
+    }
+    Ok(r)
+}
+
+fn shard_name(j: usize) -> String {
+    format!("part-{j:05}.parquet")
+}
+
+/// Codes the rows `lo..hi` of the inputs (in order) into the shards that hold them,
+/// pipelined: a reader thread fills blocks, this thread codes them on `pool`, a writer
+/// thread writes them. Returns each shard's result, in order.
+fn code_span(
+    ctx: &Ctx,
+    out: &Path,
+    lo: u64,
+    hi: u64,
+    pool: &rayon::ThreadPool,
+    observer: &dyn Observer,
+) -> Result<Vec<ShardResult>> {
+    let (n, s) = (ctx.n, ctx.s);
+    let dict = &ctx.dict;
+    let set = &ctx.set;
+    let with_pid = ctx.with_pid;
     let names: Arc<Vec<String>> = Arc::new(set.files.iter().map(|f| f.name.clone()).collect());
-    let total = set.total_rows;
     let (tx, rx) = bounded::<Result<Block>>(2);
     let (wtx, wrx) = bounded::<Block>(2);
     // At most the blocks in flight: two each in the two channels, one in each stage.
     let (back_tx, back_rx) = bounded::<Block>(8);
-    let mut coding = 0f64;
-    let mut err2 = 0f64;
-    let norm = set
-        .grid
-        .zip(set.width)
-        .and_then(|(g, w)| SurfaceNorm::new(g, w));
-    let mut surface = SurfaceError::default();
+    let mut accs: Vec<ShardResult> = Vec::new();
     let mut rows_done = 0u64;
     let schema = schema(with_pid);
-    let shard_rows = params.shard_rows;
-    observer.begin(Phase::Encode, total);
-    let result: Result<Vec<(String, u64)>> = std::thread::scope(|scope| {
-        let set_ref = &set;
-        scope.spawn(move || read_blocks(set_ref, n, with_pid, tx, back_rx));
+    let shard_rows = ctx.shard_rows;
+    let first_shard = (lo / shard_rows) as usize;
+    observer.begin(Phase::Encode, hi - lo);
+    std::thread::scope(|scope| {
+        let span = Span { lo, hi, shard_rows };
+        scope.spawn(move || read_blocks(set, n, with_pid, span, tx, back_rx));
         let names_w = names.clone();
-        let writer =
-            scope.spawn(move || write_shards(out, schema, names_w, shard_rows, wrx, back_tx));
+        let writer = scope.spawn(move || {
+            write_shards(out, schema, names_w, shard_rows, first_shard, wrx, back_tx)
+        });
         let mut fail = None;
         for block in rx.iter() {
             let mut block = match block {
@@ -229,12 +481,27 @@ pub fn encode(
             };
             let t = Instant::now();
             let Block { signals, codes, .. } = &mut block;
-            pool.install(|| omp::encode(&dict, signals, s, codes));
-            coding += t.elapsed().as_secs_f64();
-            if let Some(norm) = &norm {
-                pool.install(|| norm.add_codes(&dict.atoms, signals, codes, &mut surface));
+            pool.install(|| omp::encode(dict, signals, s, codes));
+            let secs = t.elapsed().as_secs_f64();
+            // Blocks never straddle shards (`Filler::cut`): each adds to its own shard.
+            let shard = (block.start / shard_rows) as usize;
+            if accs.len() + first_shard <= shard {
+                accs.push(ShardResult {
+                    name: shard_name(shard),
+                    rows: 0,
+                    err2: 0.0,
+                    surface: SurfaceError::default(),
+                    coding_seconds: 0.0,
+                });
             }
-            err2 += block.codes.residual2.iter().sum::<f64>();
+            let Some(acc) = accs.last_mut() else { break };
+            if let Some(norm) = &ctx.norm {
+                let sum = &mut acc.surface;
+                pool.install(|| norm.add_codes(&dict.atoms, &block.signals, &block.codes, sum));
+            }
+            acc.err2 += block.codes.residual2.iter().sum::<f64>();
+            acc.rows += block.codes.len() as u64;
+            acc.coding_seconds += secs;
             rows_done += block.codes.len() as u64;
             observer.position(Phase::Encode, rows_done);
             if wtx.send(block).is_err() {
@@ -243,54 +510,26 @@ pub fn encode(
         }
         drop(rx);
         drop(wtx);
-        let shards = writer
+        let written = writer
             .join()
             .map_err(|_| Error::Internal("the shard writer panicked".into()))?;
-        match fail {
-            Some(e) => Err(e),
-            None => shards,
-        }
-    });
-    let shards = match result {
-        Ok(s) => s,
-        Err(e) => {
-            // Leave no shard set that could pass for a finished one.
-            let _ = clean(out);
+        if let Some(e) = fail {
             return Err(e);
         }
-    };
-    observer.end(Phase::Encode);
-    let seconds = started.elapsed().as_secs_f64();
-    let summary = EncodeSummary {
-        rows: rows_done,
-        shards: shards.iter().map(|s| s.0.clone()).collect(),
-        sparsity: s,
-        rmse: if rows_done > 0 {
-            (err2 / (rows_done as f64 * n as f64)).sqrt()
-        } else {
-            f64::NAN
-        },
-        surface_error: surface.relative(),
-        seconds,
-        signals_per_sec: rows_done as f64 / seconds.max(1e-9),
-        coding_signals_per_sec: rows_done as f64 / coding.max(1e-9),
-        patch_id: with_pid,
-    };
-    let m = Manifest {
-        version: 1,
-        complete: true,
-        model: model.display().to_string(),
-        dictionary_xxh64: format!("{dict_hash:016x}"),
-        column: &column,
-        inputs: set
-            .files
-            .iter()
-            .map(|f| f.path.display().to_string())
-            .collect(),
-        summary: &summary,
-    };
-    crate::io::write_json(&out.join("_manifest.json"), &m)?;
-    Ok(summary)
+        let written = written?;
+        let same = written.len() == accs.len()
+            && written
+                .iter()
+                .zip(&accs)
+                .all(|(w, a)| w.0 == a.name && w.1 == a.rows);
+        if !same || rows_done != hi - lo {
+            return Err(Error::Internal(format!(
+                "encode: rows {lo}..{hi} gave {rows_done} rows in {} shards",
+                written.len()
+            )));
+        }
+        Ok(accs)
+    })
 }
 
 /// Removes a previous run's shards and manifest (only files this stage writes).
@@ -310,10 +549,20 @@ fn clean(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The rows a reader fills blocks with: `lo..hi` (global indices), in shards of
+/// `shard_rows` counted from row 0.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    lo: u64,
+    hi: u64,
+    shard_rows: u64,
+}
+
 /// The reader's state: the block being filled and where full ones go.
 struct Filler<'a> {
     n: usize,
     with_pid: bool,
+    shard_rows: u64,
     block: Block,
     tx: crossbeam::channel::Sender<Result<Block>>,
     back: &'a crossbeam::channel::Receiver<Block>,
@@ -323,6 +572,7 @@ impl Filler<'_> {
     fn fresh(&self) -> Block {
         match self.back.try_recv() {
             Ok(mut b) => {
+                b.start = 0;
                 b.signals.clear();
                 b.file.clear();
                 b.row.clear();
@@ -330,6 +580,7 @@ impl Filler<'_> {
                 b
             }
             Err(_) => Block {
+                start: 0,
                 signals: Vec::with_capacity(BLOCK_ROWS * self.n),
                 file: Vec::with_capacity(BLOCK_ROWS),
                 row: Vec::with_capacity(BLOCK_ROWS),
@@ -339,37 +590,50 @@ impl Filler<'_> {
         }
     }
 
-    /// Sends the block on once it holds `BLOCK_ROWS` rows (the writer's bytes depend on the
-    /// batch sizes it is given, so blocks are always full but the last). Any rows past
-    /// `BLOCK_ROWS` (the direct decoder appends a page at a time) start the next block.
-    /// False when the coder has gone.
+    /// The rows of the block that starts at global row `start`: up to the next multiple of
+    /// `BLOCK_ROWS` or the next shard boundary, whichever comes first. Only the global
+    /// index decides, so a shard coded alone is cut into the same blocks as in a whole
+    /// run (the writer's bytes, and the sums' order, depend on them), and no block
+    /// straddles two shards.
+    fn cut(&self, start: u64) -> usize {
+        let to_block = BLOCK_ROWS as u64 - start % BLOCK_ROWS as u64;
+        let to_shard = self.shard_rows - start % self.shard_rows;
+        to_block.min(to_shard) as usize
+    }
+
+    /// Sends the block on once it holds its [`Filler::cut`] of rows. Any rows past it (the
+    /// direct decoder appends a page at a time) start the next block. False when the
+    /// coder has gone.
     fn flush_full(&mut self) -> bool {
-        while self.block.row.len() >= BLOCK_ROWS {
+        loop {
+            let cut = self.cut(self.block.start);
+            if self.block.row.len() < cut {
+                return true;
+            }
             let mut next = self.fresh();
             let b = &mut self.block;
-            next.signals
-                .extend_from_slice(&b.signals[BLOCK_ROWS * self.n..]);
-            b.signals.truncate(BLOCK_ROWS * self.n);
-            next.file.extend_from_slice(&b.file[BLOCK_ROWS..]);
-            b.file.truncate(BLOCK_ROWS);
-            next.row.extend_from_slice(&b.row[BLOCK_ROWS..]);
-            b.row.truncate(BLOCK_ROWS);
-            if b.patch_id.len() > BLOCK_ROWS {
-                next.patch_id.extend_from_slice(&b.patch_id[BLOCK_ROWS..]);
-                b.patch_id.truncate(BLOCK_ROWS);
+            next.start = b.start + cut as u64;
+            next.signals.extend_from_slice(&b.signals[cut * self.n..]);
+            b.signals.truncate(cut * self.n);
+            next.file.extend_from_slice(&b.file[cut..]);
+            b.file.truncate(cut);
+            next.row.extend_from_slice(&b.row[cut..]);
+            b.row.truncate(cut);
+            if b.patch_id.len() > cut {
+                next.patch_id.extend_from_slice(&b.patch_id[cut..]);
+                b.patch_id.truncate(cut);
             }
             let full = std::mem::replace(&mut self.block, next);
             if self.tx.send(Ok(full)).is_err() {
                 return false;
             }
         }
-        true
     }
 
-    /// File `fi` from row `from` through the Arrow path.
-    fn arrow_rows(&mut self, set: &SignalSet, fi: usize, from: u64) -> Result<bool> {
+    /// Rows `from..to` of file `fi` through the Arrow path.
+    fn arrow_rows(&mut self, set: &SignalSet, fi: usize, from: u64, to: u64) -> Result<bool> {
         let n = self.n;
-        let rows = set.files[fi].rows;
+        let rows = to.min(set.files[fi].rows);
         let mut stream = set.stream(
             Cursor {
                 file: fi,
@@ -381,7 +645,8 @@ impl Filler<'_> {
             let Some(d) = stream.next_batch()? else { break };
             let view = signals::Rows::new(set, &d)
                 .map_err(|w| signals::decoded_row_error(set, &d, 0, w))?;
-            for i in 0..d.batch.num_rows() {
+            let take = (d.batch.num_rows() as u64).min(rows.saturating_sub(d.first_row)) as usize;
+            for i in 0..take {
                 let b = &mut self.block;
                 let at = b.signals.len();
                 b.signals.resize(at + n, 0.0);
@@ -400,23 +665,40 @@ impl Filler<'_> {
         Ok(true)
     }
 
-    /// File `fi` through the direct decoder as far as it goes, then the Arrow path for the
-    /// rest (`dict::pages`). False when the coder has gone.
-    fn file_rows(&mut self, set: &SignalSet, fi: usize) -> Result<bool> {
+    /// Rows `from..to` of file `fi` through the direct decoder as far as it goes, then the
+    /// Arrow path for the rest (`dict::pages`). False when the coder has gone.
+    fn file_rows(&mut self, set: &SignalSet, fi: usize, from: u64, to: u64) -> Result<bool> {
         let f = &set.files[fi];
         let Ok(mut direct) = super::pages::Direct::open(set, fi) else {
-            return self.arrow_rows(set, fi, 0);
+            return self.arrow_rows(set, fi, from, to);
         };
+        // Whole row groups before `from` are skipped; the rows before it in its own row
+        // group are decoded and dropped.
+        let mut drop = direct.seek(from);
         let mut pids = if self.with_pid {
-            Some(signals::PatchIds::open(f)?)
+            Some(signals::PatchIds::open_at(f, from)?)
         } else {
             None
         };
-        let mut row = 0u64;
+        let n = self.n;
+        let mut row = from;
         loop {
+            let before = self.block.signals.len();
             match direct.next(&mut self.block.signals) {
                 Step::Rows(r) => {
                     let b = &mut self.block;
+                    let mut r = r as u64;
+                    if drop > 0 {
+                        let d = drop.min(r);
+                        b.signals.drain(before..before + d as usize * n);
+                        drop -= d;
+                        r -= d;
+                    }
+                    if r > to - row {
+                        b.signals
+                            .truncate(b.signals.len() - (r - (to - row)) as usize * n);
+                        r = to - row;
+                    }
                     for _ in 0..r {
                         b.file.push(fi as u32);
                         b.row.push(row);
@@ -428,9 +710,13 @@ impl Filler<'_> {
                     if !self.flush_full() {
                         return Ok(false);
                     }
+                    if row >= to {
+                        return Ok(true);
+                    }
                 }
                 Step::End => return Ok(true),
-                Step::Fallback { row: from, .. } => return self.arrow_rows(set, fi, from),
+                // Rows already kept (or dropped) are not read again.
+                Step::Fallback { row: at, .. } => return self.arrow_rows(set, fi, at.max(row), to),
             }
         }
     }
@@ -440,13 +726,16 @@ fn read_blocks(
     set: &SignalSet,
     n: usize,
     with_pid: bool,
+    span: Span,
     tx: crossbeam::channel::Sender<Result<Block>>,
     back: crossbeam::channel::Receiver<Block>,
 ) {
     let mut fill = Filler {
         n,
         with_pid,
+        shard_rows: span.shard_rows,
         block: Block {
+            start: span.lo,
             signals: Vec::with_capacity(BLOCK_ROWS * n),
             file: Vec::with_capacity(BLOCK_ROWS),
             row: Vec::with_capacity(BLOCK_ROWS),
@@ -456,8 +745,16 @@ fn read_blocks(
         tx,
         back: &back,
     };
+    // The files' parts of `lo..hi`, in order.
+    let mut first = 0u64;
     for fi in 0..set.files.len() {
-        match fill.file_rows(set, fi) {
+        let rows = set.files[fi].rows;
+        let (a, b) = (span.lo.max(first), span.hi.min(first + rows));
+        first += rows;
+        if a >= b {
+            continue;
+        }
+        match fill.file_rows(set, fi, a - (first - rows), b - (first - rows)) {
             Ok(true) => {}
             Ok(false) => return,
             Err(e) => {
@@ -483,6 +780,7 @@ fn write_shards(
     schema: Arc<Schema>,
     names: Arc<Vec<String>>,
     shard_rows: u64,
+    first_shard: usize,
     rx: crossbeam::channel::Receiver<Block>,
     back: crossbeam::channel::Sender<Block>,
 ) -> Result<Vec<(String, u64)>> {
@@ -494,7 +792,7 @@ fn write_shards(
         let mut start = 0usize;
         while start < block.row.len() {
             if open.is_none() {
-                let name = format!("part-{:05}.parquet", done.len());
+                let name = shard_name(first_shard + done.len());
                 let path = out.join(&name);
                 let props = WriterProperties::builder()
                     .set_compression(Compression::ZSTD(ZstdLevel::default()))
@@ -555,6 +853,8 @@ fn write_shards(
             o.writer.write(&batch).map_err(|e| pq(&path, e))?;
             o.rows += (end - start) as u64;
             start = end;
+            // Fault tests: a worker killed with a shard half written.
+            crate::io::kill_once("encode");
             if o.rows >= shard_rows {
                 if let Some(o) = open.take() {
                     done.push(close(o, out)?);

@@ -41,7 +41,7 @@ impl Default for EncodeParams {
 }
 
 /// Checked encode parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValidEncodeParams {
     /// Non-zeros per code (≥ 1); the training sparsity when `None`.
     pub sparsity: Option<usize>,
