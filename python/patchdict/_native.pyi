@@ -24,6 +24,7 @@ _Path = str | os.PathLike[str]
 _Paths = _Path | Sequence[_Path]
 _Size = str | int
 _GroupRunner = Any  # (str, str, str, str, list[int]) -> Sequence[str]
+_TileUnits = Any  # .bin(str, str, list[int]) -> Sequence[str]; .assemble(str, str, list[str]) -> Sequence[str]
 _StepRunner = Any  # (ndarray, ndarray, int) -> Sequence[dict[str, ndarray]]
 
 __version__: str
@@ -34,6 +35,7 @@ def run(
     work: _Path | None = None,
     from_stage: Literal["tile", "patches", "train", "report"] = "tile",
     force: bool = False,
+    tile_units: _TileUnits | None = None,
     patch_groups: _GroupRunner | None = None,
     train_steps: _StepRunner | None = None,
 ) -> dict[str, Any]:
@@ -51,6 +53,13 @@ def run(
     ``seconds``, ``detail`` each) and ``results`` (per run: ``rows``, ``rmse``,
     ``heldout_rmse``, ``heldout_surface_error``, ``pca_surface_error``, ``report``).
     A stage's error is raised as its own kind, with ``run`` and ``stage`` set.
+
+    ``tile_units`` hands each tile stage's passes 2 and 3 to a runner (pass 1, from the
+    headers, and the manifest stay here): ``tile_units.bin(out, plan, inputs)`` (the tile
+    folder as ``str``, the plan as JSON text, the input indices) returns what
+    :func:`tile_bin` returned for each input, in order; then
+    ``tile_units.assemble(out, plan, tiles)`` (``tiles`` a list of JSON texts) returns what
+    :func:`tile_assemble` returned for each tile, in order.
 
     ``patch_groups`` hands each patch stage's groups of tiles (one shard each) to a runner
     instead of processing them here: it is called as ``patch_groups(tiles, out, params,
@@ -104,6 +113,35 @@ def patches_group(
     parameters and ``group``: a group run twice, on any worker, writes the same file.
     Returns the group's result (its shard entry, totals and timings) as JSON text, to be
     returned to :func:`run` unchanged.
+    """
+
+def tile_bin(out: _Path, plan: str, input: int, *, threads: int | None = None) -> str:
+    """Bins input ``input`` of a tiling into its part folder under ``out``.
+
+    The tile stage's first unit of work, for a ``tile_units`` runner of :func:`run`:
+    ``plan`` is the JSON text the runner was given. The part resumes from its own
+    checkpoint after a kill, and a finished part is returned as it is. Returns the part
+    (the input's statistics and its spill counts per tile) as JSON text, to be returned
+    to :func:`run` unchanged.
+    """
+
+def tile_assemble(out: _Path, plan: str, tile: str) -> str:
+    """Assembles one tile into ``out/tiles/`` from every input's part, in input order.
+
+    The tile stage's second unit of work: ``tile`` is one of the JSON texts
+    ``tile_units.assemble`` was given. The file is written to a temporary and renamed; one
+    already there is checked and kept, so a tile assembled twice is the same file.
+    Returns its manifest entry as JSON text.
+    """
+
+def encode_shard(out: _Path, plan: str, shard: int, *, threads: int | None = None) -> str:
+    """Codes output shard ``shard`` of an ``encode`` into ``out``.
+
+    The encode stage's unit of work, for a ``shards`` runner of :func:`encode`: shard j
+    holds rows ``j·shard_rows`` onwards of the inputs in order, coded in the same blocks as
+    a whole ``encode``, so its file is the same bytes; written to a temporary, fsynced and
+    renamed. Returns the shard's result (rows and error sums) as JSON text, to be
+    returned to :func:`encode` unchanged.
     """
 
 def _work_folder(config: _Path | None = None, work: _Path | None = None) -> str:
@@ -214,8 +252,14 @@ def encode(
     column: str | None = None,
     shard_rows: int = 4000000,
     threads: int | None = None,
+    shards: Any = None,
 ) -> dict[str, Any]:
     """Sparse-codes every row of ``inputs`` with the dictionary of ``model`` into ``out``.
+
+    ``shards`` hands the output shards to a runner instead of coding them here: it is
+    called as ``shards(out, plan, indices)`` (the folder as ``str``, the plan as JSON text)
+    and returns what :func:`encode_shard` returned for each index, in order. The files are
+    the same bytes either way, the manifest too but for its timings.
 
     As ``patchdict encode INPUTS --model MODEL --out OUT``: ``sparsity`` and ``column``
     default to the training's. Writes ``part-NNNNN.parquet`` (``source``, ``row``,

@@ -2,15 +2,23 @@
 
     python -m patchdict.dask run CONFIG.toml --local 2
     python -m patchdict.dask run CONFIG.toml --scheduler tcp://host:8786 --work /shared/work
+    python -m patchdict.dask encode SIGNALS/ --model MODEL --out CODES --local 2
 
 The chain is the library's own (:func:`patchdict.run`, with its manifests, resume and
-checks); this module only hands out its units of work. Each patch stage's fixed groups of
-tiles (one shard each) run as Dask tasks, anywhere, in any order, and the client adds
-their results up in group order; each online training step's mini-batch is coded in
-parts on the workers, which return their sub-batches' statistics, added by the client in
-sub-batch order before it updates D and writes the checkpoints. So the folders equal
-``patchdict run``'s byte for byte for any number of workers. Tiling and the report run on
-the client.
+checks); this module only hands out its units of work:
+
+- tile: pass 1 (the headers) on the client; each input binned by a task into a part
+  folder of its own, then each tile assembled by a task from the parts, in input order;
+- patches: each fixed group of tiles (one shard) a task, anywhere, in any order, the
+  results added up by the client in group order;
+- train: each online step's mini-batch coded in parts on the workers, which return their
+  sub-batches' statistics, added by the client in sub-batch order before it updates D and
+  writes the checkpoints;
+- report: on the client.
+
+So the folders equal ``patchdict run``'s byte for byte for any number of workers.
+``python -m patchdict.dask encode`` codes Parquet signals one output shard per task, with
+``patchdict encode``'s bytes.
 
 Storage: the work folder must be a POSIX folder every worker sees at the same path (NFS,
 Lustre, GPFS; on one machine, any folder). This is checked before any work: each worker
@@ -35,6 +43,31 @@ import sys
 import uuid
 
 from . import _native
+
+
+def _tile_bin(out: str, plan: str, index: int) -> str:
+    """One input's binning, on a worker."""
+    return _native.tile_bin(out, plan, index, threads=_worker_threads())
+
+
+def _tile_assemble(out: str, plan: str, tile: str) -> str:
+    """One tile's assembly, on a worker."""
+    return _native.tile_assemble(out, plan, tile)
+
+
+def _encode_shard(out: str, plan: str, shard: int) -> str:
+    """One output shard of `encode`, on a worker."""
+    return _native.encode_shard(out, plan, shard, threads=_worker_threads())
+
+
+def _gather(client, futures):
+    """The futures' results in order; the first failure raises the task's own exception,
+    and the tasks still queued are cancelled."""
+    try:
+        return client.gather(futures)
+    except BaseException:
+        client.cancel(futures)
+        raise
 
 
 def _patch_group(tiles: str, out: str, params: str, plan: str, group: int) -> str:
@@ -99,6 +132,36 @@ def check_storage(client, work: str) -> None:
         )
 
 
+class TileUnits:
+    """The ``tile_units`` hook of :func:`patchdict.run`: one Dask task per input to bin,
+    then one per tile to assemble. Pass 1 (the headers) and the manifest stay on the
+    client."""
+
+    def __init__(self, client):
+        self.client = client
+        self.run_id = uuid.uuid4().hex[:8]
+
+    def bin(self, out, plan, inputs):
+        out = os.path.abspath(out)
+        futures = [
+            self.client.submit(_tile_bin, out, plan, i, key=f"tile-bin-{self.run_id}-{i}", pure=False)
+            for i in inputs
+        ]
+        return _gather(self.client, futures)
+
+    def assemble(self, out, plan, tiles):
+        out = os.path.abspath(out)
+        # A task has its own copy of the plan (it names every input): scattered once.
+        [plan_f] = self.client.scatter([plan], broadcast=True)
+        futures = [
+            self.client.submit(
+                _tile_assemble, out, plan_f, t, key=f"tile-assemble-{self.run_id}-{n}", pure=False
+            )
+            for n, t in enumerate(tiles)
+        ]
+        return _gather(self.client, futures)
+
+
 class PatchGroups:
     """The ``patch_groups`` hook of :func:`patchdict.run`: one Dask task per group."""
 
@@ -122,14 +185,9 @@ class PatchGroups:
             )
             for g in groups
         ]
-        # In group order; the first failure raises the task's own exception, and the
-        # groups still queued are cancelled (a shard already renamed into place is not
+        # In group order (a shard already renamed into place when a run fails is not
         # listed by any manifest, so a rerun removes it).
-        try:
-            return self.client.gather(futures)
-        except BaseException:
-            self.client.cancel(futures)
-            raise
+        return _gather(self.client, futures)
 
 
 class TrainSteps:
@@ -159,11 +217,30 @@ class TrainSteps:
             for lo in range(0, len(signals), per)
         ]
         self.steps += 1
-        try:
-            return self.client.gather(futures)
-        except BaseException:
-            self.client.cancel(futures)
-            raise
+        return _gather(self.client, futures)
+
+
+class EncodeShards:
+    """The ``shards`` hook of :func:`patchdict.encode`: one Dask task per output shard
+    (a fixed range of rows: shard j holds rows j·shard_rows onwards)."""
+
+    def __init__(self, client):
+        self.client = client
+        self.run_id = uuid.uuid4().hex[:8]
+
+    def __call__(self, out, plan, shards):
+        out = os.path.abspath(out)
+        futures = [
+            self.client.submit(_encode_shard, out, plan, j, key=f"encode-{self.run_id}-{j}", pure=False)
+            for j in shards
+        ]
+        return _gather(self.client, futures)
+
+
+def encode(inputs, model, out, *, client, **params):
+    """:func:`patchdict.encode` on the cluster of `client`: the same files, timings aside."""
+    check_storage(client, os.fspath(out))
+    return _native.encode(inputs, model, out, shards=EncodeShards(client), **params)
 
 
 def run(config, *, client, work=None, from_stage="tile", force=False):
@@ -174,6 +251,7 @@ def run(config, *, client, work=None, from_stage="tile", force=False):
         work=work,
         from_stage=from_stage,
         force=force,
+        tile_units=TileUnits(client),
         patch_groups=PatchGroups(client),
         train_steps=TrainSteps(client),
     )
@@ -197,6 +275,18 @@ def main(argv=None) -> int:
     r.add_argument("--from", dest="from_stage", default="tile", choices=["tile", "patches", "train", "report"], help="skip the stages before this one")
     r.add_argument("--force", action="store_true", help="discard each run's earlier outputs first")
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
+    e = sub.add_parser("encode", help="sparse-code Parquet signals with a trained dictionary, one task per output shard")
+    e.add_argument("inputs", nargs="+", help="Parquet files or folders of signals")
+    e.add_argument("--model", required=True, help="the model folder (dictionary.npy, train.json)")
+    e.add_argument("--out", required=True, help="the output folder; shared by every worker")
+    where = e.add_mutually_exclusive_group(required=True)
+    where.add_argument("--scheduler", metavar="ADDRESS", help="a running scheduler, e.g. tcp://host:8786")
+    where.add_argument("--local", metavar="N", type=int, help="start a LocalCluster of N worker processes")
+    e.add_argument("--threads-per-worker", type=int, default=1, metavar="T", help="with --local: threads of each worker (default 1)")
+    e.add_argument("--sparsity", type=int, help="the most atoms per code (default: the training sparsity)")
+    e.add_argument("--column", help="the signal column (default: the training column)")
+    e.add_argument("--shard-rows", type=int, help="rows per output shard, hence per task (default 4000000)")
+    e.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = ap.parse_args(argv)
 
     try:
@@ -222,7 +312,12 @@ def main(argv=None) -> int:
         else:
             client = Client(a.scheduler)
         with client:
-            summary = run(a.config, client=client, work=a.work, from_stage=a.from_stage, force=a.force)
+            if a.command == "encode":
+                params = {k: v for k, v in (("sparsity", a.sparsity), ("column", a.column),
+                                            ("shard_rows", a.shard_rows)) if v is not None}
+                summary = encode(a.inputs, a.model, a.out, client=client, **params)
+            else:
+                summary = run(a.config, client=client, work=a.work, from_stage=a.from_stage, force=a.force)
     except PatchdictError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2 if e.input_error or isinstance(e, (ValueError,)) else 1
@@ -234,6 +329,9 @@ def main(argv=None) -> int:
             cluster.close()
     if a.json:
         print(json.dumps(summary, indent=2))
+    elif a.command == "encode":
+        print(f"encode: {summary['rows']} rows in {len(summary['shards'])} shards, "
+              f"RMSE {summary['rmse']:.5f} ({summary['seconds']:.1f} s)")
     else:
         for s in summary["stages"]:
             where = f" {s['dataset']}" if s.get("dataset") else ""

@@ -9,11 +9,13 @@
 use crate::convert::PyObserver;
 use crate::errors::to_py;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use patchdict::dict::encode::{self, EncodePlan, ShardResult, Shards};
 use patchdict::dict::omp::{Codes, Dictionary};
 use patchdict::dict::train::{code_part, CodedPart, StepCoder};
 use patchdict::error::Error;
 use patchdict::params::threads_or_all;
 use patchdict::patches::{self, GroupResult, Groups, Plan, ValidPatchParams};
+use patchdict::tiles::{self, manifest::TileEntry, units};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::path::{Path, PathBuf};
@@ -60,6 +62,73 @@ pub(crate) fn patches_group(
     let text = result.map_err(|e| to_py(py, &e))?;
     warned?;
     Ok(text)
+}
+
+/// Bins input `input` of a tiling's `plan` into its part folder under `out` (the tile
+/// stage's first unit of work, `patchdict::tiles::units::bin_input`), resuming the part's
+/// own checkpoint after a kill. `plan` is the JSON text `run`'s `tile_units.bin` receives;
+/// returns the part as JSON text, which the hook returns to `run` unchanged.
+#[pyfunction]
+#[pyo3(signature = (out, plan, input, *, threads=None))]
+pub(crate) fn tile_bin(
+    py: Python<'_>,
+    out: PathBuf,
+    plan: &str,
+    input: usize,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    let observer = PyObserver::default();
+    let threads = threads_or_all(threads);
+    let result = py.detach(|| {
+        let plan: tiles::units::Plan = from_json("plan", plan)?;
+        let part = tiles::units::bin_input(&out, &plan, input, threads, &observer)?;
+        to_json(&part)
+    });
+    let warned = observer.emit(py);
+    let text = result.map_err(|e| to_py(py, &e))?;
+    warned?;
+    Ok(text)
+}
+
+/// Assembles one tile (`tile`, the JSON text of one of the units `run`'s
+/// `tile_units.assemble` receives) into `out/tiles/` from the parts' spill files: the tile
+/// stage's second unit of work (`patchdict::tiles::units::assemble_tile`). Returns the
+/// tile's manifest entry as JSON text.
+#[pyfunction]
+pub(crate) fn tile_assemble(
+    py: Python<'_>,
+    out: PathBuf,
+    plan: &str,
+    tile: &str,
+) -> PyResult<String> {
+    py.detach(|| {
+        let plan: tiles::units::Plan = from_json("plan", plan)?;
+        let unit: tiles::units::TileUnit = from_json("tile", tile)?;
+        to_json(&tiles::units::assemble_tile(&out, &plan, &unit)?)
+    })
+    .map_err(|e| to_py(py, &e))
+}
+
+/// Codes output shard `shard` of an `encode`'s `plan` into `out` (temporary file, fsync,
+/// rename): the encode stage's unit of work (`patchdict::dict::encode::encode_shard`).
+/// `plan` is the JSON text `encode`'s `shards` runner receives; returns the shard's
+/// result as JSON text, which the runner returns to `encode` unchanged. A shard coded
+/// twice, on any worker, is the same file.
+#[pyfunction]
+#[pyo3(signature = (out, plan, shard, *, threads=None))]
+pub(crate) fn encode_shard(
+    py: Python<'_>,
+    out: PathBuf,
+    plan: &str,
+    shard: usize,
+    threads: Option<usize>,
+) -> PyResult<String> {
+    let threads = threads_or_all(threads);
+    py.detach(|| {
+        let plan: EncodePlan = from_json("plan", plan)?;
+        to_json(&encode::encode_shard(&out, &plan, shard, threads)?)
+    })
+    .map_err(|e| to_py(py, &e))
 }
 
 /// The work folder `run(config, work=work)` will use (the argument, else the config's
@@ -147,6 +216,76 @@ impl Groups for PyHook {
         texts
             .iter()
             .map(|t| from_json::<GroupResult>("a patch group's result", t))
+            .collect()
+    }
+}
+
+/// As `tile_units`: an object whose `bin(out, plan, inputs)` (the output folder as `str`,
+/// the plan as JSON text, the input indices as a list) returns one [`tile_bin`] result per
+/// input, and whose `assemble(out, plan, tiles)` (the tiles as a list of JSON texts)
+/// returns one [`tile_assemble`] result per tile, each in the order given.
+impl units::Units for PyHook {
+    fn bin(
+        &self,
+        out: &Path,
+        plan: &units::Plan,
+        inputs: &[usize],
+    ) -> patchdict::Result<Vec<units::InputPart>> {
+        let plan = to_json(plan)?;
+        let texts = self.call("tile_units.bin", |py, obj| {
+            let list = PyList::new(py, inputs)?;
+            obj.call_method1(py, "bin", (out.display().to_string(), plan, list))?
+                .extract::<Vec<String>>(py)
+        })?;
+        texts
+            .iter()
+            .map(|t| from_json::<units::InputPart>("an input's binning result", t))
+            .collect()
+    }
+
+    fn assemble(
+        &self,
+        out: &Path,
+        plan: &units::Plan,
+        tiles: &[units::TileUnit],
+    ) -> patchdict::Result<Vec<TileEntry>> {
+        let plan = to_json(plan)?;
+        let units = tiles
+            .iter()
+            .map(to_json)
+            .collect::<patchdict::Result<Vec<_>>>()?;
+        let texts = self.call("tile_units.assemble", |py, obj| {
+            let list = PyList::new(py, units)?;
+            obj.call_method1(py, "assemble", (out.display().to_string(), plan, list))?
+                .extract::<Vec<String>>(py)
+        })?;
+        texts
+            .iter()
+            .map(|t| from_json::<TileEntry>("a tile's assembly result", t))
+            .collect()
+    }
+}
+
+/// As `encode`'s `shards`: called with `(out, plan, shards)` (the output folder as `str`,
+/// the plan as JSON text, the shard indices as a list), the callable returns one
+/// [`encode_shard`] result per shard, in that order.
+impl Shards for PyHook {
+    fn run(
+        &self,
+        out: &Path,
+        plan: &EncodePlan,
+        shards: &[usize],
+    ) -> patchdict::Result<Vec<ShardResult>> {
+        let plan = to_json(plan)?;
+        let texts = self.call("encode shards", |py, callable| {
+            let list = PyList::new(py, shards)?;
+            callable
+                .call1(py, (out.display().to_string(), plan, list))?
+                .extract::<Vec<String>>(py)
+        })?;
+        texts
+            .iter()
+            .map(|t| from_json::<ShardResult>("an encode shard's result", t))
             .collect()
     }
 }

@@ -32,6 +32,9 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stages::info, m)?)?;
     m.add_function(wrap_pyfunction!(stages::_param_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(distributed::patches_group, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::tile_bin, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::tile_assemble, m)?)?;
+    m.add_function(wrap_pyfunction!(distributed::encode_shard, m)?)?;
     m.add_function(wrap_pyfunction!(distributed::_work_folder, m)?)?;
     m.add_function(wrap_pyfunction!(distributed::train_code, m)?)?;
     m.add_function(wrap_pyfunction!(points::read_points, m)?)?;

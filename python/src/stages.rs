@@ -60,16 +60,20 @@ fn budget(py: Python<'_>, v: Option<&Bound<'_, PyAny>>, default: ByteSize) -> Py
 
 /// Runs every run of a `patchdict run` config: tile, patches, train, report, each
 /// resuming and skipping by its own manifest (`patchdict run CONFIG --work DIR`). With
-/// `patch_groups`, each patch stage's groups of tiles are handed to that callable to run
-/// anywhere (see `distributed.rs`; `patchdict.dask` passes one that runs them on a cluster).
+/// `tile_units` (an object with `bin` and `assemble` methods), `patch_groups` and
+/// `train_steps` (callables), the stages' units of work are handed to them to run anywhere
+/// (see `distributed.rs`; `patchdict.dask` passes ones that run them on a cluster).
 #[pyfunction]
-#[pyo3(signature = (config=None, *, work=None, from_stage="tile", force=false, patch_groups=None, train_steps=None))]
+// A Python signature of keywords: each is one argument here.
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (config=None, *, work=None, from_stage="tile", force=false, tile_units=None, patch_groups=None, train_steps=None))]
 pub(crate) fn run<'py>(
     py: Python<'py>,
     config: Option<PathBuf>,
     work: Option<PathBuf>,
     from_stage: &str,
     force: bool,
+    tile_units: Option<Py<PyAny>>,
     patch_groups: Option<Py<PyAny>>,
     train_steps: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
@@ -77,12 +81,16 @@ pub(crate) fn run<'py>(
         .parse()
         .map_err(|m: String| to_py(py, &Error::Usage(format!("from_stage: {m}"))))?;
     let observer = PyObserver::default();
+    let units = tile_units.map(PyHook::new);
     let groups = patch_groups.map(PyHook::new);
     let steps = train_steps.map(PyHook::new);
     let result = py.detach(|| {
         // As `patchdict run` reads its config.
         let (cfg, base, work) = pipeline::load(config.as_deref(), work.clone())?;
         let hooks = pipeline::Hooks {
+            tile_units: units
+                .as_ref()
+                .map(|u| u as &dyn patchdict::tiles::units::Units),
             patch_groups: groups
                 .as_ref()
                 .map(|g| g as &dyn patchdict::patches::Groups),
@@ -94,9 +102,10 @@ pub(crate) fn run<'py>(
     });
     // A runner's own exception (a worker's error, as the worker raised it) wins over the
     // library's report that the runner failed.
-    let raised = groups
+    let raised = units
         .as_ref()
-        .and_then(|g| g.take_error())
+        .and_then(|u| u.take_error())
+        .or_else(|| groups.as_ref().and_then(|g| g.take_error()))
         .or_else(|| steps.as_ref().and_then(|c| c.take_error()));
     if let Some(e) = raised {
         let _ = observer.emit(py);
@@ -183,23 +192,33 @@ pub(crate) fn train<'py>(
 }
 
 /// Sparse-codes every row of `inputs` with the dictionary of `model` into `out`
-/// (`patchdict encode`).
+/// (`patchdict encode`). With `shards` (a callable), the output shards are handed to it
+/// to code anywhere (see `distributed.rs`).
 #[pyfunction]
-#[pyo3(signature = (inputs, model, out, **params))]
+#[pyo3(signature = (inputs, model, out, *, shards=None, **params))]
 pub(crate) fn encode<'py>(
     py: Python<'py>,
     inputs: &Bound<'py, PyAny>,
     model: PathBuf,
     out: PathBuf,
+    shards: Option<Py<PyAny>>,
     params: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let inputs = paths(inputs)?;
     let p: EncodeParams = convert::params(py, "encode", params)?;
     let observer = PyObserver::default();
+    let hook = shards.map(PyHook::new);
     let result = py.detach(|| {
         let p = p.check()?;
-        patchdict::dict::encode::encode(&inputs, &model, &out, &p, &observer)
+        let runner = hook
+            .as_ref()
+            .map(|h| h as &dyn patchdict::dict::encode::Shards);
+        patchdict::dict::encode::encode_on(&inputs, &model, &out, &p, &observer, runner)
     });
+    if let Some(e) = hook.as_ref().and_then(|h| h.take_error()) {
+        let _ = observer.emit(py);
+        return Err(e);
+    }
     finish(py, &observer, result)
 }
 

@@ -123,6 +123,93 @@ def split_config(work):
     return path
 
 
+def multi_config(demo_ref, work):
+    """The demo's scan dealt into three LAS files, point by point (so every tile holds
+    fragments of all three inputs), as one dataset: binning is one task per input."""
+    import struct
+
+    src = open(os.path.join(demo_ref, "out", "data", "terrain.las"), "rb").read()
+    at = struct.unpack_from("<I", src, 96)[0]
+    size = struct.unpack_from("<H", src, 105)[0]
+    head, points = bytearray(src[:at]), src[at:]
+    total = len(points) // size
+    data = os.path.join(work, "multi-data")
+    shutil.rmtree(data, ignore_errors=True)
+    os.makedirs(data)
+    for i in range(3):
+        recs = b"".join(points[j * size:(j + 1) * size] for j in range(i, total, 3))
+        n = len(recs) // size
+        h = bytearray(head)
+        struct.pack_into("<I", h, 107, n)  # legacy point count
+        struct.pack_into("<5I", h, 111, n, 0, 0, 0, 0)  # legacy by return: all 1 of 1
+        struct.pack_into("<Q", h, 247, n)  # LAS 1.4 point count
+        struct.pack_into("<15Q", h, 255, n, *([0] * 14))
+        with open(os.path.join(data, f"part{i}.las"), "wb") as f:
+            f.write(bytes(h) + recs)
+    text = open(os.path.join(REPO, "configs", "demo.toml")).read()
+    start = text.index("generate = {")
+    end = text.index("\n", start)
+    text = text[:start] + f'inputs = ["{data}"]' + text[end:]
+    text = text.replace('mode = "xy"', 'mode = "xy"\ntile_size = 50.0', 1)
+    path = os.path.join(work, "multi.toml")
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def check_tile_kills(ref, config, work):
+    """SIGKILL a worker in the middle of binning an input, and one with a tile half
+    assembled (`PATCHDICT_TEST_KILL_ONCE`, which the workers inherit): Dask reruns the task,
+    which resumes the input's part or rewrites the tile, same bytes."""
+    for point in ("bin", "assemble"):
+        d = fresh(work, f"multi-kill-{point}")
+        shutil.copy(os.path.join(ref, config), os.path.join(d, config))
+        marker = os.path.join(d, "killed-once")
+        env = dict(os.environ, PATCHDICT_TEST_KILL_ONCE=f"{point}:{marker}")
+        r = subprocess.run(
+            [sys.executable, "-m", "patchdict.dask", "run", config, "--local", "2", "--work", "out"],
+            cwd=d, capture_output=True, text=True, env=env,
+        )
+        if not check(r.returncode == 0, f"a worker SIGKILLed mid-{point}: the run exits 0"):
+            print(r.stdout[-2000:], r.stderr[-4000:])
+            continue
+        check(os.path.exists(marker), f"a worker did SIGKILL itself mid-{point}")
+        same_tree(os.path.join(ref, "out"), os.path.join(d, "out"), f"worker killed mid-{point} vs patchdict run")
+
+
+def check_encode(exe, ref, work):
+    """`python -m patchdict.dask encode` (one task per output shard) writes `patchdict
+    encode`'s files, for 1, 2 and 4 workers and with a worker SIGKILLed mid-shard."""
+    run = os.path.join(ref, "out", "demo")
+    signals, model = os.path.join(run, "patches-terrain"), os.path.join(run, "model")
+    want = os.path.join(work, "encode-cli")
+    shutil.rmtree(want, ignore_errors=True)
+    sh([exe, "--quiet", "encode", signals, "--model", model, "--out", want, "--shard-rows", "1000"])
+    shards = sum(1 for f in os.listdir(want) if f.endswith(".parquet"))
+    check(shards >= 3, f"encode: {shards} shards of 1000 rows")
+    for n, point in ((1, None), (2, None), (4, None), (2, "encode")):
+        d = os.path.join(work, f"encode-dask{n}" + (f"-kill" if point else ""))
+        shutil.rmtree(d, ignore_errors=True)
+        env = dict(os.environ)
+        marker = d + ".killed-once"
+        if point:
+            if os.path.exists(marker):
+                os.remove(marker)
+            env["PATCHDICT_TEST_KILL_ONCE"] = f"{point}:{marker}"
+        r = subprocess.run(
+            [sys.executable, "-m", "patchdict.dask", "encode", signals, "--model", model, "--out", d,
+             "--shard-rows", "1000", "--local", str(n)],
+            capture_output=True, text=True, env=env,
+        )
+        what = f"encode --local {n}" + (" with a worker SIGKILLed mid-shard" if point else "")
+        if not check(r.returncode == 0, f"{what}: exits 0"):
+            print(r.stdout[-2000:], r.stderr[-4000:])
+            continue
+        if point:
+            check(os.path.exists(marker), "a worker did SIGKILL itself mid-shard")
+        same_tree(want, d, f"{what} vs patchdict encode")
+
+
 def reference(exe, work, name, config):
     d = fresh(work, name)
     if os.path.isabs(config):
@@ -413,6 +500,9 @@ def inside(a):
     ref, rel = check_workers(exe, work, "split", split_config(work), [1, 2, 4])
     g = groups_of(os.path.join(ref, "out"))
     check(g >= 4, f"the split demo has {g} patch groups (several per worker)")
+    mref, mrel = check_workers(exe, work, "multi", multi_config(demo, work), [1, 2, 4])
+    check_tile_kills(mref, mrel, work)
+    check_encode(exe, demo, work)
     check_pool(patchdict, ref, rel, work)
     check_kill(ref, rel, work)
     check_kill_training(ref, rel, work)
