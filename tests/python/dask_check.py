@@ -208,6 +208,27 @@ def check_encode(exe, ref, work):
         if point:
             check(os.path.exists(marker), "a worker did SIGKILL itself mid-shard")
         same_tree(want, d, f"{what} vs patchdict encode")
+    # A shard damaged after its footer was read: the worker's decoding fails the run with
+    # its InputError (exit 2) naming the file, and no manifest is left.
+    bad = os.path.join(work, "encode-bad-input")
+    shutil.rmtree(bad, ignore_errors=True)
+    os.makedirs(bad)
+    shard = sorted(f for f in os.listdir(signals) if f.endswith(".parquet"))[0]
+    b = bytearray(open(os.path.join(signals, shard), "rb").read())
+    for i in range(len(b) // 4, len(b) // 2, 97):
+        b[i] ^= 0x5A
+    damaged = os.path.join(bad, shard)
+    open(damaged, "wb").write(bytes(b))
+    d = os.path.join(work, "encode-bad-out")
+    shutil.rmtree(d, ignore_errors=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "patchdict.dask", "encode", damaged, "--model", model, "--out", d,
+         "--shard-rows", "1000", "--local", "2"],
+        capture_output=True, text=True,
+    )
+    check(r.returncode == 2 and damaged in r.stderr,
+          f"encode of a damaged file fails with the worker's error naming it (exit {r.returncode}): {r.stderr.strip()[-300:]}")
+    check(not os.path.exists(os.path.join(d, "_manifest.json")), "and leaves no encode manifest")
 
 
 def reference(exe, work, name, config):
