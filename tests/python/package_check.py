@@ -148,7 +148,8 @@ EXTRAS = {
     "tile": {"force"},
     "patches": {"memory_budget", "threads"},
     "train": {"resume"},
-    "encode": set(),
+    # The runner hook of a distributed front end (patchdict.dask), not a stage parameter.
+    "encode": {"shards"},
     "report": set(),
 }
 REQUIRED = {"tile": {"halo"}, "patches": {"radius"}, "train": {"atoms", "sparsity"}}
