@@ -60,6 +60,12 @@ def _encode_shard(out: str, plan: str, shard: int) -> str:
     return _native.encode_shard(out, plan, shard, threads=_worker_threads())
 
 
+def _map(client, fn, items, key, *args):
+    """`fn(*args, item)` as one task per item (keys `key-<item>`), gathered in order."""
+    futures = [client.submit(fn, *args, x, key=f"{key}-{x}", pure=False) for x in items]
+    return _gather(client, futures)
+
+
 def _gather(client, futures):
     """The futures' results in order; the first failure raises the task's own exception,
     and the tasks still queued are cancelled."""
@@ -142,12 +148,7 @@ class TileUnits:
         self.run_id = uuid.uuid4().hex[:8]
 
     def bin(self, out, plan, inputs):
-        out = os.path.abspath(out)
-        futures = [
-            self.client.submit(_tile_bin, out, plan, i, key=f"tile-bin-{self.run_id}-{i}", pure=False)
-            for i in inputs
-        ]
-        return _gather(self.client, futures)
+        return _map(self.client, _tile_bin, inputs, f"tile-bin-{self.run_id}", os.path.abspath(out), plan)
 
     def assemble(self, out, plan, tiles):
         out = os.path.abspath(out)
@@ -229,12 +230,7 @@ class EncodeShards:
         self.run_id = uuid.uuid4().hex[:8]
 
     def __call__(self, out, plan, shards):
-        out = os.path.abspath(out)
-        futures = [
-            self.client.submit(_encode_shard, out, plan, j, key=f"encode-{self.run_id}-{j}", pure=False)
-            for j in shards
-        ]
-        return _gather(self.client, futures)
+        return _map(self.client, _encode_shard, shards, f"encode-{self.run_id}", os.path.abspath(out), plan)
 
 
 def encode(inputs, model, out, *, client, **params):

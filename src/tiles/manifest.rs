@@ -238,19 +238,25 @@ impl Default for Stats {
 }
 
 impl Stats {
+    /// One Neumaier step: `v` into axis `a`'s sum, its rounding error into the compensation.
+    #[inline]
+    fn add_to_sum(&mut self, a: usize, v: f64) {
+        let s = self.sum[a];
+        let t = s + v;
+        self.comp[a] += if s.abs() >= v.abs() {
+            (s - t) + v
+        } else {
+            (v - t) + s
+        };
+        self.sum[a] = t;
+    }
+
     /// Adds one point, `d` = point minus origin, `p` = point.
     #[inline]
     pub fn add(&mut self, p: [f64; 3], d: [f64; 3]) {
         self.points += 1;
         for a in 0..3 {
-            let (s, v) = (self.sum[a], d[a]);
-            let t = s + v;
-            self.comp[a] += if s.abs() >= v.abs() {
-                (s - t) + v
-            } else {
-                (v - t) + s
-            };
-            self.sum[a] = t;
+            self.add_to_sum(a, d[a]);
             self.min[a] = self.min[a].min(p[a]);
             self.max[a] = self.max[a].max(p[a]);
         }
@@ -265,14 +271,7 @@ impl Stats {
         self.halo_points += other.halo_points;
         self.dropped += other.dropped;
         for a in 0..3 {
-            let (s, v) = (self.sum[a], other.sum[a] + other.comp[a]);
-            let t = s + v;
-            self.comp[a] += if s.abs() >= v.abs() {
-                (s - t) + v
-            } else {
-                (v - t) + s
-            };
-            self.sum[a] = t;
+            self.add_to_sum(a, other.sum[a] + other.comp[a]);
             self.min[a] = self.min[a].min(other.min[a]);
             self.max[a] = self.max[a].max(other.max[a]);
         }
