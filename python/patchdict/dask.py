@@ -145,18 +145,20 @@ class TileUnits:
 
     def __init__(self, client):
         self.client = client
-        self.run_id = uuid.uuid4().hex[:8]
 
     def bin(self, out, plan, inputs):
-        return _map(self.client, _tile_bin, inputs, f"tile-bin-{self.run_id}", os.path.abspath(out), plan)
+        # Keys fresh per call: a config tiles one dataset after another.
+        key = f"tile-bin-{uuid.uuid4().hex[:8]}"
+        return _map(self.client, _tile_bin, inputs, key, os.path.abspath(out), plan)
 
     def assemble(self, out, plan, tiles):
         out = os.path.abspath(out)
         # A task has its own copy of the plan (it names every input): scattered once.
         [plan_f] = self.client.scatter([plan], broadcast=True)
+        run = uuid.uuid4().hex[:8]
         futures = [
             self.client.submit(
-                _tile_assemble, out, plan_f, t, key=f"tile-assemble-{self.run_id}-{n}", pure=False
+                _tile_assemble, out, plan_f, t, key=f"tile-assemble-{run}-{n}", pure=False
             )
             for n, t in enumerate(tiles)
         ]
@@ -227,10 +229,10 @@ class EncodeShards:
 
     def __init__(self, client):
         self.client = client
-        self.run_id = uuid.uuid4().hex[:8]
 
     def __call__(self, out, plan, shards):
-        return _map(self.client, _encode_shard, shards, f"encode-{self.run_id}", os.path.abspath(out), plan)
+        key = f"encode-{uuid.uuid4().hex[:8]}"
+        return _map(self.client, _encode_shard, shards, key, os.path.abspath(out), plan)
 
 
 def encode(inputs, model, out, *, client, **params):

@@ -174,7 +174,12 @@ impl SignalSet {
     /// Opens every input's footer and checks that `column` is a list of floats of one
     /// length everywhere (list columns are checked row by row as they are read).
     pub fn open(inputs: &[PathBuf], column: &str) -> Result<SignalSet> {
-        let paths = expand_inputs(inputs)?;
+        Self::open_files(expand_inputs(inputs)?, column)
+    }
+
+    /// [`SignalSet::open`] of files already expanded and ordered ([`expand_inputs`]), in
+    /// that order: how a worker opens the files its client listed.
+    pub fn open_files(paths: Vec<PathBuf>, column: &str) -> Result<SignalSet> {
         if paths.is_empty() {
             return Err(Error::Usage("no input file".into()));
         }

@@ -23,8 +23,8 @@ pub use sealed::{parse_json, read_json, seal, unseal, write_json, SEAL_KEY};
 /// first process to reach the fail point `POINT` creates the file `MARKER` and SIGKILLs
 /// itself, in the middle of its unit of work; the task's rerun finds the marker and goes
 /// on. How the distributed runner's tests kill a worker at a chosen place (`tests/python/
-/// dask_check.py`). Points: `bin` (after a binning checkpoint), `assemble` (a tile half
-/// written), `encode` (a shard half written).
+/// dask_check.py`). Points: `bin` (after a batch of an input is binned, before the input's
+/// end), `assemble` (a tile half written), `encode` (a shard half written).
 pub fn kill_once(point: &str) {
     let Ok(v) = std::env::var("PATCHDICT_TEST_KILL_ONCE") else {
         return;

@@ -206,6 +206,9 @@ pub fn tile_on(
             check_grid(&resolved)?;
             bounds_seconds = t.elapsed().as_secs_f64();
             let j = Journal::start(resolved);
+            // Parts of another tiling (its journal gone) would number their points by
+            // that tiling's inputs: never reused.
+            remove_any(&folder.join(units::PARTS))?;
             std::fs::create_dir_all(&spill_dir)
                 .map_err(|e| Error::io(&spill_dir, "cannot create", e))?;
             folder.write(JOURNAL, &j)?;
@@ -247,8 +250,10 @@ pub fn tile_on(
         }
     };
     if journal.phase == Phase::Complete && manifest_path.exists() {
-        // A kill right after the journal said complete can leave the spill folder.
+        // A kill right after the journal said complete can leave the spill folder, or
+        // the units' parts.
         remove_any(&spill_dir)?;
+        remove_any(&folder.join(units::PARTS))?;
         let m = Manifest::read(&manifest_path)?;
         return Ok(summary(&journal, &m, false, true, 0.0, 0.0, 0.0));
     }

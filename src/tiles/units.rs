@@ -75,15 +75,16 @@ impl Plan {
         }
     }
 
-    /// Input `i`'s journal parameters: the tiling's, with only that input.
-    fn part_params(&self, i: usize) -> Params {
+    /// Input `i`'s journal parameters: the tiling's, with only that input; `None` when
+    /// the plan does not list it everywhere (not a plan the library wrote).
+    fn part_params(&self, i: usize) -> Option<Params> {
         let p = &self.journal;
-        Params {
-            inputs: p.inputs[i..=i].to_vec(),
-            counts: p.counts[i..=i].to_vec(),
-            formats: p.formats[i..=i].to_vec(),
+        Some(Params {
+            inputs: p.inputs.get(i..=i)?.to_vec(),
+            counts: p.counts.get(i..=i)?.to_vec(),
+            formats: p.formats.get(i..=i)?.to_vec(),
             ..p.clone()
-        }
+        })
     }
 }
 
@@ -147,18 +148,21 @@ pub fn bin_input(
     threads: usize,
     observer: &dyn Observer,
 ) -> Result<InputPart> {
-    let input = plan.inputs.get(index).ok_or_else(|| {
-        Error::Usage(format!(
-            "input {index}: the tiling has {} inputs",
-            plan.inputs.len()
-        ))
-    })?;
+    let (input, params) = plan
+        .inputs
+        .get(index)
+        .zip(plan.part_params(index))
+        .ok_or_else(|| {
+            Error::Usage(format!(
+                "input {index}: not an input of this tiling's plan ({} inputs); pass the plan the runner was given",
+                plan.inputs.len()
+            ))
+        })?;
     let dir = part_dir(out, index);
     // The part's lock: a second task binning the same input at once is refused.
     let folder = OutputFolder::open(&dir, &[])?;
     let spill = dir.join("spill");
     let journal_path = dir.join("journal.json");
-    let params = plan.part_params(index);
     let mut journal = match folder.read::<Journal>("journal.json")? {
         Some(j) if j.version == JOURNAL_VERSION && j.params == params => j,
         // Another tiling's part (the folder was reused): start this input over.
@@ -256,7 +260,15 @@ fn write_tile(
             let dir = part_dir(out, f.input).join("spill");
             let path = spill_path(&dir, unit.key, dims, kind);
             let from = if kind == 0 { hb } else { 0 };
-            let want = from + n * rb;
+            let want = n
+                .checked_mul(rb)
+                .and_then(|b| b.checked_add(from))
+                .ok_or_else(|| {
+                    Error::Usage(format!(
+                        "tile {}: {n} records do not fit a file: not a unit the library made",
+                        tile_name(unit.key, dims)
+                    ))
+                })?;
             let src =
                 File::open(&path).map_err(|e| Error::io(&path, "cannot open spill file", e))?;
             let len = src
@@ -397,10 +409,18 @@ pub(super) fn run(
             todo.len()
         )));
     }
+    let grid = plan.grid();
     for (e, u) in entries.iter().zip(&todo) {
         let core: u64 = u.fragments.iter().map(|f| f.core).sum();
         let halo: u64 = u.fragments.iter().map(|f| f.halo).sum();
-        if e.key[..] != u.key[..dims] || e.core != core || e.halo != halo {
+        // The whole entry as this tile's header gives it, but for the checksum.
+        let want = u64::from_str_radix(&e.checksum, 16).ok().map(|sum| {
+            assemble::entry(
+                &assemble::header(&grid, plan.journal.normals, u.key, core, halo),
+                sum,
+            )
+        });
+        if want.as_ref() != Some(e) {
             return Err(runner_error(format!(
                 "tile {} for tile {}",
                 e.file,

@@ -121,8 +121,9 @@ struct Ctx {
     shard_rows: u64,
 }
 
-/// Reads the model and opens the inputs, with every check that needs them.
-fn prepare(inputs: &[PathBuf], model: &Path, params: &ValidEncodeParams) -> Result<Ctx> {
+/// Reads the model and opens the input files (expanded and ordered), with every check that
+/// needs them.
+fn prepare(files: Vec<PathBuf>, model: &Path, params: &ValidEncodeParams) -> Result<Ctx> {
     // A missing train.json is allowed (a dictionary from elsewhere); a corrupt one is not.
     let tj = if model.join("train.json").exists() {
         Some(output::read_train_json(model)?)
@@ -177,7 +178,7 @@ fn prepare(inputs: &[PathBuf], model: &Path, params: &ValidEncodeParams) -> Resu
             "the dictionary holds NaN or infinite values",
         ));
     }
-    let set = SignalSet::open(inputs, &column)?;
+    let set = SignalSet::open_files(files, &column)?;
     if set.dim != n {
         return Err(Error::Usage(format!(
             "the inputs' `{column}` has {} values per row, but {} has atoms of dimension {n}",
@@ -230,8 +231,10 @@ pub struct ShardResult {
 /// given, and what the client found in them, which each worker checks it finds too.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EncodePlan {
-    /// The inputs, as given.
-    pub inputs: Vec<PathBuf>,
+    /// The input files, expanded and ordered by the client, as absolute paths: a worker
+    /// opens exactly these, in this order (sorting them again could order ties of file
+    /// names otherwise than the client's relative paths did).
+    pub files: Vec<PathBuf>,
     /// The model folder.
     pub model: PathBuf,
     /// The parameters.
@@ -262,7 +265,14 @@ pub fn encode_shard(
     shard: usize,
     threads: usize,
 ) -> Result<ShardResult> {
-    let ctx = prepare(&plan.inputs, &plan.model, &plan.params)?;
+    let shards = plan.rows.div_ceil(plan.params.shard_rows.max(1));
+    if plan.params.shard_rows == 0 || shard as u64 >= shards || plan.shards as u64 != shards {
+        return Err(Error::Usage(format!(
+            "encode shard {shard}: not a shard of this plan ({} rows in shards of {}, {} shards): pass the plan the runner was given",
+            plan.rows, plan.params.shard_rows, plan.shards
+        )));
+    }
+    let ctx = prepare(plan.files.clone(), &plan.model, &plan.params)?;
     if format!("{:016x}", ctx.dict_hash) != plan.dictionary_xxh64 || ctx.set.total_rows != plan.rows
     {
         return Err(Error::Usage(format!(
@@ -270,12 +280,6 @@ pub fn encode_shard(
             plan.model.display(),
             ctx.set.total_rows,
             plan.rows
-        )));
-    }
-    if shard >= plan.shards {
-        return Err(Error::Usage(format!(
-            "encode shard {shard}: the plan has {} shards",
-            plan.shards
         )));
     }
     let lo = shard as u64 * ctx.shard_rows;
@@ -314,7 +318,7 @@ pub fn encode_on(
     shards: Option<&dyn Shards>,
 ) -> Result<EncodeSummary> {
     let started = Instant::now();
-    let ctx = prepare(inputs, model, params)?;
+    let ctx = prepare(signals::expand_inputs(inputs)?, model, params)?;
     // The stage protocol (lock, a killed run's temporaries): `io::folder`. Nothing is
     // resumed: a run replaces whatever codes the folder held.
     let _folder = OutputFolder::open(out, &[])?;
@@ -330,7 +334,12 @@ pub fn encode_on(
             let abs =
                 |p: &Path| std::path::absolute(p).map_err(|e| Error::io(p, "cannot resolve", e));
             let plan = EncodePlan {
-                inputs: inputs.iter().map(|p| abs(p)).collect::<Result<_>>()?,
+                files: ctx
+                    .set
+                    .files
+                    .iter()
+                    .map(|f| abs(&f.path))
+                    .collect::<Result<_>>()?,
                 model: abs(model)?,
                 params: params.clone(),
                 rows: total,
