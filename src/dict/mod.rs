@@ -3,6 +3,7 @@
 
 pub mod checkpoint;
 pub mod encode;
+pub mod gemm;
 pub mod omp;
 pub mod output;
 pub mod pages;

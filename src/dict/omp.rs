@@ -10,6 +10,7 @@
 //! Signals are cut into fixed blocks of [`BLOCK`] rows and each block is coded by exactly the
 //! same arithmetic whichever thread runs it, so codes are identical for any thread count.
 
+use super::gemm::Packed;
 use super::simd::{self, multiversion};
 use rayon::prelude::*;
 
@@ -30,9 +31,8 @@ pub struct Dictionary {
     pub atoms: Vec<f32>,
     /// K × K, G = D Dᵀ in this layout (symmetric).
     pub gram: Vec<f32>,
-    /// The atoms transposed (n × K, row-major): the GEMM's B operand with unit stride along
-    /// K, which its packing reads as contiguous runs instead of gathering across atoms.
-    atoms_t: Vec<f32>,
+    /// Dᵀ packed once for the correlation GEMM of every block.
+    packed: Packed,
 }
 
 impl Dictionary {
@@ -61,18 +61,13 @@ impl Dictionary {
                 1,
             );
         }
-        let mut atoms_t = vec![0f32; n * k];
-        for (j, a) in atoms.chunks_exact(n).enumerate() {
-            for (p, &v) in a.iter().enumerate() {
-                atoms_t[p * k + j] = v;
-            }
-        }
+        let packed = Packed::new(n, k, &atoms);
         Dictionary {
             n,
             k,
             atoms,
             gram,
-            atoms_t,
+            packed,
         }
     }
 
@@ -158,11 +153,14 @@ struct Scratch {
     /// 1 / L_rr: divisions are slow and serial, so each diagonal is inverted once.
     inv: Vec<f64>,
     sel: Vec<usize>,
-    resid: Vec<f32>,
+    /// −c as f32, the update's coefficients.
+    coef: Vec<f32>,
+    /// `u32::MAX` per atom, 0 while it is selected: the update zeroes those correlations.
+    keep: Vec<u32>,
 }
 
 impl Scratch {
-    fn new(k: usize, s: usize, n: usize) -> Scratch {
+    fn new(k: usize, s: usize) -> Scratch {
         Scratch {
             corr: vec![0.0; BLOCK * k],
             alpha: vec![0.0; k],
@@ -172,14 +170,15 @@ impl Scratch {
             z: vec![0.0; s],
             inv: vec![0.0; s],
             sel: Vec::with_capacity(s),
-            resid: vec![0.0; n],
+            coef: Vec::with_capacity(s),
+            keep: vec![u32::MAX; k],
         }
     }
 }
 
 /// Bytes of scratch one coding task holds.
-pub fn scratch_bytes(n: usize, k: usize, s: usize) -> u64 {
-    ((BLOCK * k + k + n) * 4 + (s * s + 4 * s) * 8 + s * 8) as u64
+pub fn scratch_bytes(k: usize, s: usize) -> u64 {
+    ((BLOCK * k + 2 * k + s) * 4 + (s * s + 4 * s) * 8 + s * 8) as u64
 }
 
 /// Codes `signals` (m × n, row-major) with at most `s` atoms each into `codes`, in
@@ -197,7 +196,7 @@ pub fn encode(dict: &Dictionary, signals: &[f32], s: usize, codes: &mut Codes) {
         .zip(codes.nnz.par_chunks_mut(BLOCK))
         .zip(codes.residual2.par_chunks_mut(BLOCK))
         .for_each_init(
-            || Scratch::new(dict.k, s.max(1), n),
+            || Scratch::new(dict.k, s.max(1)),
             |scr, ((((f, atoms), values), nnz), r2)| {
                 encode_block(dict, f, s, slots, scr, atoms, values, nnz, r2);
             },
@@ -234,27 +233,8 @@ fn encode_block_impl(
 ) {
     let (n, k) = (dict.n, dict.k);
     let rows = f.len() / n;
-    // SAFETY: `f` is rows×n row-major (strides n, 1); `atoms_t` is Dᵀ, an n×K row-major
-    // matrix (strides K, 1); `corr` holds BLOCK×K ≥ rows×K values written with strides
-    // (K, 1). Every index touched lies inside its buffer.
-    unsafe {
-        matrixmultiply::sgemm(
-            rows,
-            n,
-            k,
-            1.0,
-            f.as_ptr(),
-            n as isize,
-            1,
-            dict.atoms_t.as_ptr(),
-            k as isize,
-            1,
-            0.0,
-            scr.corr.as_mut_ptr(),
-            k as isize,
-            1,
-        );
-    }
+    dict.packed
+        .correlate(&dict.atoms, f, &mut scr.corr[..rows * k]);
     for i in 0..rows {
         let x = &f[i * n..(i + 1) * n];
         let got = omp_one(
@@ -267,13 +247,12 @@ fn encode_block_impl(
         );
         nnz[i] = got as u16;
         // The residual from the stored f32 values, so that it is the error a reader of the
-        // codes will see (n·s flops, small beside the GEMM's n·K).
-        scr.resid.copy_from_slice(x);
-        for t in 0..got {
-            let d = dict.atom(atoms[i * slots + t] as usize);
-            simd::axpy_f32(&mut scr.resid, -values[i * slots + t], d);
-        }
-        r2[i] = simd::sum_sq_f32(&scr.resid);
+        // codes will see (n·s flops, small beside the GEMM's n·K), in one pass.
+        scr.coef.clear();
+        scr.coef
+            .extend(values[i * slots..i * slots + got].iter().map(|&v| -v));
+        let idx = &atoms[i * slots..i * slots + got];
+        r2[i] = simd::residual_sq(x, &scr.coef, &dict.atoms, idx);
     }
 }
 
@@ -299,15 +278,19 @@ fn omp_one(
         z,
         inv,
         sel,
+        coef,
+        keep,
         ..
     } = scr;
     let alpha0 = &corr[i * k..(i + 1) * k];
     alpha.copy_from_slice(alpha0);
     sel.clear();
+    // The largest |α|, kept from the update that computed α.
+    let mut best = simd::max_abs(alpha0);
     // Tiny-correlation exit: below this the signal is represented to f32 precision.
-    let tiny = simd::max_abs(alpha0) * 1e-6;
+    let tiny = best * 1e-6;
     for step in 0..s {
-        let Some((j, _)) = simd::argmax_abs(alpha, tiny) else {
+        let Some(j) = simd::argmax_abs_known(alpha, best, tiny) else {
             break;
         };
         let gjj = g[j * k + j] as f64;
@@ -355,18 +338,17 @@ fn omp_one(
         if len == s {
             break;
         }
-        // α = α⁰ − G_I c (G's rows are its columns: it is symmetric).
-        alpha.copy_from_slice(alpha0);
-        for r in 0..len {
-            simd::axpy_f32(alpha, -(c[r] as f32), &g[sel[r] * k..(sel[r] + 1) * k]);
-        }
-        for &t in sel.iter() {
-            alpha[t] = 0.0;
-        }
+        // α = α⁰ − G_I c (G's rows are its columns: it is symmetric), with the selected
+        // atoms' correlations zeroed, in one pass that also finds the next max |α|.
+        keep[j] = 0;
+        coef.clear();
+        coef.extend(c[..len].iter().map(|&v| -(v as f32)));
+        best = simd::omp_update_max(alpha, alpha0, coef, g, k, sel, keep);
     }
     for (r, &j) in sel.iter().enumerate() {
         atoms[r] = j as u32;
         values[r] = c[r] as f32;
+        keep[j] = u32::MAX;
     }
     sel.len()
 }

@@ -105,6 +105,22 @@ fn max_abs_lanes(x: &[f32]) -> f32 {
     best
 }
 
+/// The first index of a largest |x_i| when the caller knows that maximum `best` (from
+/// [`max_abs`] or [`omp_update_max`]); `None` when `best` ≤ `floor` or is NaN. Picks what
+/// [`argmax_abs`] picks.
+#[inline(always)]
+pub fn argmax_abs_known(x: &[f32], best: f32, floor: f32) -> Option<usize> {
+    if best <= floor || best.is_nan() {
+        return None;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: AVX2 (which implies AVX) was just detected on this CPU.
+        return Some(unsafe { avx2::first_abs_eq(x, best) });
+    }
+    Some(x.iter().position(|v| v.abs() == best).unwrap_or(0))
+}
+
 /// The first index of the largest |x_i|, and that value; `None` when every |x_i| ≤ `floor`.
 /// Two passes, both vectorisable: the maximum by lanes ([`max_abs`]), then the first chunk
 /// holding a value of that size. That picks what a scalar "first strictly greater" scan
@@ -121,6 +137,42 @@ pub fn argmax_abs(x: &[f32], floor: f32) -> Option<(usize, f32)> {
         return Some((unsafe { avx2::first_abs_eq(x, best) }, best));
     }
     Some((x.iter().position(|v| v.abs() == best).unwrap_or(0), best))
+}
+
+/// Batch-OMP's correlation update in one pass: α_i = α⁰_i + Σ_r a_r·G[sel_r, i], then
+/// α_i = 0 where `keep_i` is 0, and returns max_i |α_i| (0 when `k` is 0).
+///
+/// Each α_i gets exactly the operations of a copy of α⁰ followed by one [`axpy_f32`] per
+/// selected row in `sel`'s order and the zeroing of the selected entries (a multiply then an
+/// add, no FMA), so the bits equal that sequence's; the maximum is exact, so its order does
+/// not matter. One pass instead of `sel.len() + 2` keeps α in registers (§II.C: OMP, eq. 1).
+///
+/// `g` is K × K row-major (`k` its side); `keep` is 0 or `u32::MAX` per entry.
+#[inline(always)]
+pub fn omp_update_max(
+    alpha: &mut [f32],
+    alpha0: &[f32],
+    a: &[f32],
+    g: &[f32],
+    k: usize,
+    sel: &[usize],
+    keep: &[u32],
+) -> f32 {
+    assert!(alpha.len() == k && alpha0.len() == k && keep.len() == k && g.len() >= k * k);
+    assert!(a.len() == sel.len() && sel.iter().all(|&j| j < k));
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: AVX2 was just detected; the shapes were checked above.
+        return unsafe { avx2::omp_update_max(alpha, alpha0, a, g, k, sel, keep) };
+    }
+    for i in 0..k {
+        let mut v = alpha0[i];
+        for (&ar, &j) in a.iter().zip(sel) {
+            v += ar * g[j * k + i];
+        }
+        alpha[i] = if keep[i] != 0 { v } else { 0.0 };
+    }
+    max_abs_lanes(alpha)
 }
 
 /// Explicit AVX kernels for the loops above whose results are exact (maxima and
@@ -166,6 +218,86 @@ mod avx2 {
         best
     }
 
+    /// [`super::omp_update_max`] in lanes of 8, four vectors at a time.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `alpha`, `alpha0` and `keep` hold `k` values, `g` at least `k·k`,
+    /// `a` as many as `sel`, and every `sel` entry is below `k`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn omp_update_max(
+        alpha: &mut [f32],
+        alpha0: &[f32],
+        a: &[f32],
+        g: &[f32],
+        k: usize,
+        sel: &[usize],
+        keep: &[u32],
+    ) -> f32 {
+        let mut m = _mm256_setzero_ps();
+        let (gp, a0, out, kp) = (
+            g.as_ptr(),
+            alpha0.as_ptr(),
+            alpha.as_mut_ptr(),
+            keep.as_ptr(),
+        );
+        let mut i = 0;
+        // SAFETY (the whole body): every offset read or written is below `k` in `alpha`,
+        // `alpha0` and `keep`, and below `j·k + k ≤ k·k` in `g`, by the caller's contract.
+        unsafe {
+            while i + 32 <= k {
+                let mut v0 = _mm256_loadu_ps(a0.add(i));
+                let mut v1 = _mm256_loadu_ps(a0.add(i + 8));
+                let mut v2 = _mm256_loadu_ps(a0.add(i + 16));
+                let mut v3 = _mm256_loadu_ps(a0.add(i + 24));
+                for (&ar, &j) in a.iter().zip(sel) {
+                    let c = _mm256_set1_ps(ar);
+                    let row = gp.add(j * k + i);
+                    v0 = _mm256_add_ps(v0, _mm256_mul_ps(c, _mm256_loadu_ps(row)));
+                    v1 = _mm256_add_ps(v1, _mm256_mul_ps(c, _mm256_loadu_ps(row.add(8))));
+                    v2 = _mm256_add_ps(v2, _mm256_mul_ps(c, _mm256_loadu_ps(row.add(16))));
+                    v3 = _mm256_add_ps(v3, _mm256_mul_ps(c, _mm256_loadu_ps(row.add(24))));
+                }
+                for (q, v) in [v0, v1, v2, v3].into_iter().enumerate() {
+                    let mask = _mm256_castsi256_ps(_mm256_loadu_si256(kp.add(i + 8 * q).cast()));
+                    let v = _mm256_and_ps(v, mask);
+                    _mm256_storeu_ps(out.add(i + 8 * q), v);
+                    m = _mm256_max_ps(abs8(v), m);
+                }
+                i += 32;
+            }
+            while i + 8 <= k {
+                let mut v = _mm256_loadu_ps(a0.add(i));
+                for (&ar, &j) in a.iter().zip(sel) {
+                    let c = _mm256_set1_ps(ar);
+                    v = _mm256_add_ps(v, _mm256_mul_ps(c, _mm256_loadu_ps(gp.add(j * k + i))));
+                }
+                let mask = _mm256_castsi256_ps(_mm256_loadu_si256(kp.add(i).cast()));
+                let v = _mm256_and_ps(v, mask);
+                _mm256_storeu_ps(out.add(i), v);
+                m = _mm256_max_ps(abs8(v), m);
+                i += 8;
+            }
+        }
+        let mut lanes = [0f32; 8];
+        // SAFETY: `lanes` has room for 8 f32s.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), m) };
+        let mut best = 0f32;
+        for &v in &lanes {
+            best = if v > best { v } else { best };
+        }
+        for i in i..k {
+            let mut v = alpha0[i];
+            for (&ar, &j) in a.iter().zip(sel) {
+                v += ar * g[j * k + i];
+            }
+            let v = if keep[i] != 0 { v } else { 0.0 };
+            alpha[i] = v;
+            let v = v.abs();
+            best = if v > best { v } else { best };
+        }
+        best
+    }
+
     /// The first i with |x_i| == `best`, which the caller knows exists (0 otherwise).
     #[target_feature(enable = "avx2")]
     pub(super) fn first_abs_eq(x: &[f32], best: f32) -> usize {
@@ -200,6 +332,40 @@ pub fn sum_sq_f32(x: &[f32]) -> f64 {
     }
     let mut t: f64 = s.iter().sum();
     for &v in chunks.remainder() {
+        t += v as f64 * v as f64;
+    }
+    t
+}
+
+/// ‖x + Σ_t a_t·d_t‖² in f64, d_t being row `idx_t` of the K × n row-major `atoms`: a
+/// code's residual norm in one pass. Bit for bit the same as copying x, one [`axpy_f32`]
+/// per t in order, then [`sum_sq_f32`]: each entry gets the same operations, and the squares
+/// go into the same 16 lanes in the same order.
+#[inline(always)]
+pub fn residual_sq(x: &[f32], a: &[f32], atoms: &[f32], idx: &[u32]) -> f64 {
+    let n = x.len();
+    assert!(a.len() == idx.len() && idx.iter().all(|&j| (j as usize + 1) * n <= atoms.len()));
+    let mut s = [0f64; LANES];
+    let full = n / LANES * LANES;
+    for base in (0..full).step_by(LANES) {
+        let mut v = [0f32; LANES];
+        v.copy_from_slice(&x[base..base + LANES]);
+        for (&ar, &j) in a.iter().zip(idx) {
+            let d = &atoms[j as usize * n + base..j as usize * n + base + LANES];
+            for l in 0..LANES {
+                v[l] += ar * d[l];
+            }
+        }
+        for l in 0..LANES {
+            s[l] += v[l] as f64 * v[l] as f64;
+        }
+    }
+    let mut t: f64 = s.iter().sum();
+    for p in full..n {
+        let mut v = x[p];
+        for (&ar, &j) in a.iter().zip(idx) {
+            v += ar * atoms[j as usize * n + p];
+        }
         t += v as f64 * v as f64;
     }
     t
@@ -247,6 +413,57 @@ mod tests {
         assert_eq!(argmax_abs(&y, 3.0), None);
         let z = [0f32, 1.0, -1.0];
         assert_eq!(argmax_abs(&z, 0.0), Some((1, 1.0)));
+    }
+
+    /// The one-pass OMP update and residual against the sequences of plain kernels they
+    /// replace, bit for bit, on lengths around the lane widths, with NaNs among the inputs.
+    #[test]
+    fn fused_update_and_residual_equal_the_plain_sequences() {
+        let mut st = 11u64;
+        let mut next = |nan: bool| {
+            st = crate::hash::lcg(st);
+            if nan && st >> 58 == 0 {
+                f32::NAN
+            } else {
+                ((st >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            }
+        };
+        for k in [1usize, 7, 8, 9, 31, 32, 33, 64, 100, 256] {
+            for len in [0usize, 1, 3, 8] {
+                let g: Vec<f32> = (0..k * k).map(|_| next(false)).collect();
+                let alpha0: Vec<f32> = (0..k).map(|_| next(true)).collect();
+                let sel: Vec<usize> = (0..len).map(|r| (r * 7 + 3) % k).collect();
+                let a: Vec<f32> = (0..len).map(|_| next(false)).collect();
+                let mut keep = vec![u32::MAX; k];
+                let mut want = alpha0.clone();
+                for (&ar, &j) in a.iter().zip(&sel) {
+                    axpy_f32(&mut want, ar, &g[j * k..(j + 1) * k]);
+                }
+                for &j in &sel {
+                    keep[j] = 0;
+                    want[j] = 0.0;
+                }
+                let mut got = vec![f32::NAN; k];
+                let best = omp_update_max(&mut got, &alpha0, &a, &g, k, &sel, &keep);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "k {k} len {len}");
+                assert_eq!(best, max_abs_lanes(&want), "k {k} len {len}");
+                assert_eq!(
+                    argmax_abs_known(&got, best, 0.0),
+                    argmax_abs(&want, 0.0).map(|p| p.0)
+                );
+                // The residual: x − Σ v_t d_t over rows of a k × n matrix (n = k here).
+                let x: Vec<f32> = (0..k).map(|_| next(false)).collect();
+                let idx: Vec<u32> = sel.iter().map(|&j| j as u32).collect();
+                let mut r = x.clone();
+                for (&ar, &j) in a.iter().zip(&sel) {
+                    axpy_f32(&mut r, ar, &g[j * k..(j + 1) * k]);
+                }
+                let want = sum_sq_f32(&r);
+                let got = residual_sq(&x, &a, &g, &idx);
+                assert_eq!(got.to_bits(), want.to_bits(), "k {k} len {len}");
+            }
+        }
     }
 
     /// The dispatched kernels (AVX2 where the CPU has it) against plain scalar scans, on

@@ -43,8 +43,8 @@ pub(super) fn plan_memory(
     let code = Codes::bytes_per_signal(s);
     let mut fixed = vec![
         (
-            "dictionary (f64 master, f32 copy and its transpose)".to_string(),
-            k64 * n64 * 16,
+            "dictionary (f64 master, f32 copy and its packed transpose)".to_string(),
+            k64 * n64 * 12 + super::super::gemm::Packed::bytes(n, k),
         ),
         ("Gram matrix G".to_string(), k64 * k64 * 4),
         ("statistics A (f64)".to_string(), k64 * k64 * 8),
@@ -55,7 +55,7 @@ pub(super) fn plan_memory(
         ),
         (
             "coding scratch".to_string(),
-            threads as u64 * omp::scratch_bytes(n, k, s),
+            threads as u64 * omp::scratch_bytes(k, s),
         ),
         (
             "decode buffers".to_string(),
@@ -116,7 +116,7 @@ pub(super) fn plan_memory(
     }
     // The default batch is chosen without the per-thread scratch, so that it (and with it
     // the result) does not depend on the thread count; the full plan is checked below.
-    let scratch = threads as u64 * omp::scratch_bytes(n, k, s);
+    let scratch = threads as u64 * omp::scratch_bytes(k, s);
     let fit = |b: usize| {
         (b as u64)
             .checked_mul(per_batch_row)
