@@ -9,14 +9,18 @@ Usage: benches/dict_bench.py [--repeats R] [--bin PATCHDICT] [--data DIR] [--thr
 Data: DIR/signals.parquet (column `coeffs`, fixed_size_list<float32, n>) and
 DIR/true_dictionary.npy; K=256, L=8 (the signals100k set). Each repeat runs:
   * anchor (in this process, calls copied from ../shared/bench/anchor_dictlearn.py):
-    `spams.omp` on all rows with the random-rows initial dictionary, T threads (signals/s),
-    then `spams.trainDL` 5 epochs (iter = 5N/512, batchsize 512, SPARSITY mode, lambda1=L);
+    `spams.trainDL` 5 epochs (iter = 5N/512, batchsize 512, SPARSITY mode, lambda1=L), from
+    the random-rows initial dictionary, in float64 as anchor_dictlearn.py runs it;
   * ours, whole processes: `patchdict train DATA --out TMP --atoms 256 --sparsity 8 -q --json`
-    (defaults otherwise), then `patchdict encode DATA --model TMP --out TMP2 --json`
-    (rows/s = N / wall, and its own coding_signals_per_sec).
+    (defaults otherwise);
+  * the coding anchor on equal terms with ours: `spams.omp` on all rows, in memory, with
+    *our learned* dictionary (the one encode uses), T threads, on float32 arrays (the goal's
+    precision, ours) and, for reference, on float64 arrays (signals/s);
+  * ours: `patchdict encode DATA --model TMP --out TMP2 --json`, a whole process, Parquet in
+    and out (rows/s = N / wall, and its own coding_signals_per_sec).
 RMSE (both): sklearn `sparse_encode` OMP (L=8) of the first 10k rows with the learned
 dictionary; recovery: a true atom is found when some learned atom has 1 - |<d,d0>| < 0.01.
-Goals: train time / SPAMS 5-epoch time <= 0.2; encode rows/s / SPAMS omp signals/s >= 3.
+Goals: train time / SPAMS 5-epoch time <= 0.2; encode rows/s / SPAMS omp float32 signals/s >= 3.
 
 --memory: also trains on --memory-data (signals1m) with --memory-budget, once with
 --batch-size unspecified and once with --batch-size B, and reports peak RSS (wait4
@@ -104,14 +108,13 @@ def main():
         Dinit /= np.linalg.norm(Dinit, axis=1, keepdims=True)
         Xf = np.asfortranarray(X.T.astype(np.float64)); Df = np.asfortranarray(Dinit.T)
         m = min(N, 100000)
-        r = {k: [] for k in ("sp_omp", "sp_dl_s", "sp_dl_rmse", "sp_dl_rec", "tr_s", "tr_rss", "tr_rmse",
+        X32 = np.asfortranarray(X[:m].T)
+        r = {k: [] for k in ("sp_omp", "sp_omp64", "sp_dl_s", "sp_dl_rmse", "sp_dl_rec", "tr_s", "tr_rss", "tr_rmse",
                              "tr_rec", "tr_normdev", "tr_heldout", "tr_epochs", "en_s", "en_rows", "en_coding",
                              "en_rss", "en_reported")}
         model, codes = os.path.join(work, "model"), os.path.join(work, "codes")
         for rep in range(a.repeats):
             # anchor
-            t = time.perf_counter(); spams.omp(Xf[:, :m], Df, L=L, numThreads=a.threads)
-            r["sp_omp"].append(m / (time.perf_counter() - t))
             t = time.perf_counter()
             D = spams.trainDL(Xf, D=Df, mode=spams.spams_wrap.SPARSITY, lambda1=L, iter=EPOCHS * N // BATCH,
                               batchsize=BATCH, numThreads=a.threads, verbose=False).T
@@ -128,6 +131,14 @@ def main():
             r["tr_s"].append(w); r["tr_rss"].append(rss)
             r["tr_rmse"].append(rmse_omp(Xe, Dm)); r["tr_rec"].append(recovery(Dm, D0))
             r["tr_normdev"].append(norm_dev(Dm))
+            # the coding anchor: the same rows, the same dictionary as our encode below
+            D32 = np.asfortranarray(Dm.T)
+            t = time.perf_counter(); spams.omp(X32, D32, L=L, numThreads=a.threads)
+            r["sp_omp"].append(m / (time.perf_counter() - t))
+            D64, X64 = np.asfortranarray(D32.astype(np.float64)), np.asfortranarray(X32.astype(np.float64))
+            t = time.perf_counter(); spams.omp(X64, D64, L=L, numThreads=a.threads)
+            r["sp_omp64"].append(m / (time.perf_counter() - t))
+            del D64, X64
             r["tr_heldout"].append(s.get("heldout_rmse")); r["tr_epochs"].append(s.get("epochs"))
             if rep == 0:
                 result["train_summary_first"] = s
@@ -138,7 +149,7 @@ def main():
             r["en_coding"].append(e.get("coding_signals_per_sec")); r["en_reported"].append(e.get("signals_per_sec"))
             if rep == 0:
                 result["encode_summary_first"] = e
-            print(f"# repeat {rep + 1}/{a.repeats}: spams omp {r['sp_omp'][-1]:.0f}/s, trainDL {r['sp_dl_s'][-1]:.2f}s;"
+            print(f"# repeat {rep + 1}/{a.repeats}: spams omp f32 {r['sp_omp'][-1]:.0f}/s f64 {r['sp_omp64'][-1]:.0f}/s, trainDL {r['sp_dl_s'][-1]:.2f}s;"
                   f" ours train {r['tr_s'][-1]:.2f}s, encode {r['en_rows'][-1]:.0f} rows/s;"
                   f" load {os.getloadavg()[0]:.2f}", file=sys.stderr, flush=True)
 
@@ -146,7 +157,8 @@ def main():
             v = [x for x in r[k] if x is not None]
             return med(v) if v else None
         rows += [
-            ("spams omp (2 thr, init D)", f"{m_('sp_omp'):,.0f} sig/s", "", ""),
+            ("spams omp f32 (our D, in memory)", f"{m_('sp_omp'):,.0f} sig/s", "", ""),
+            ("spams omp f64 (our D, in memory)", f"{m_('sp_omp64'):,.0f} sig/s", "", ""),
             (f"spams trainDL {EPOCHS} ep", f"{m_('sp_dl_s'):.2f} s", f"{m_('sp_dl_rmse'):.5f}", f"{m_('sp_dl_rec'):.3f}"),
             ("patchdict train (process)", f"{m_('tr_s'):.2f} s", f"{m_('tr_rmse'):.5f}", f"{m_('tr_rec'):.3f}"),
             ("patchdict encode (process)", f"{m_('en_rows'):,.0f} rows/s", "", ""),
@@ -157,7 +169,8 @@ def main():
         en_ratio_coding = m_("en_coding") / m_("sp_omp") if m_("en_coding") else None
         result.update({
             "N": N, "dim": n, "K": K, "L": L, "spams_threads": a.threads,
-            "spams_omp_signals_per_s": round(m_("sp_omp")),
+            "spams_omp_f32_signals_per_s": round(m_("sp_omp")),
+            "spams_omp_f64_signals_per_s": round(m_("sp_omp64")),
             "spams_traindl5_s": round(m_("sp_dl_s"), 3), "spams_traindl5_rmse": m_("sp_dl_rmse"),
             "spams_traindl5_recovery": m_("sp_dl_rec"),
             "ours_train_s": round(m_("tr_s"), 3), "ours_train_rmse": m_("tr_rmse"), "ours_train_recovery": m_("tr_rec"),
@@ -167,13 +180,14 @@ def main():
             "ours_encode_reported_signals_per_sec": m_("en_reported"),
             "ours_encode_coding_signals_per_sec": m_("en_coding"), "ours_encode_peak_rss_mib": round(m_("en_rss"), 1),
             "ratio_train_over_spams5": round(tr_ratio, 3), "goal_train_ratio_max": 0.2,
-            "ratio_encode_over_spams_omp": round(en_ratio, 2), "goal_encode_ratio_min": 3,
+            "ratio_encode_over_spams_omp_f32": round(en_ratio, 2),
+            "ratio_encode_over_spams_omp_f64": round(m_("en_rows") / m_("sp_omp64"), 2), "goal_encode_ratio_min": 3,
             "ratio_encode_coding_over_spams_omp": round(en_ratio_coding, 2) if en_ratio_coding else None,
             "raw": {k: [round(x, 5) if isinstance(x, float) else x for x in v] for k, v in r.items()},
         })
         rows += [
             ("ratio train / spams 5 ep", f"{tr_ratio:.3f}", "goal <= 0.2", "OK" if tr_ratio <= 0.2 else "MISS"),
-            ("ratio encode / spams omp", f"{en_ratio:.2f}", "goal >= 3", "OK" if en_ratio >= 3 else "MISS"),
+            ("ratio encode / spams omp f32", f"{en_ratio:.2f}", "goal >= 3", "OK" if en_ratio >= 3 else "MISS"),
         ]
         if en_ratio_coding:
             rows.append(("  (coding-only rate / spams omp)", f"{en_ratio_coding:.2f}", "", ""))
