@@ -31,6 +31,8 @@ pub struct Dictionary {
     pub atoms: Vec<f32>,
     /// K × K, G = D Dᵀ in this layout (symmetric).
     pub gram: Vec<f32>,
+    /// G's diagonal, in f64: read once per OMP step, where a row of G would be a cache miss.
+    diag: Vec<f64>,
     /// Dᵀ packed once for the correlation GEMM of every block.
     packed: Packed,
 }
@@ -62,11 +64,13 @@ impl Dictionary {
             );
         }
         let packed = Packed::new(n, k, &atoms);
+        let diag = (0..k).map(|j| gram[j * k + j] as f64).collect();
         Dictionary {
             n,
             k,
             atoms,
             gram,
+            diag,
             packed,
         }
     }
@@ -293,7 +297,7 @@ fn omp_one(
         let Some(j) = simd::argmax_abs_known(alpha, best, tiny) else {
             break;
         };
-        let gjj = g[j * k + j] as f64;
+        let gjj = dict.diag[j];
         if step == 0 {
             if gjj <= 0.0 {
                 break;

@@ -363,8 +363,25 @@ fn plain(float: Float, b: &[u8], nv: usize, out: &mut Vec<f32>) -> Result<(), St
         return Err(format!("{} bytes of values for {nv} values", b.len()));
     }
     out.reserve(nv);
-    // chunks_exact + from_le_bytes compiles to a plain copy loop on little-endian targets.
     match float {
+        #[cfg(target_endian = "little")]
+        Float::F32 => {
+            // PLAIN floats are little-endian IEEE 754, this target's layout: one memcpy
+            // (perf put the element-wise `extend` at 4% of `encode`).
+            let len = out.len();
+            // SAFETY: `reserve` made room for `nv` more f32s after `len`; `b` holds exactly
+            // `nv · 4` bytes (checked above); the two buffers do not overlap, and every bit
+            // pattern is a valid f32. The new length covers only the bytes just written.
+            unsafe {
+                std::ptr::copy_nonoverlapping(
+                    b.as_ptr(),
+                    out.as_mut_ptr().add(len).cast::<u8>(),
+                    nv * 4,
+                );
+                out.set_len(len + nv);
+            }
+        }
+        #[cfg(not(target_endian = "little"))]
         Float::F32 => out.extend(
             b.chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),

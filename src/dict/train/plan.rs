@@ -46,7 +46,10 @@ pub(super) fn plan_memory(
             "dictionary (f64 master, f32 copy and its packed transpose)".to_string(),
             k64 * n64 * 12 + super::super::gemm::Packed::bytes(n, k),
         ),
-        ("Gram matrix G".to_string(), k64 * k64 * 4),
+        (
+            "Gram matrix G and its diagonal".to_string(),
+            k64 * k64 * 4 + k64 * 8,
+        ),
         ("statistics A (f64)".to_string(), k64 * k64 * 8),
         ("statistics B (f64)".to_string(), k64 * n64 * 8),
         (
