@@ -14,10 +14,11 @@ with the halo the radius needs (2R + 7·0.66R, rounded up), then R times, interl
     stage (patches/s, tile points/s), with peak RSS (wait4 ru_maxrss, mapped pages count).
 Prints JSON lines with medians and the ratio normals/s ÷ Open3D's.
 
-With --baseline BIN, each run also times BIN's `patches` (another patchdict build, e.g.
-the commit before a change) on the same tiles with the same arguments, interleaved with
-ours, whole process against whole process; the last line gives the ratio of the median
-wall times. Both binaries should come from the same cargo profile (--patchdict picks ours).
+With --baseline BIN (another patchdict build, e.g. an older commit), each run times both
+binaries end to end, interleaved: `tile` of the same LAS file into a folder of its own, then
+`patches` of those tiles with the same arguments, whole process against whole process. The
+last line gives the ratios of the median wall times, tile + patches and patches alone. Both
+binaries should come from the same cargo profile (--patchdict picks ours).
 
 With --anchor-data the file is instead the anchor script's own synthetic terrain
 (`anchor_io.py DIR N`: N points uniformly random over 1 km², in random order), written
@@ -71,7 +72,13 @@ def main():
                       "s": round(w, 2), "peak_rss_mib": round(r, 1)}), flush=True)
     out = os.path.join(a.work, "patch-out")
     anchor = os.path.join(ROOT, "..", "shared", "bench", "anchor_io.py")
-    o3d, ours, whole, base = [], [], [], []
+    o3d, ours, whole, base, tile_s, base_tile_s = [], [], [], [], [], []
+    base_tiles = os.path.join(a.work, f"patch-tiles{a.points}-baseline")
+
+    def tile_into(binary, folder):
+        shutil.rmtree(folder, ignore_errors=True)
+        tw, _, _ = timed([binary, "tile", files["las"], "--out", folder, "--halo", str(halo), "--quiet", "--json"])
+        return tw
     env = dict(os.environ, OMP_NUM_THREADS="2")
     for _ in range(a.runs):
         if not a.no_anchor:
@@ -80,6 +87,8 @@ def main():
                 rec = json.loads(line)
                 if rec.get("what", "").startswith("open3d estimate_normals"):
                     o3d.append(rec["points_per_s"])
+        if a.baseline:
+            tile_s.append(tile_into(pd, tiles))
         shutil.rmtree(out, ignore_errors=True)
         w, rss, text = timed([pd, "patches", tiles, "--out", out, "--radius", str(a.radius),
                                   "--memory-budget", a.budget, "--quiet", "--json"])
@@ -87,8 +96,9 @@ def main():
         ours.append(s["timing"]["normals_per_sec"])
         whole.append((w, rss, s))
         if a.baseline:
+            base_tile_s.append(tile_into(os.path.abspath(a.baseline), base_tiles))
             shutil.rmtree(out, ignore_errors=True)
-            bw, brss, btext = timed([os.path.abspath(a.baseline), "patches", tiles, "--out", out,
+            bw, brss, btext = timed([os.path.abspath(a.baseline), "patches", base_tiles, "--out", out,
                                      "--radius", str(a.radius), "--memory-budget", a.budget,
                                      "--quiet", "--json"])
             base.append((bw, brss, json.loads(btext)))
@@ -107,15 +117,24 @@ def main():
     print(json.dumps(line))
     if base:
         bs = base[0][2]["totals"]
-        print(json.dumps({"what": "patches, ours against --baseline, whole process",
+        ends = [t + x[0] for t, x in zip(tile_s, whole)]
+        base_ends = [t + x[0] for t, x in zip(base_tile_s, base)]
+        print(json.dumps({"what": "tile + patches, ours against --baseline, whole processes, each its own tiles",
+                          "ours_tile_median_s": round(med(tile_s), 2),
+                          "baseline_tile_median_s": round(med(base_tile_s), 2),
+                          "ours_end_to_end_median_s": round(med(ends), 2),
+                          "baseline_end_to_end_median_s": round(med(base_ends), 2),
+                          "speedup_end_to_end": round(med(base_ends) / med(ends), 2),
                           "ours_median_s": round(med(x[0] for x in whole), 2),
                           "baseline_median_s": round(med(x[0] for x in base), 2),
                           "ratio_ours_over_baseline": round(med(x[0] for x in whole) / med(x[0] for x in base), 2),
+                          "speedup_patches": round(med(x[0] for x in base) / med(x[0] for x in whole), 2),
                           "baseline_patches": bs["patches"], "baseline_rows": bs["rows"],
                           "baseline_peak_rss_mib_max": round(max(x[1] for x in base), 1),
                           "baseline_timing_of_first_run": base[0][2]["timing"]}), flush=True)
     shutil.rmtree(out, ignore_errors=True)
     shutil.rmtree(tiles, ignore_errors=True)
+    shutil.rmtree(base_tiles, ignore_errors=True)
     if a.delete_input:
         for f in files.values():
             os.remove(f)
