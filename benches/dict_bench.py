@@ -15,7 +15,8 @@ DIR/true_dictionary.npy; K=256, L=8 (the signals100k set). Each repeat runs:
     (defaults otherwise);
   * the coding anchor on equal terms with ours: `spams.omp` on all rows, in memory, with
     *our learned* dictionary (the one encode uses), T threads, on float32 arrays (the goal's
-    precision, ours) and, for reference, on float64 arrays (signals/s);
+    precision, ours) and, for reference, on float64 arrays (signals/s); eps and lambda1 are
+    given as 0 and every code must hold L atoms (see `spams_omp`);
   * ours: `patchdict encode DATA --model TMP --out TMP2 --json`, a whole process, Parquet in
     and out (rows/s = N / wall, and its own coding_signals_per_sec).
 RMSE (both): sklearn `sparse_encode` OMP (L=8) of the first 10k rows with the learned
@@ -52,6 +53,20 @@ def rmse_omp(Xe, D):
     from sklearn.decomposition import sparse_encode
     C = sparse_encode(Xe, D, algorithm="omp", n_nonzero_coefs=L)
     return float(np.sqrt(np.mean((Xe - C @ D) ** 2)))
+
+
+def spams_omp(X, D, threads):
+    """spams.omp with L atoms a signal, refusing a result that is not L atoms a signal.
+
+    eps and lambda1 are passed explicitly (0: no early stop). Without them spams-bin 2.6.14's
+    float32 path reads an uninitialised tolerance: in about a third of processes every code
+    came back empty, in a third of the time, which an earlier version of this script timed
+    as coding."""
+    import spams
+    C = spams.omp(X, D, L=L, eps=0.0, lambda1=0.0, numThreads=threads)
+    if C.nnz != L * X.shape[1]:
+        sys.exit(f"spams.omp ({X.dtype}) returned {C.nnz} nonzeros for {X.shape[1]} signals, expected {L} each")
+    return C
 
 
 def recovery(D, D0):
@@ -133,12 +148,16 @@ def main():
             r["tr_normdev"].append(norm_dev(Dm))
             # the coding anchor: the same rows, the same dictionary as our encode below
             D32 = np.asfortranarray(Dm.T)
-            t = time.perf_counter(); spams.omp(X32, D32, L=L, numThreads=a.threads)
+            t = time.perf_counter(); C = spams_omp(X32, D32, a.threads)
             r["sp_omp"].append(m / (time.perf_counter() - t))
             D64, X64 = np.asfortranarray(D32.astype(np.float64)), np.asfortranarray(X32.astype(np.float64))
-            t = time.perf_counter(); spams.omp(X64, D64, L=L, numThreads=a.threads)
+            t = time.perf_counter(); C64 = spams_omp(X64, D64, a.threads)
             r["sp_omp64"].append(m / (time.perf_counter() - t))
-            del D64, X64
+            if rep == 0:
+                e32 = float(np.sqrt(np.mean((X32 - D32 @ C) ** 2)))
+                e64 = float(np.sqrt(np.mean((X64 - D64 @ C64) ** 2)))
+                result["spams_omp_rmse_f32_f64"] = [e32, e64]
+            del D64, X64, C, C64
             r["tr_heldout"].append(s.get("heldout_rmse")); r["tr_epochs"].append(s.get("epochs"))
             if rep == 0:
                 result["train_summary_first"] = s
