@@ -59,7 +59,7 @@ def spams_omp(X, D, threads):
     """spams.omp with L atoms a signal, refusing a result that is not L atoms a signal.
 
     eps and lambda1 are passed explicitly (0: no early stop). Without them spams-bin 2.6.14's
-    float32 path reads an uninitialised tolerance: in about a third of processes every code
+    float32 path reads an uninitialised tolerance: in 2 of 6 fresh processes every code
     came back empty, in a third of the time, which an earlier version of this script timed
     as coding."""
     import spams
