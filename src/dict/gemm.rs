@@ -77,27 +77,34 @@ impl Packed {
             unsafe { fma::correlate(f.as_ptr(), rows, n, &self.panels, k, c.as_mut_ptr()) };
             return;
         }
-        // SAFETY: `f` is rows×n row-major (strides n, 1); `atoms` K×n row-major read as
-        // Dᵀ, n×K (strides 1, n); `c` holds at least rows×K values written with strides
-        // (K, 1). Every index touched lies inside its buffer.
-        unsafe {
-            matrixmultiply::sgemm(
-                rows,
-                n,
-                k,
-                1.0,
-                f.as_ptr(),
-                n as isize,
-                1,
-                atoms.as_ptr(),
-                1,
-                n as isize,
-                0.0,
-                c.as_mut_ptr(),
-                k as isize,
-                1,
-            );
-        }
+        unpacked(atoms, f, rows, n, k, c);
+    }
+}
+
+/// C = F·Dᵀ by matrixmultiply from the unpacked K × n atoms: the fallback, and the
+/// reference the kernel's bits are tested against.
+fn unpacked(atoms: &[f32], f: &[f32], rows: usize, n: usize, k: usize, c: &mut [f32]) {
+    assert!(f.len() >= rows * n && atoms.len() >= n * k && c.len() >= rows * k);
+    // SAFETY: `f` is rows×n row-major (strides n, 1); `atoms` K×n row-major read as
+    // Dᵀ, n×K (strides 1, n); `c` holds at least rows×K values written with strides
+    // (K, 1). Every index touched lies inside its buffer.
+    unsafe {
+        matrixmultiply::sgemm(
+            rows,
+            n,
+            k,
+            1.0,
+            f.as_ptr(),
+            n as isize,
+            1,
+            atoms.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            c.as_mut_ptr(),
+            k as isize,
+            1,
+        );
     }
 }
 
@@ -238,25 +245,7 @@ mod tests {
             let mut got = vec![f32::NAN; rows * k];
             p.correlate(&atoms, &f, &mut got);
             let mut want = vec![0f32; rows * k];
-            // SAFETY: the same strides as `correlate`'s fallback, inside the buffers.
-            unsafe {
-                matrixmultiply::sgemm(
-                    rows,
-                    n,
-                    k,
-                    1.0,
-                    f.as_ptr(),
-                    n as isize,
-                    1,
-                    atoms.as_ptr(),
-                    1,
-                    n as isize,
-                    0.0,
-                    want.as_mut_ptr(),
-                    k as isize,
-                    1,
-                );
-            }
+            unpacked(&atoms, &f, rows, n, k, &mut want);
             let diff = got
                 .iter()
                 .zip(&want)
