@@ -3,7 +3,9 @@
 //! cells around it), copied once into a contiguous local array, so a query is a
 //! sequential scan of ~50–150 candidates and a selection, instead of a tree descent. A
 //! query whose k-th neighbour lies farther than the block reaches (the distance from the
-//! point to the block's boundary) falls back to the k-d tree, so the result is exact.
+//! point to the block's boundary) tries the 5³, 7³ and 9³ blocks around its cell, then a
+//! scan of the whole tile (for a few outliers), and only then the k-d tree, which is
+//! built on first use; every path is exact.
 //!
 //! Ties are broken by the points' source index, which every tiling shares, so a point's
 //! neighbourhood, hence its normal, does not depend on the tile it is computed in.
@@ -15,6 +17,7 @@ use std::cmp::Ordering;
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
 use std::num::NonZeroUsize;
+use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 use std::sync::OnceLock;
 
 /// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
@@ -32,6 +35,17 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     let n = points.len();
     let k = k.min(n).max(1);
     let grid = CellGrid::new(points, cell_size(points, k));
+    // The 3×3×3 block misses about 2.5 % of a terrain's points (near a cell's corner, with
+    // a far k-th neighbour), and a k-d tree of the whole tile built for them alone cost a
+    // tenth of the normals' time: wider blocks answer them. Blocks of r ≥ 3 cost up to 40
+    // tree queries each, so where many points need them (a tile much sparser in places
+    // than its mean density) the tree takes over after a budget of such queries. Either
+    // path gives the same neighbours in the same order, so the switch, whenever a race
+    // makes it, changes no bit.
+    let wide_left = AtomicUsize::new(n / 200 + 64);
+    // An outlier beyond the widest block: a scan of the whole tile (n distances) is far
+    // cheaper than building the tree for a handful of them.
+    let brute_left = AtomicUsize::new(BRUTE_QUERIES);
     let per_cell: Vec<Vec<(u32, T)>> = grid
         .runs()
         .par_iter()
@@ -91,6 +105,33 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                 let kth = if sc.best.len() == k && reach > 0.0 && far < reach * reach {
                     sc.nb.extend(sc.best.iter().map(|b| sc.pts[b.1 as usize]));
                     far
+                } else if let Some((kth, r)) = grid.wider_knn(
+                    points,
+                    sources,
+                    c,
+                    q,
+                    k,
+                    if wide_left.load(Relaxed) > 0 {
+                        WIDEST_RING
+                    } else {
+                        2
+                    },
+                    &mut sc.wide,
+                    &mut sc.nb,
+                ) {
+                    if r > 2 {
+                        let _ = wide_left.fetch_update(Relaxed, Relaxed, |v| v.checked_sub(1));
+                    }
+                    kth
+                } else if brute_left
+                    .fetch_update(Relaxed, Relaxed, |v| v.checked_sub(1))
+                    .is_ok()
+                {
+                    sc.wide.clear();
+                    sc.wide
+                        .extend((0..n as u32).map(|j| (dist2(&points[j as usize], &q), j)));
+                    nearest_k(&mut sc.wide, k, sources);
+                    sorted_into(&mut sc.wide, sources, points, &mut sc.nb)
                 } else {
                     // Rare: a sparse neighbourhood. Ask the tree for more than k, then
                     // apply the same tie rule.
@@ -147,6 +188,11 @@ impl<'a> LazyTree<'a> {
             points,
             tree: OnceLock::new(),
         }
+    }
+
+    /// Whether some query needed the tree (so it was built).
+    pub fn is_built(&self) -> bool {
+        self.tree.get().is_some()
     }
 
     /// The tree, built by the first caller (the others wait for it).
@@ -288,12 +334,104 @@ impl CellGrid {
     /// The block's bounds around cell `c`: every point within `min(q − lo, hi − q)` of a
     /// point q of the cell lies in the block.
     pub fn block_bounds(&self, c: [i64; 3]) -> ([f64; 3], [f64; 3]) {
+        self.bounds_within(c, 1)
+    }
+
+    /// The bounds of the (2r + 1)³ block around cell `c`.
+    fn bounds_within(&self, c: [i64; 3], r: i64) -> ([f64; 3], [f64; 3]) {
         (
-            [0, 1, 2].map(|a| self.origin[a] + (c[a] - 2) as f64 * self.cell),
-            [0, 1, 2].map(|a| self.origin[a] + (c[a] + 1) as f64 * self.cell),
+            [0, 1, 2].map(|a| self.origin[a] + (c[a] - 1 - r) as f64 * self.cell),
+            [0, 1, 2].map(|a| self.origin[a] + (c[a] + r) as f64 * self.cell),
         )
     }
+
+    /// The k nearest points of `q` (in cell `c`) with ties by source index, searched in
+    /// the (2r + 1)³ blocks around `c` for r = 2 up to `max_r`: the first block whose
+    /// reach exceeds the k-th distance holds them all. `nb` gets them ordered by
+    /// (distance, source, index), the order of the k-d tree's path, so a normal's bits do
+    /// not depend on which path found its neighbours; returns the k-th squared distance and
+    /// the r that answered, or `None` (the tree decides) for a neighbourhood wider than the
+    /// largest block.
+    #[allow(clippy::too_many_arguments)]
+    fn wider_knn(
+        &self,
+        points: &[[f64; 3]],
+        sources: &[u64],
+        c: [i64; 3],
+        q: [f64; 3],
+        k: usize,
+        max_r: i64,
+        wide: &mut Vec<(f64, u32)>,
+        nb: &mut Vec<[f64; 3]>,
+    ) -> Option<(f64, i64)> {
+        let limit = (1i64 << AXIS_BITS) - 1;
+        for r in 2..=max_r {
+            wide.clear();
+            for dz in -r..=r {
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let cell = [c[0] + dx, c[1] + dy, c[2] + dz];
+                        if cell.iter().any(|&v| v < 0 || v > limit) {
+                            continue;
+                        }
+                        if let Some(&(s, e)) = self.cells.get(&pack(cell)) {
+                            for o in &self.order[s as usize..e as usize] {
+                                wide.push((dist2(&points[o.1 as usize], &q), o.1));
+                            }
+                        }
+                    }
+                }
+            }
+            if wide.len() < k {
+                continue;
+            }
+            let far = nearest_k(wide, k, sources);
+            let (lo, hi) = self.bounds_within(c, r);
+            let reach = (0..3)
+                .map(|a| (q[a] - lo[a]).min(hi[a] - q[a]))
+                .fold(f64::INFINITY, f64::min);
+            let reach = reach - 1e-9 * self.cell.max(reach.abs());
+            if reach > 0.0 && far < reach * reach {
+                return Some((sorted_into(wide, sources, points, nb), r));
+            }
+        }
+        None
+    }
 }
+
+/// Keeps the k (≤ len) least of `cands` (squared distance, point index) by (distance,
+/// source, index), in no order, and returns the k-th squared distance.
+fn nearest_k(cands: &mut Vec<(f64, u32)>, k: usize, sources: &[u64]) -> f64 {
+    cands.select_nth_unstable_by(k - 1, |a, b| by_distance_source(a, b, sources));
+    cands.truncate(k);
+    cands[k - 1].0
+}
+
+/// Sorts `cands` by (distance, source, index), the k-d tree path's order, appends their
+/// points to `nb`, and returns the last squared distance.
+fn sorted_into(
+    cands: &mut [(f64, u32)],
+    sources: &[u64],
+    points: &[[f64; 3]],
+    nb: &mut Vec<[f64; 3]>,
+) -> f64 {
+    cands.sort_unstable_by(|a, b| by_distance_source(a, b, sources));
+    nb.extend(cands.iter().map(|a| points[a.1 as usize]));
+    cands.last().map_or(0.0, |a| a.0)
+}
+
+fn by_distance_source(a: &(f64, u32), b: &(f64, u32), sources: &[u64]) -> Ordering {
+    a.0.total_cmp(&b.0)
+        .then(sources[a.1 as usize].cmp(&sources[b.1 as usize]))
+        .then(a.1.cmp(&b.1))
+}
+
+/// Outliers per tile answered by a scan of all its points before the k-d tree is built.
+const BRUTE_QUERIES: usize = 16;
+
+/// The widest block tried before the k-d tree: 9×9×9 cells (1,197 lookups for the three
+/// rings), beyond which a neighbourhood is an outlier's.
+const WIDEST_RING: i64 = 4;
 
 /// Per-thread buffers.
 #[derive(Default)]
@@ -302,6 +440,8 @@ struct Scratch {
     src: Vec<u64>,
     best: Vec<(f64, u32)>,
     nb: Vec<[f64; 3]>,
+    /// (squared distance, point index) of a wider block's points.
+    wide: Vec<(f64, u32)>,
 }
 
 impl Scratch {
@@ -355,6 +495,71 @@ fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The k nearest of every point by brute force, ties by source: (points, k-th d²).
+    fn brute(pts: &[[f64; 3]], src: &[u64], k: usize) -> Vec<(Vec<[f64; 3]>, f64)> {
+        pts.iter()
+            .map(|q| {
+                let mut all: Vec<(f64, u64, usize)> = pts
+                    .iter()
+                    .enumerate()
+                    .map(|(j, p)| (dist2(p, q), src[j], j))
+                    .collect();
+                all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                (all[..k].iter().map(|a| pts[a.2]).collect(), all[k - 1].0)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn wider_blocks_the_scan_and_the_tree_agree_where_density_varies() {
+        let mut s = 11u64;
+        let mut rnd = || {
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
+        };
+        // A dense plane (30 pts/m²) beside a sparse one (0.5 pts/m²): the cells suit
+        // neither, so the sparse points need blocks of r = 3 or 4, more of them than the
+        // budget for those (the rest take the tree); far outliers take the scan, then the
+        // tree.
+        let mut pts: Vec<[f64; 3]> = (0..3000)
+            .map(|_| [rnd() * 10.0, rnd() * 10.0, rnd() * 0.05])
+            .collect();
+        pts.extend((0..200).map(|_| [10.0 + rnd() * 20.0, rnd() * 20.0, rnd() * 0.05]));
+        pts.extend((0..30).map(|i| [80.0 + i as f64 * 13.0, -40.0, 7.0]));
+        let src: Vec<u64> = (0..pts.len() as u64).rev().collect();
+        let k = 16;
+        let tree = LazyTree::new(&pts);
+        let got = for_each_knn(&pts, &src, &tree, k, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
+        assert!(
+            tree.is_built(),
+            "the outliers beyond the scan's budget need the tree"
+        );
+        let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
+        let want_all = brute(&pts, &src, k);
+        // The wider blocks alone: whenever they answer, the neighbours are the tree's, in
+        // its order (distance, then source), so a normal's sums do not depend on the path.
+        let grid = CellGrid::new(&pts, cell_size(&pts, k));
+        let (mut wide, mut nb, mut answered) = (Vec::new(), Vec::new(), 0);
+        for (q, (want, want_kth)) in pts.iter().zip(&want_all) {
+            nb.clear();
+            let c = grid.cell_of(q);
+            if let Some((kth, _)) =
+                grid.wider_knn(&pts, &src, c, *q, k, WIDEST_RING, &mut wide, &mut nb)
+            {
+                assert_eq!((&nb, kth), (want, *want_kth));
+                answered += 1;
+            }
+        }
+        assert!(answered > 3000, "{answered}");
+        for (i, ((have, kth), (want, want_kth))) in got.iter().zip(want_all).enumerate() {
+            assert_eq!(*kth, want_kth, "point {i}");
+            let (mut have, mut want) = (have.clone(), want);
+            have.sort_by_key(key);
+            want.sort_by_key(key);
+            assert_eq!(have, want, "point {i}");
+        }
+    }
 
     #[test]
     fn grid_knn_equals_brute_force() {
