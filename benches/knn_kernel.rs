@@ -1,9 +1,11 @@
-//! Grid k-nearest-neighbour throughput, in memory: `cargo bench --bench knn_kernel`.
+//! Grid k-nearest-neighbour and seed-rule throughput, in memory:
+//! `cargo bench --bench knn_kernel`.
 //! The 2M-point terrain of `datasets-tools terrain` (10 pts/m², zig-zag scan order, hills,
 //! buildings and trees), written to a temporary LAS file and read back; k = 16 as the
-//! normals take them. Prints the median of 5 runs for 1 and for all threads, and whether
-//! any query needed the k-d tree.
+//! normals take them, and the seeds at the spacing for R = 1. Prints the median of 5 runs
+//! for 1 and for all threads, whether any query needed the k-d tree, and the seed count.
 
+use patchdict::patches::extract::seeds;
 use patchdict::patches::knn::{for_each_knn, LazyTree};
 use std::time::Instant;
 
@@ -43,6 +45,20 @@ fn main() {
         times.sort_by(f64::total_cmp);
         println!(
             "knn k=16, {} points: {threads} thread(s): median {:.2} M points/s (k-d tree built: {tree_built})",
+            pts.len(),
+            pts.len() as f64 / times[2] / 1e6,
+        );
+        // The seed rule on the same points at the default spacing for R = 1 (0.66 m).
+        let mut times = Vec::new();
+        let mut count = 0;
+        for _ in 0..5 {
+            let t = Instant::now();
+            count = pool.install(|| seeds(&pts, &sources, 0.66)).len();
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "seeds S=0.66, {} points: {threads} thread(s): median {:.2} M points/s ({count} seeds)",
             pts.len(),
             pts.len() as f64 / times[2] / 1e6,
         );

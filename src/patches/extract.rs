@@ -577,6 +577,10 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
     eig.eigenvectors.column(k).into_owned()
 }
 
+/// A test of [`seeds`]' passes: whether candidate position `i` is kept, given its block's
+/// runs (position ranges).
+type KeepRule<'a> = dyn Fn(usize, &[(u32, u32)]) -> bool + Sync + 'a;
+
 /// The seed rule: `SEED_ROUNDS` rounds of hash-priority selection (Luby's maximal
 /// independent set on the graph joining points within S). Every point gets the priority
 /// `(xxh64 of its coordinates' bits, source index)`, the same in every tile. In each round,
@@ -588,64 +592,74 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
 /// so the final decision depends only on points within D = (2·SEED_ROUNDS − 1)·S = 7S.
 /// Seeds are more than S apart.
 pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
-    let prio: Vec<(u64, u64)> = points
-        .par_iter()
-        .zip(sources)
-        .map(|(p, &s)| {
-            let mut h = twox_hash::XxHash64::with_seed(0x7365_6564);
-            for v in p {
-                h.write_u64(v.to_bits());
-            }
-            (h.finish(), s)
-        })
-        .collect();
     const CAND: u8 = 0;
     const SEED: u8 = 1;
     const GONE: u8 = 2;
     let s2 = spacing * spacing;
-    let near = |i: usize, j: u32| {
-        let (p, q) = (points[i], points[j as usize]);
+    let near = |p: &[f64; 3], q: &[f64; 3]| {
         (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= s2
     };
     // Cells a hair wider than S: every point within S of a point is in its cell's 3×3×3
     // block even when `floor((p − o)/cell)` rounds at a cell edge.
     let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
-    let mut state = vec![CAND; points.len()];
+    // Everything below works on positions in the grid's cell order, where a cell is one
+    // contiguous run and a block nine to 27 of them (found once, not once per pass): each
+    // test reads coordinates, priorities and states in sequence instead of gathering them
+    // from the tile's order for every pass and round.
+    let order = grid.indices();
+    let pts: Vec<[f64; 3]> = order.par_iter().map(|&i| points[i as usize]).collect();
+    let prio: Vec<(u64, u64)> = order
+        .par_iter()
+        .map(|&i| {
+            let mut h = twox_hash::XxHash64::with_seed(0x7365_6564);
+            for v in points[i as usize] {
+                h.write_u64(v.to_bits());
+            }
+            (h.finish(), sources[i as usize])
+        })
+        .collect();
+    let blocks = grid.neighbour_runs();
+    let runs = grid.runs();
+    let mut state = vec![CAND; pts.len()];
     // One pass over the cells: the candidates `i` of each cell for which `keep(i, block)`
-    // holds, `block` being the points of state `of` in the cell's 3×3×3 block.
-    let pass = |state: &[u8], of: u8, keep: &(dyn Fn(usize, &[u32]) -> bool + Sync)| -> Vec<u32> {
-        grid.runs()
-            .par_iter()
-            .flat_map_iter(|&run| {
-                // Later rounds have few candidates left: a cell without one costs no block.
-                if !grid.points_of(run).any(|i| state[i as usize] == CAND) {
+    // holds, `block` being the runs of the cell's 3×3×3 block.
+    let pass = |state: &[u8], keep: &KeepRule| -> Vec<u32> {
+        runs.par_iter()
+            .enumerate()
+            .flat_map_iter(|(r, &(s, e))| {
+                let (s, e) = (s as usize, e as usize);
+                // Later rounds have few candidates left: a cell without one is skipped.
+                if !state[s..e].contains(&CAND) {
                     return Vec::new();
                 }
-                let mut block = Vec::new();
-                grid.block(grid.key_of(run), |j| {
-                    if state[j as usize] == of {
-                        block.push(j);
-                    }
-                });
-                grid.points_of(run)
-                    .filter(|&i| state[i as usize] == CAND && keep(i as usize, &block))
+                let block = blocks.of(r);
+                (s..e)
+                    .filter(|&i| state[i] == CAND && keep(i, block))
+                    .map(|i| i as u32)
                     .collect::<Vec<u32>>()
             })
             .collect()
     };
     for _ in 0..SEED_ROUNDS {
         // A candidate becomes a seed when it outranks every candidate within S.
-        let new = pass(&state, CAND, &|i, block| {
-            block
-                .iter()
-                .all(|&j| j as usize == i || !near(i, j) || prio[i] > prio[j as usize])
+        let new = pass(&state, &|i, block| {
+            let (p, pr) = (&pts[i], prio[i]);
+            block.iter().all(|&(s, e)| {
+                (s as usize..e as usize)
+                    .all(|j| j == i || state[j] != CAND || !near(p, &pts[j]) || pr > prio[j])
+            })
         });
         for &i in &new {
             state[i as usize] = SEED;
         }
         // Every candidate within S of a new seed is removed. (A candidate within S of an
         // older seed was removed in that seed's round, so any seed will do.)
-        let gone = pass(&state, SEED, &|i, block| block.iter().any(|&j| near(i, j)));
+        let gone = pass(&state, &|i, block| {
+            let p = &pts[i];
+            block.iter().any(|&(s, e)| {
+                (s as usize..e as usize).any(|j| state[j] == SEED && near(p, &pts[j]))
+            })
+        });
         for &i in &gone {
             state[i as usize] = GONE;
         }
@@ -653,7 +667,12 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
             break;
         }
     }
-    (0..points.len()).filter(|&i| state[i] == SEED).collect()
+    let mut out: Vec<usize> = (0..pts.len())
+        .filter(|&i| state[i] == SEED)
+        .map(|i| order[i] as usize)
+        .collect();
+    out.sort_unstable();
+    out
 }
 
 #[cfg(test)]

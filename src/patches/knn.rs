@@ -331,6 +331,46 @@ impl CellGrid {
         }
     }
 
+    /// The point indices in cell order: position `p` of a run `(s, e)` (s ≤ p < e) holds
+    /// `indices()[p]`.
+    pub fn indices(&self) -> Vec<u32> {
+        self.order.par_iter().map(|o| o.1).collect()
+    }
+
+    /// For every run, the runs (as position ranges) of the 3×3×3 block around its cell,
+    /// in [`CellGrid::block`]'s order: the block's lookups made once for passes that
+    /// visit every cell many times.
+    pub fn neighbour_runs(&self) -> NeighbourRuns {
+        let per_run: Vec<Vec<(u32, u32)>> = self
+            .runs
+            .par_iter()
+            .map(|&run| {
+                let c = self.key_of(run);
+                let mut v = Vec::with_capacity(27);
+                for dz in -1..=1 {
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            if let Some(&r) =
+                                self.cells.get(&pack([c[0] + dx, c[1] + dy, c[2] + dz]))
+                            {
+                                v.push(r);
+                            }
+                        }
+                    }
+                }
+                v
+            })
+            .collect();
+        let mut start = Vec::with_capacity(per_run.len() + 1);
+        let mut ranges = Vec::with_capacity(per_run.iter().map(Vec::len).sum());
+        start.push(0);
+        for v in per_run {
+            ranges.extend(v);
+            start.push(ranges.len());
+        }
+        NeighbourRuns { start, ranges }
+    }
+
     /// The block's bounds around cell `c`: every point within `min(q − lo, hi − q)` of a
     /// point q of the cell lies in the block.
     pub fn block_bounds(&self, c: [i64; 3]) -> ([f64; 3], [f64; 3]) {
@@ -433,6 +473,19 @@ const BRUTE_QUERIES: usize = 16;
 /// rings), beyond which a neighbourhood is an outlier's.
 const WIDEST_RING: i64 = 4;
 
+/// The position ranges of every run's 3×3×3 block ([`CellGrid::neighbour_runs`]).
+pub struct NeighbourRuns {
+    start: Vec<usize>,
+    ranges: Vec<(u32, u32)>,
+}
+
+impl NeighbourRuns {
+    /// The block of run `r` (its index in [`CellGrid::runs`]).
+    pub fn of(&self, r: usize) -> &[(u32, u32)] {
+        &self.ranges[self.start[r]..self.start[r + 1]]
+    }
+}
+
 /// Per-thread buffers.
 #[derive(Default)]
 struct Scratch {
@@ -449,13 +502,18 @@ impl Scratch {
     /// (squared).
     #[inline]
     fn fill(&mut self, q: [f64; 3], bound: f64) {
+        // Branch-free: every candidate is written at the next free place, which only
+        // advances for a survivor. About a third survive, in no predictable pattern, so a
+        // branch per candidate mispredicted often (it was the scan's main cost).
         self.best.clear();
+        self.best.resize(self.pts.len(), (0.0, 0));
+        let mut m = 0;
         for (x, p) in self.pts.iter().enumerate() {
             let d = dist2(p, &q);
-            if d <= bound {
-                self.best.push((d, x as u32));
-            }
+            self.best[m] = (d, x as u32);
+            m += usize::from(d <= bound);
         }
+        self.best.truncate(m);
     }
 }
 
