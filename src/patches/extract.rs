@@ -578,8 +578,8 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
 }
 
 /// A test of [`seeds`]' passes: whether candidate position `i` is kept, given its block's
-/// runs (position ranges).
-type KeepRule<'a> = dyn Fn(usize, &[(u32, u32)]) -> bool + Sync + 'a;
+/// runs.
+type KeepRule<'a> = dyn Fn(usize, &[u32]) -> bool + Sync + 'a;
 
 /// The seed rule: `SEED_ROUNDS` rounds of hash-priority selection (Luby's maximal
 /// independent set on the graph joining points within S). Every point gets the priority
@@ -601,12 +601,16 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     };
     // Cells a hair wider than S: every point within S of a point is in its cell's 3×3×3
     // block even when `floor((p − o)/cell)` rounds at a cell edge.
-    let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
+    //
     // Everything below works on positions in the grid's cell order, where a cell is one
     // contiguous run and a block nine to 27 of them (found once, not once per pass): each
     // test reads coordinates, priorities and states in sequence instead of gathering them
-    // from the tile's order for every pass and round.
-    let order = grid.indices();
+    // from the tile's order for every pass and round. The grid itself (16 bytes a point
+    // and its map) is dropped once those are made.
+    let (order, runs, blocks) = {
+        let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
+        (grid.indices(), grid.runs().to_vec(), grid.neighbour_runs())
+    };
     let pts: Vec<[f64; 3]> = order.par_iter().map(|&i| points[i as usize]).collect();
     let prio: Vec<(u64, u64)> = order
         .par_iter()
@@ -618,11 +622,9 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
             (h.finish(), sources[i as usize])
         })
         .collect();
-    let blocks = grid.neighbour_runs();
-    let runs = grid.runs();
     let mut state = vec![CAND; pts.len()];
     // One pass over the cells: the candidates `i` of each cell for which `keep(i, block)`
-    // holds, `block` being the runs of the cell's 3×3×3 block.
+    // holds, `block` being the runs (indices into `runs`) of the cell's 3×3×3 block.
     let pass = |state: &[u8], keep: &KeepRule| -> Vec<u32> {
         runs.par_iter()
             .enumerate()
@@ -644,7 +646,8 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         // A candidate becomes a seed when it outranks every candidate within S.
         let new = pass(&state, &|i, block| {
             let (p, pr) = (&pts[i], prio[i]);
-            block.iter().all(|&(s, e)| {
+            block.iter().all(|&b| {
+                let (s, e) = runs[b as usize];
                 (s as usize..e as usize)
                     .all(|j| j == i || state[j] != CAND || !near(p, &pts[j]) || pr > prio[j])
             })
@@ -656,7 +659,8 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         // older seed was removed in that seed's round, so any seed will do.)
         let gone = pass(&state, &|i, block| {
             let p = &pts[i];
-            block.iter().any(|&(s, e)| {
+            block.iter().any(|&b| {
+                let (s, e) = runs[b as usize];
                 (s as usize..e as usize).any(|j| state[j] == SEED && near(p, &pts[j]))
             })
         });

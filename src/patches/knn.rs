@@ -216,7 +216,8 @@ pub struct CellGrid {
     origin: [f64; 3],
     /// (packed cell key, point index), sorted.
     order: Vec<(u64, u32)>,
-    cells: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>>,
+    /// Packed cell key → index of its run in `runs`.
+    cells: HashMap<u64, u32, BuildHasherDefault<KeyHasher>>,
     runs: Vec<(u32, u32)>,
 }
 
@@ -285,7 +286,7 @@ impl CellGrid {
             while j < order.len() && order[j].0 == c {
                 j += 1;
             }
-            cells.insert(c, (i as u32, j as u32));
+            cells.insert(c, runs.len() as u32);
             runs.push((i as u32, j as u32));
             i = j;
         }
@@ -317,18 +318,12 @@ impl CellGrid {
 
     /// Calls `f` with every point index in the 3×3×3 block around cell `c`.
     pub fn block(&self, c: [i64; 3], mut f: impl FnMut(u32)) {
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let k = pack([c[0] + dx, c[1] + dy, c[2] + dz]);
-                    if let Some(&(s, e)) = self.cells.get(&k) {
-                        for o in &self.order[s as usize..e as usize] {
-                            f(o.1);
-                        }
-                    }
-                }
+        self.block_runs(c, |r| {
+            let (s, e) = self.runs[r as usize];
+            for o in &self.order[s as usize..e as usize] {
+                f(o.1);
             }
-        }
+        });
     }
 
     /// The point indices in cell order: position `p` of a run `(s, e)` (s ≤ p < e) holds
@@ -337,38 +332,50 @@ impl CellGrid {
         self.order.par_iter().map(|o| o.1).collect()
     }
 
-    /// For every run, the runs (as position ranges) of the 3×3×3 block around its cell,
-    /// in [`CellGrid::block`]'s order: the block's lookups made once for passes that
-    /// visit every cell many times.
+    /// For every run, the runs (indices into [`CellGrid::runs`]) of the 3×3×3 block
+    /// around its cell, in [`CellGrid::block`]'s order: the block's lookups made once for
+    /// passes that visit every cell many times.
     pub fn neighbour_runs(&self) -> NeighbourRuns {
-        let per_run: Vec<Vec<(u32, u32)>> = self
+        // Made in chunks of runs, each one flat list and its counts, then joined: a list
+        // per run would hold a 27-entry allocation for each of them meanwhile.
+        let chunks: Vec<(Vec<u32>, Vec<u32>)> = self
             .runs
-            .par_iter()
-            .map(|&run| {
-                let c = self.key_of(run);
-                let mut v = Vec::with_capacity(27);
-                for dz in -1..=1 {
-                    for dy in -1..=1 {
-                        for dx in -1..=1 {
-                            if let Some(&r) =
-                                self.cells.get(&pack([c[0] + dx, c[1] + dy, c[2] + dz]))
-                            {
-                                v.push(r);
-                            }
-                        }
-                    }
+            .par_chunks(4096)
+            .map(|chunk| {
+                let mut list = Vec::with_capacity(chunk.len() * 12);
+                let mut counts = Vec::with_capacity(chunk.len());
+                for &run in chunk {
+                    let before = list.len();
+                    self.block_runs(self.key_of(run), |r| list.push(r));
+                    counts.push((list.len() - before) as u32);
                 }
-                v
+                (list, counts)
             })
             .collect();
-        let mut start = Vec::with_capacity(per_run.len() + 1);
-        let mut ranges = Vec::with_capacity(per_run.iter().map(Vec::len).sum());
+        let mut start = Vec::with_capacity(self.runs.len() + 1);
+        let mut runs = Vec::with_capacity(chunks.iter().map(|c| c.0.len()).sum());
         start.push(0);
-        for v in per_run {
-            ranges.extend(v);
-            start.push(ranges.len());
+        for (list, counts) in chunks {
+            runs.extend_from_slice(&list);
+            for c in counts {
+                start.push(start[start.len() - 1] + c as usize);
+            }
         }
-        NeighbourRuns { start, ranges }
+        NeighbourRuns { start, runs }
+    }
+
+    /// Calls `f` with the run index of every non-empty cell of the 3×3×3 block around
+    /// cell `c`, in [`CellGrid::block`]'s order.
+    fn block_runs(&self, c: [i64; 3], mut f: impl FnMut(u32)) {
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(&r) = self.cells.get(&pack([c[0] + dx, c[1] + dy, c[2] + dz])) {
+                        f(r);
+                    }
+                }
+            }
+        }
     }
 
     /// The block's bounds around cell `c`: every point within `min(q − lo, hi − q)` of a
@@ -414,7 +421,8 @@ impl CellGrid {
                         if cell.iter().any(|&v| v < 0 || v > limit) {
                             continue;
                         }
-                        if let Some(&(s, e)) = self.cells.get(&pack(cell)) {
+                        if let Some(&r) = self.cells.get(&pack(cell)) {
+                            let (s, e) = self.runs[r as usize];
                             for o in &self.order[s as usize..e as usize] {
                                 wide.push((dist2(&points[o.1 as usize], &q), o.1));
                             }
@@ -473,16 +481,17 @@ const BRUTE_QUERIES: usize = 16;
 /// rings), beyond which a neighbourhood is an outlier's.
 const WIDEST_RING: i64 = 4;
 
-/// The position ranges of every run's 3×3×3 block ([`CellGrid::neighbour_runs`]).
+/// The runs of every run's 3×3×3 block ([`CellGrid::neighbour_runs`]), 4 bytes each.
 pub struct NeighbourRuns {
+    /// Where each run's list starts in `runs` (usize: up to 27 entries a run).
     start: Vec<usize>,
-    ranges: Vec<(u32, u32)>,
+    runs: Vec<u32>,
 }
 
 impl NeighbourRuns {
-    /// The block of run `r` (its index in [`CellGrid::runs`]).
-    pub fn of(&self, r: usize) -> &[(u32, u32)] {
-        &self.ranges[self.start[r]..self.start[r + 1]]
+    /// The block of run `r` (indices into [`CellGrid::runs`]).
+    pub fn of(&self, r: usize) -> &[u32] {
+        &self.runs[self.start[r]..self.start[r + 1]]
     }
 }
 
