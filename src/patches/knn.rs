@@ -37,9 +37,10 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     let grid = CellGrid::new(points, cell_size(points, k));
     // The 3×3×3 block misses about 2.5 % of a terrain's points (near a cell's corner, with
     // a far k-th neighbour), and a k-d tree of the whole tile built for them alone cost a
-    // tenth of the normals' time: wider blocks answer them. Blocks of r ≥ 3 cost up to 40
-    // tree queries each, so where many points need them (a tile much sparser in places
-    // than its mean density) the tree takes over after a budget of such queries. Either
+    // tenth of the normals' time: wider blocks answer them. A block of r ≥ 3 costs several
+    // tree queries (343 or 729 cell lookups on top of r = 2's 125), so where many points
+    // need one (a tile much sparser in places than its mean density) the tree takes over
+    // after a budget of such queries. Either
     // path gives the same neighbours in the same order, so the switch, whenever a race
     // makes it, changes no bit.
     let wide_left = AtomicUsize::new(n / 200 + 64);
@@ -421,8 +422,8 @@ impl CellGrid {
                         if cell.iter().any(|&v| v < 0 || v > limit) {
                             continue;
                         }
-                        if let Some(&r) = self.cells.get(&pack(cell)) {
-                            let (s, e) = self.runs[r as usize];
+                        if let Some(&run) = self.cells.get(&pack(cell)) {
+                            let (s, e) = self.runs[run as usize];
                             for o in &self.order[s as usize..e as usize] {
                                 wide.push((dist2(&points[o.1 as usize], &q), o.1));
                             }
