@@ -216,17 +216,11 @@ fn finish(
     let mut head = header.encode();
     let mut sum = Checksum::default();
     sum.update(&head);
-    let mut at = hb;
-    while at < core_end {
-        let n = (buf.len() as u64).min(core_end - at) as usize;
-        f.read_exact_at(&mut buf[..n], at)
-            .map_err(|e| Error::io(&core_path, "cannot read spill file", e))?;
-        sum.update(&buf[..n]);
-        at += n as u64;
-    }
+    sum.read_spill(&f, &core_path, hb..core_end, buf, |_| Ok(()))?;
+    let mut at = core_end;
     if s.halo > 0 {
         let halo_path = spill_path(spill_dir, s.key, dims, 1);
-        let mut h = File::open(&halo_path)
+        let h = File::open(&halo_path)
             .map_err(|e| Error::io(&halo_path, "cannot open spill file", e))?;
         let want = s.halo * rb;
         let hlen = h
@@ -240,17 +234,12 @@ fn finish(
                 format!("spill file has {hlen} bytes, the journal expects {want}: the work folder was modified; rerun with --force"),
             ));
         }
-        let mut left = want;
-        while left > 0 {
-            let n = (buf.len() as u64).min(left) as usize;
-            h.read_exact(&mut buf[..n])
-                .map_err(|e| Error::io(&halo_path, "cannot read spill file", e))?;
-            sum.update(&buf[..n]);
-            f.write_all_at(&buf[..n], at)
+        sum.read_spill(&h, &halo_path, 0..want, buf, |piece| {
+            f.write_all_at(piece, at)
                 .map_err(|e| Error::io(&core_path, "cannot write spill file", e))?;
-            at += n as u64;
-            left -= n as u64;
-        }
+            at += piece.len() as u64;
+            Ok(())
+        })?;
     }
     let checksum = sum.finish();
     head[CHECKSUM_AT..CHECKSUM_AT + 8].copy_from_slice(&checksum.to_le_bytes());

@@ -30,7 +30,10 @@
 //! [`TileFile`] maps a file with `memmap2` and reads fields in place, no copy.
 
 use crate::error::{Error, Location, Result};
+use std::fs::File;
 use std::hash::Hasher;
+use std::ops::Range;
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use twox_hash::XxHash64;
 
@@ -267,6 +270,29 @@ impl Checksum {
     /// The checksum.
     pub fn finish(&self) -> u64 {
         self.0.finish()
+    }
+
+    /// Reads bytes `range` of the spill file `src` (at `path`) through `buf`, adds them
+    /// and hands each piece to `sink` in order: the copy loop of a tile's assembly from
+    /// its spill files, whether it writes the bytes on or only sums them.
+    pub(crate) fn read_spill(
+        &mut self,
+        src: &File,
+        path: &Path,
+        range: Range<u64>,
+        buf: &mut [u8],
+        mut sink: impl FnMut(&[u8]) -> Result<()>,
+    ) -> Result<()> {
+        let mut at = range.start;
+        while at < range.end {
+            let m = (buf.len() as u64).min(range.end - at) as usize;
+            src.read_exact_at(&mut buf[..m], at)
+                .map_err(|e| Error::io(path, "cannot read spill file", e))?;
+            self.update(&buf[..m]);
+            sink(&buf[..m])?;
+            at += m as u64;
+        }
+        Ok(())
     }
 }
 

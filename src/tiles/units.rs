@@ -282,16 +282,10 @@ fn write_tile(
                     format!("spill file has {len} bytes, input {}'s part expects {want}: the work folder was modified; rerun with --force", f.input),
                 ));
             }
-            let mut at = from;
-            while at < want {
-                let m = (buf.len() as u64).min(want - at) as usize;
-                src.read_exact_at(&mut buf[..m], at)
-                    .map_err(|e| Error::io(&path, "cannot read spill file", e))?;
-                sum.update(&buf[..m]);
-                w.write_all(&buf[..m])
-                    .map_err(|e| Error::io(&tmp, "cannot write", e))?;
-                at += m as u64;
-            }
+            sum.read_spill(&src, &path, from..want, buf, |piece| {
+                w.write_all(piece)
+                    .map_err(|e| Error::io(&tmp, "cannot write", e))
+            })?;
         }
         if kind == 0 {
             // Fault tests: a worker killed with a tile half written.
