@@ -128,11 +128,7 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     .fetch_update(Relaxed, Relaxed, |v| v.checked_sub(1))
                     .is_ok()
                 {
-                    sc.wide.clear();
-                    sc.wide
-                        .extend((0..n as u32).map(|j| (dist2(&points[j as usize], &q), j)));
-                    nearest_k(&mut sc.wide, k, sources);
-                    sorted_into(&mut sc.wide, sources, points, &mut sc.nb)
+                    scan_all(points, sources, q, k, &mut sc.wide, &mut sc.nb)
                 } else {
                     // Rare: a sparse neighbourhood. Ask the tree for more than k, then
                     // apply the same tie rule.
@@ -446,6 +442,35 @@ impl CellGrid {
         }
         None
     }
+}
+
+/// The k nearest points of `q` among all `points` (ties by source), into `nb` ordered as
+/// [`sorted_into`] does; returns the k-th squared distance. The candidates are kept to at
+/// most 4k: when the buffer fills, it is cut to its k nearest and their k-th distance
+/// becomes a bound (any point beyond it has k nearer ones, so it cannot be among q's k
+/// nearest; points at the bound are kept for the tie rule). A scan of a large tile thus
+/// holds a few hundred candidates, not one per point.
+fn scan_all(
+    points: &[[f64; 3]],
+    sources: &[u64],
+    q: [f64; 3],
+    k: usize,
+    cands: &mut Vec<(f64, u32)>,
+    nb: &mut Vec<[f64; 3]>,
+) -> f64 {
+    cands.clear();
+    let mut bound = f64::INFINITY;
+    for (j, p) in points.iter().enumerate() {
+        let d = dist2(p, &q);
+        if d <= bound {
+            cands.push((d, j as u32));
+            if cands.len() >= 4 * k {
+                bound = nearest_k(cands, k, sources);
+            }
+        }
+    }
+    nearest_k(cands, k, sources);
+    sorted_into(cands, sources, points, nb)
 }
 
 /// Keeps the k (≤ len) least of `cands` (squared distance, point index) by (distance,
