@@ -596,9 +596,7 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     const SEED: u8 = 1;
     const GONE: u8 = 2;
     let s2 = spacing * spacing;
-    let near = |p: &[f64; 3], q: &[f64; 3]| {
-        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= s2
-    };
+    let near = |p: &[f64; 3], q: &[f64; 3]| dist2(p, q) <= s2;
     // Cells a hair wider than S: every point within S of a point is in its cell's 3×3×3
     // block even when `floor((p − o)/cell)` rounds at a cell edge.
     //
@@ -622,6 +620,13 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
             (h.finish(), sources[i as usize])
         })
         .collect();
+    // The positions of a block's points, run by run.
+    fn in_runs<'a>(runs: &'a [(u32, u32)], block: &'a [u32]) -> impl Iterator<Item = usize> + 'a {
+        block.iter().flat_map(move |&b| {
+            let (s, e) = runs[b as usize];
+            s as usize..e as usize
+        })
+    }
     let mut state = vec![CAND; pts.len()];
     // One pass over the cells: the candidates `i` of each cell for which `keep(i, block)`
     // holds, `block` being the runs (indices into `runs`) of the cell's 3×3×3 block.
@@ -646,11 +651,8 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         // A candidate becomes a seed when it outranks every candidate within S.
         let new = pass(&state, &|i, block| {
             let (p, pr) = (&pts[i], prio[i]);
-            block.iter().all(|&b| {
-                let (s, e) = runs[b as usize];
-                (s as usize..e as usize)
-                    .all(|j| j == i || state[j] != CAND || !near(p, &pts[j]) || pr > prio[j])
-            })
+            in_runs(&runs, block)
+                .all(|j| j == i || state[j] != CAND || !near(p, &pts[j]) || pr > prio[j])
         });
         for &i in &new {
             state[i as usize] = SEED;
@@ -659,10 +661,7 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
         // older seed was removed in that seed's round, so any seed will do.)
         let gone = pass(&state, &|i, block| {
             let p = &pts[i];
-            block.iter().any(|&b| {
-                let (s, e) = runs[b as usize];
-                (s as usize..e as usize).any(|j| state[j] == SEED && near(p, &pts[j]))
-            })
+            in_runs(&runs, block).any(|j| state[j] == SEED && near(p, &pts[j]))
         });
         for &i in &gone {
             state[i as usize] = GONE;

@@ -138,19 +138,16 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                         out.push((qi, T::default()));
                         continue;
                     };
-                    let mut found: Vec<(f64, u64, u32)> = tree
-                        .query(&q)
-                        .nearest_n::<SquaredEuclidean<f64>>(more)
-                        .execute()
-                        .iter()
-                        .map(|r| (r.distance, sources[r.item as usize], r.item))
-                        .collect();
-                    found.sort_unstable_by(|a, b| {
-                        a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2)))
-                    });
-                    found.truncate(k);
-                    sc.nb.extend(found.iter().map(|r| points[r.2 as usize]));
-                    found.last().map_or(0.0, |r| r.0)
+                    sc.wide.clear();
+                    sc.wide.extend(
+                        tree.query(&q)
+                            .nearest_n::<SquaredEuclidean<f64>>(more)
+                            .execute()
+                            .iter()
+                            .map(|r| (r.distance, r.item)),
+                    );
+                    nearest_k(&mut sc.wide, k, sources);
+                    sorted_into(&mut sc.wide, sources, points, &mut sc.nb)
                 };
                 prev = Some((q, kth.sqrt()));
                 out.push((qi, f(qi as usize, &sc.nb, kth)));
@@ -669,26 +666,13 @@ mod tests {
         let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
         let tree = LazyTree::new(&pts);
         let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
-        for (i, q) in pts.iter().enumerate() {
-            let mut all: Vec<(f64, u64, usize)> = pts
-                .iter()
-                .enumerate()
-                .map(|(j, p)| {
-                    (
-                        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2),
-                        src[j],
-                        j,
-                    )
-                })
-                .collect();
-            all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let mut want: Vec<[f64; 3]> = all[..16].iter().map(|a| pts[a.2]).collect();
+        let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
+        for (i, (mut want, want_kth)) in brute(&pts, &src, 16).into_iter().enumerate() {
             let mut have = got[i].0.clone();
-            let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
             want.sort_by_key(key);
             have.sort_by_key(key);
             assert_eq!(have, want, "point {i}");
-            assert_eq!(got[i].1, all[15].0);
+            assert_eq!(got[i].1, want_kth);
         }
     }
 }
