@@ -79,6 +79,103 @@ pub struct Grid {
     pub halo: f64,
 }
 
+/// Per-axis halo flags of a point in its core tile ([`Grid::near_mask`]).
+pub type NearMask = u8;
+
+/// The neighbour slots of a [`NearMask`]: bit `(dx + 1) + 3(dy + 1) + 9(dz + 1)` for each
+/// offset whose every non-zero axis is flagged on its side, the tile itself (13) excluded.
+pub const fn halo_slots(mask: NearMask) -> u32 {
+    let mut slots = 0u32;
+    let mut s = 0;
+    while s < 27 {
+        let d = [s % 3, (s / 3) % 3, s / 9];
+        let mut a = 0;
+        let mut ok = s != 13;
+        while a < 3 {
+            // d = 0: the offset −1 needs the lower flag; 2: +1 needs the upper.
+            ok &= match d[a] {
+                0 => mask >> (2 * a) & 1 == 1,
+                2 => mask >> (2 * a + 1) & 1 == 1,
+                _ => true,
+            };
+            a += 1;
+        }
+        if ok {
+            slots |= 1 << s;
+        }
+        s += 1;
+    }
+    slots
+}
+
+/// A [`stage_axis`] flag: the estimate is not settled (off by one at an edge, far out, or
+/// NaN), so the exact path ([`Grid::core_key_by`]) decides.
+pub const UNSETTLED: u8 = 0x80;
+
+crate::dict::simd::multiversion! {
+    /// One tiled axis `a` of a block of coordinates `v`: each value's tile index estimate
+    /// into `index`, and into `flags` its halo bits `2a`, `2a + 1` ([`Grid::near_mask`])
+    /// or [`UNSETTLED`].
+    ///
+    /// Same bits as [`Grid::core_key_by`] then [`Grid::near_mask`] wherever the estimate
+    /// settles: the edges are `origin + k·size` with `k` held as an exact f64
+    /// (`|k| < 2^30`), and the tests are the same expressions. What it drops is their
+    /// branches and the per-point order: near a halo a quarter of the time at 1,024 tiles,
+    /// which the branchy form mispredicted (perf: 41 ns a point in the binner's staging),
+    /// and the loop vectorises. The floor is round-to-nearest by adding and removing
+    /// 1.5·2^52 (exact for |x| < 2^51), then one step down where that rounded up.
+    #[allow(clippy::too_many_arguments)]
+    pub fn stage_axis(
+        v: &[f64],
+        origin: f64,
+        size: f64,
+        inv_size: f64,
+        halo: f64,
+        a: usize,
+        index: &mut [f64],
+        flags: &mut [u8],
+    ) => stage_axis_impl
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn stage_axis_impl(
+    v: &[f64],
+    origin: f64,
+    size: f64,
+    inv_size: f64,
+    halo: f64,
+    a: usize,
+    index: &mut [f64],
+    flags: &mut [u8],
+) {
+    const LIMIT: f64 = (MAX_INDEX / 2) as f64;
+    const ROUND: f64 = 6_755_399_441_055_744.0; // 1.5 · 2^52
+    let shift = 2 * a as u32;
+    for ((&v, k), fl) in v.iter().zip(index.iter_mut()).zip(flags.iter_mut()) {
+        let f = (v - origin) * inv_size;
+        // NaN fails this too.
+        let inside = f.abs() < LIMIT;
+        let f = if inside { f } else { 0.0 };
+        let r = (f + ROUND) - ROUND;
+        let t = if r > f { r - 1.0 } else { r };
+        let (lo, hi) = (origin + t * size, origin + (t + 1.0) * size);
+        let settled = inside & (v >= lo) & (v < hi);
+        let near = u8::from(v <= lo + halo) | (u8::from(v >= hi - halo) << 1);
+        *k = t;
+        *fl |= (near << shift) | if settled { 0 } else { UNSETTLED };
+    }
+}
+
+/// The tile offset of a [`halo_slots`] slot.
+pub const fn slot_offset(slot: u32) -> [i64; 3] {
+    [
+        (slot % 3) as i64 - 1,
+        ((slot / 3) % 3) as i64 - 1,
+        (slot / 9) as i64 - 1,
+    ]
+}
+
 /// The halo tiles of one point along each axis: inclusive index ranges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HaloRange {
@@ -179,6 +276,31 @@ impl Grid {
             *out = if settled { k } else { self.core_index(a, v)? };
         }
         Some(key)
+    }
+
+    /// Which neighbours' grown boxes may hold `p`, in core tile `core`: bit `2a` when it
+    /// lies within H of the tile's lower edge on axis `a` (tile `k − 1`'s grown box ends at
+    /// `lo + H`, closed), bit `2a + 1` within H of its upper edge. Non-zero exactly when
+    /// [`Grid::near_halo`] is true.
+    #[inline]
+    pub fn near_mask(&self, p: [f64; 3], core: Key) -> NearMask {
+        let h = self.halo;
+        let mut mask = 0;
+        for (a, &v) in p.iter().enumerate().take(self.mode.dims()) {
+            let (lo, hi) = (self.edge(a, core[a]), self.edge(a, core[a] + 1));
+            mask |= (u8::from(v <= lo + h) | (u8::from(v >= hi - h) << 1)) << (2 * a);
+        }
+        mask
+    }
+
+    /// True when a point's halo tiles are exactly its [`NearMask`]'s neighbours, one tile
+    /// either way per flagged axis ([`halo_slots`]), as [`Grid::halo_range`] would walk
+    /// them. That holds when H ≤ size / 2: the walk's second step would need
+    /// `edge(k − 1) + H ≥ v ≥ edge(k)`, short of the edge by size/2 in exact arithmetic,
+    /// while the f64 edges are off by a few ulps of the coordinates, which the grid's
+    /// checks keep below 10⁻⁹ of the size.
+    pub fn halo_by_mask(&self) -> bool {
+        self.halo <= 0.5 * self.size
     }
 
     /// The core tile of point `p`, or `None` when it is too far from the origin.
@@ -453,6 +575,92 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The binner's staged path: [`stage_axis`] over a block, the exact path where it is
+    /// unsettled, and the halo tiles from the mask's [`halo_slots`] where
+    /// [`Grid::halo_by_mask`] holds.
+    fn staged(g: &Grid, pts: &[[f64; 3]]) -> Vec<Option<(Key, NearMask, Vec<Key>)>> {
+        let n = pts.len();
+        let inv = 1.0 / g.size;
+        let (mut index, mut flags) = ([vec![0.0; n], vec![0.0; n], vec![0.0; n]], vec![0u8; n]);
+        for (a, ix) in index.iter_mut().enumerate().take(g.mode.dims()) {
+            let v: Vec<f64> = pts.iter().map(|p| p[a]).collect();
+            stage_axis(&v, g.origin[a], g.size, inv, g.halo, a, ix, &mut flags);
+        }
+        (0..n)
+            .map(|i| {
+                let (key, mask) = if flags[i] & UNSETTLED == 0 {
+                    let mut key = [0i64; 3];
+                    for a in 0..g.mode.dims() {
+                        key[a] = index[a][i] as i64;
+                    }
+                    (key, flags[i])
+                } else {
+                    let key = g.core_key_by(pts[i], inv)?;
+                    (key, g.near_mask(pts[i], key))
+                };
+                let mut halo: Vec<Key> = (0..27)
+                    .filter(|&s| halo_slots(mask) >> s & 1 == 1)
+                    .map(|s| {
+                        let d = slot_offset(s);
+                        [key[0] + d[0], key[1] + d[1], key[2] + d[2]]
+                    })
+                    .collect();
+                halo.sort();
+                Some((key, mask, halo))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_staged_keys_masks_and_halo_slots_equal_the_exact_path() {
+        for (mode, s, h) in [
+            (Mode::Xy, 1.0, 0.1),
+            (Mode::Xyz, 0.5, 0.2),
+            (Mode::Xyz, 0.5, 0.25),
+            (Mode::Xy, 2.0, 0.0),
+            (Mode::Xy, 0.3, 0.15),
+        ] {
+            let g = grid(mode, s, h);
+            assert!(g.halo_by_mask());
+            let mut rng = 5u64;
+            let mut pts = Vec::new();
+            for _ in 0..4000 {
+                let mut p = [0.0; 3];
+                for v in &mut p {
+                    rng = crate::hash::lcg(rng);
+                    *v = crate::hash::unit(rng) * 6.0 - 3.0;
+                }
+                pts.push(p);
+            }
+            // On edges, H away, and one ulp either side of both: where the estimate from
+            // the multiplication is a tile off and the exact path must settle it.
+            for k in -4..4 {
+                for e in [g.edge(0, k), g.edge(0, k) + h, g.edge(0, k) - h] {
+                    for v in [e, e.next_down(), e.next_up()] {
+                        pts.push([v, g.edge(1, k).next_down(), g.edge(2, -k)]);
+                        pts.push([v, 0.0, v]);
+                    }
+                }
+            }
+            pts.push([f64::NAN, 0.0, 0.0]);
+            pts.push([1e300, 0.0, 0.0]);
+            for (p, got) in pts.iter().zip(staged(&g, &pts)) {
+                let Some(core) = g.core_key(*p) else {
+                    assert!(got.is_none(), "{p:?}: {got:?}");
+                    continue;
+                };
+                let (key, mask, halo) = got.expect("placed");
+                assert_eq!(key, core, "{mode:?} s={s} h={h} {p:?}");
+                assert_eq!(mask != 0, g.near_halo(*p, core), "{p:?}");
+                assert_eq!(mask, g.near_mask(*p, core), "{p:?}");
+                assert_eq!(halo, fast_halo(&g, *p), "{mode:?} s={s} h={h} {p:?}");
+                assert_eq!(halo, brute_halo(&g, *p), "{mode:?} s={s} h={h} {p:?}");
+            }
+        }
+        // Wider halos take the walk.
+        assert!(!grid(Mode::Xy, 1.0, 0.6).halo_by_mask());
     }
 
     #[test]

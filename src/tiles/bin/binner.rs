@@ -9,7 +9,7 @@ use crate::error::{Error, Location, Result};
 use crate::hash::KeyHasher;
 use crate::points::PointChunk;
 use crate::tiles::format::encode;
-use crate::tiles::grid::{Grid, Key};
+use crate::tiles::grid::{halo_slots, slot_offset, stage_axis, Grid, Key, NearMask, UNSETTLED};
 use crate::tiles::inputs::Input;
 use crate::tiles::manifest::{Journal, Normalize, SpillEntry, Stats};
 use crossbeam::channel::{bounded, Sender};
@@ -59,6 +59,8 @@ pub(super) struct Binner<'a> {
     pub(super) failed: &'a AtomicBool,
     /// The two staged blocks of the pipeline, reused between batches.
     pub(super) stages: [Stage; 2],
+    /// One neighbour's halo records of a run, gathered ([`Binner::place_halo_by_slot`]).
+    pub(super) gathered: Vec<u8>,
 }
 
 impl Binner<'_> {
@@ -310,29 +312,107 @@ impl Binner<'_> {
             }
             let id = self.id(key);
             self.push_run(id, CORE, &stage.recs[j * rb..e * rb])?;
-            for i in (j..e).filter(|&i| stage.near[i]) {
-                let Some(r) = self.grid.halo_range(stage.points[i], key) else {
-                    continue;
-                };
-                let rec = &stage.recs[i * rb..(i + 1) * rb];
-                for x in r.lo[0]..=r.hi[0] {
-                    for y in r.lo[1]..=r.hi[1] {
-                        for z in r.lo[2]..=r.hi[2] {
-                            let k = [x, y, z];
-                            if k != key {
-                                let id = self.id(k);
-                                self.push_run(id, HALO, rec)?;
-                                stats.halo_points += 1;
-                            }
-                        }
-                    }
-                }
+            if self.grid.halo_by_mask() {
+                self.place_halo_by_slot(stage, key, j, e, stats)?;
+            } else {
+                self.place_halo_by_walk(stage, key, j, e, stats)?;
             }
             j = e;
         }
         Ok(())
     }
 }
+
+impl Binner<'_> {
+    /// The halo copies of the run `j..e` (core tile `key`), one neighbour at a time: each
+    /// neighbour's records of the run are gathered in input order and appended in one
+    /// copy. At 1,024 tiles a quarter of the points are near a halo, and appending them one
+    /// record at a time (a buffer taken and put back, a tile lookup each) was the binner's
+    /// largest cost after the staging (perf). Each buffer still gets its records in input
+    /// order: only this run's points are placed until it is done. Needs
+    /// [`Grid::halo_by_mask`].
+    fn place_halo_by_slot(
+        &mut self,
+        stage: &Stage,
+        key: Key,
+        j: usize,
+        e: usize,
+        stats: &mut Stats,
+    ) -> Result<()> {
+        let rb = self.rb;
+        let near = &stage.near[j..e];
+        let touched = near.iter().fold(0u32, |t, &m| t | SLOTS[usize::from(m)]);
+        if touched == 0 {
+            return Ok(());
+        }
+        let mut gathered = std::mem::take(&mut self.gathered);
+        let mut left = touched;
+        let mut outcome = Ok(());
+        while left != 0 {
+            let slot = left.trailing_zeros();
+            left &= left - 1;
+            gathered.clear();
+            for (i, &m) in near.iter().enumerate() {
+                if SLOTS[usize::from(m)] >> slot & 1 == 1 {
+                    let at = (j + i) * rb;
+                    gathered.extend_from_slice(&stage.recs[at..at + rb]);
+                }
+            }
+            let d = slot_offset(slot);
+            let id = self.id([key[0] + d[0], key[1] + d[1], key[2] + d[2]]);
+            stats.halo_points += (gathered.len() / rb) as u64;
+            outcome = self.push_run(id, HALO, &gathered);
+            if outcome.is_err() {
+                break;
+            }
+        }
+        self.gathered = gathered;
+        outcome
+    }
+
+    /// The halo copies of the run `j..e` point by point, walking [`Grid::halo_range`]:
+    /// for halos wider than half a tile, where a point can reach tiles two away.
+    fn place_halo_by_walk(
+        &mut self,
+        stage: &Stage,
+        key: Key,
+        j: usize,
+        e: usize,
+        stats: &mut Stats,
+    ) -> Result<()> {
+        let rb = self.rb;
+        for i in (j..e).filter(|&i| stage.near[i] != 0) {
+            let Some(r) = self.grid.halo_range(stage.points[i], key) else {
+                continue;
+            };
+            let rec = &stage.recs[i * rb..(i + 1) * rb];
+            for x in r.lo[0]..=r.hi[0] {
+                for y in r.lo[1]..=r.hi[1] {
+                    for z in r.lo[2]..=r.hi[2] {
+                        let k = [x, y, z];
+                        if k != key {
+                            let id = self.id(k);
+                            self.push_run(id, HALO, rec)?;
+                            stats.halo_points += 1;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// [`halo_slots`] of every [`NearMask`].
+static SLOTS: [u32; 64] = {
+    let mut t = [0u32; 64];
+    let mut m = 0;
+    while m < 64 {
+        t[m] = halo_slots(m as NearMask);
+        m += 1;
+    }
+    t
+};
 
 /// Points a staged block holds: about `rb + 49` bytes each, so two blocks (the pipeline's
 /// depth) take about 660 KiB, within a core's L2 and negligible beside the memory plan.
@@ -360,10 +440,17 @@ pub(super) struct Stage {
     points: Vec<[f64; 3]>,
     /// Its core key (`[NO_KEY; 3]` when it has none).
     keys: Vec<Key>,
-    /// Whether it may lie in a neighbour's halo ([`Grid::near_halo`]).
-    near: Vec<bool>,
+    /// Which neighbours' halos it may lie in ([`Grid::near_mask`]; 0: none).
+    near: Vec<NearMask>,
     /// Its tile record.
     recs: Vec<u8>,
+    /// Per tiled axis, its tile index estimate (an exact integer in f64).
+    index: [Vec<f64>; 3],
+    /// Its halo flags ([`NearMask`]), with [`UNSETTLED`] where the estimate needs the
+    /// exact path.
+    flags: Vec<u8>,
+    /// One axis of the block after normalisation.
+    coord: Vec<f64>,
 }
 
 impl Stage {
@@ -386,10 +473,39 @@ impl Stage {
         self.from = from;
         self.points.resize(n, [0.0; 3]);
         self.keys.resize(n, [0; 3]);
-        self.near.resize(n, false);
+        self.near.resize(n, 0);
         self.recs.resize(n * rb, 0);
         let has_normals = !c.nx.is_empty();
-        let inv_size = 1.0 / prep.grid.size;
+        let grid = &prep.grid;
+        let inv_size = 1.0 / grid.size;
+        let dims = grid.mode.dims();
+        // Axis by axis over the block, branch-free (`grid::stage_axis`): tile estimates,
+        // edge tests and halo flags; then point by point, the keys and records.
+        self.flags.clear();
+        self.flags.resize(n, 0);
+        for (a, kf) in self.index.iter_mut().enumerate().take(dims) {
+            kf.resize(n, 0.0);
+            let v: &[f64] = match &prep.normalize {
+                Some(t) => {
+                    let raw = [&c.x, &c.y, &c.z][a];
+                    self.coord.clear();
+                    self.coord
+                        .extend(raw[from..to].iter().map(|&r| (r - t.offset[a]) * t.scale));
+                    &self.coord
+                }
+                None => &[&c.x, &c.y, &c.z][a][from..to],
+            };
+            stage_axis(
+                v,
+                grid.origin[a],
+                grid.size,
+                inv_size,
+                grid.halo,
+                a,
+                kf,
+                &mut self.flags,
+            );
+        }
         for i in 0..n {
             let j = from + i;
             let raw = [c.x[j], c.y[j], c.z[j]];
@@ -398,12 +514,24 @@ impl Stage {
                 None => raw,
             };
             self.points[i] = p;
-            let Some(key) = prep.grid.core_key_by(p, inv_size) else {
-                self.keys[i] = [NO_KEY; 3];
-                continue;
+            let fl = self.flags[i];
+            let (key, mask) = if fl & UNSETTLED == 0 {
+                let mut key = [0i64; 3];
+                for (k, kf) in key.iter_mut().zip(&self.index).take(dims) {
+                    *k = kf[i] as i64;
+                }
+                (key, fl)
+            } else {
+                match grid.core_key_by(p, inv_size) {
+                    Some(key) => (key, grid.near_mask(p, key)),
+                    None => {
+                        self.keys[i] = [NO_KEY; 3];
+                        continue;
+                    }
+                }
             };
             self.keys[i] = key;
-            self.near[i] = prep.grid.near_halo(p, key);
+            self.near[i] = mask;
             let normal = if !prep.normals {
                 None
             } else if has_normals {

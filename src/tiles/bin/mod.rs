@@ -151,6 +151,7 @@ pub(super) fn run(
             pool: Pool::new(free_rx, &plan),
             failed: &failed,
             stages: Default::default(),
+            gathered: Vec::new(),
         };
         // Resume: the spill files hold exactly the journal's counts.
         for e in &journal.spills {
