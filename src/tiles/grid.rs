@@ -113,8 +113,8 @@ pub const fn halo_slots(mask: NearMask) -> u32 {
 pub const UNSETTLED: u8 = 0x80;
 
 crate::dict::simd::multiversion! {
-    /// One tiled axis `a` of a block of coordinates `v`: each value's tile index estimate
-    /// into `index`, and into `flags` its halo bits `2a`, `2a + 1` ([`Grid::near_mask`])
+    /// One tiled axis `a` of a block of coordinates `v`: each value's tile index into
+    /// `index`, and into `flags` its halo bits `2a`, `2a + 1` ([`Grid::near_mask`])
     /// or [`UNSETTLED`].
     ///
     /// Same bits as [`Grid::core_key_by`] then [`Grid::near_mask`] wherever the estimate
@@ -123,7 +123,9 @@ crate::dict::simd::multiversion! {
     /// branches and the per-point order: near a halo a quarter of the time at 1,024 tiles,
     /// which the branchy form mispredicted (perf: 41 ns a point in the binner's staging),
     /// and the loop vectorises. The floor is round-to-nearest by adding and removing
-    /// 1.5·2^52 (exact for |x| < 2^51), then one step down where that rounded up.
+    /// 1.5·2^52 (exact for |x| < 2^51), then one step down where that rounded up; the
+    /// integer is read from the bits of `t + 1.5·2^52` (whose ulp is 1), which Rust's
+    /// saturating `as i64` would have cost a third of the staging's time (perf).
     #[allow(clippy::too_many_arguments)]
     pub fn stage_axis(
         v: &[f64],
@@ -132,7 +134,7 @@ crate::dict::simd::multiversion! {
         inv_size: f64,
         halo: f64,
         a: usize,
-        index: &mut [f64],
+        index: &mut [i64],
         flags: &mut [u8],
     ) => stage_axis_impl
 }
@@ -146,7 +148,7 @@ fn stage_axis_impl(
     inv_size: f64,
     halo: f64,
     a: usize,
-    index: &mut [f64],
+    index: &mut [i64],
     flags: &mut [u8],
 ) {
     const LIMIT: f64 = (MAX_INDEX / 2) as f64;
@@ -162,7 +164,8 @@ fn stage_axis_impl(
         let (lo, hi) = (origin + t * size, origin + (t + 1.0) * size);
         let settled = inside & (v >= lo) & (v < hi);
         let near = u8::from(v <= lo + halo) | (u8::from(v >= hi - halo) << 1);
-        *k = t;
+        // |t| < 2^30: t + ROUND is exact and its bits are ROUND's plus t.
+        *k = (t + ROUND).to_bits() as i64 - ROUND.to_bits() as i64;
         *fl |= (near << shift) | if settled { 0 } else { UNSETTLED };
     }
 }
@@ -583,7 +586,7 @@ mod tests {
     fn staged(g: &Grid, pts: &[[f64; 3]]) -> Vec<Option<(Key, NearMask, Vec<Key>)>> {
         let n = pts.len();
         let inv = 1.0 / g.size;
-        let (mut index, mut flags) = ([vec![0.0; n], vec![0.0; n], vec![0.0; n]], vec![0u8; n]);
+        let (mut index, mut flags) = ([vec![0; n], vec![0; n], vec![0; n]], vec![0u8; n]);
         for (a, ix) in index.iter_mut().enumerate().take(g.mode.dims()) {
             let v: Vec<f64> = pts.iter().map(|p| p[a]).collect();
             stage_axis(&v, g.origin[a], g.size, inv, g.halo, a, ix, &mut flags);
@@ -593,7 +596,7 @@ mod tests {
                 let (key, mask) = if flags[i] & UNSETTLED == 0 {
                     let mut key = [0i64; 3];
                     for a in 0..g.mode.dims() {
-                        key[a] = index[a][i] as i64;
+                        key[a] = index[a][i];
                     }
                     (key, flags[i])
                 } else {

@@ -61,6 +61,8 @@ pub(super) struct Binner<'a> {
     pub(super) stages: [Stage; 2],
     /// One neighbour's halo records of a run, gathered ([`Binner::place_halo_by_slot`]).
     pub(super) gathered: Vec<u8>,
+    /// The run's points near a halo: their [`halo_slots`] and positions in the block.
+    pub(super) near_run: Vec<(u32, usize)>,
 }
 
 impl Binner<'_> {
@@ -340,10 +342,15 @@ impl Binner<'_> {
         stats: &mut Stats,
     ) -> Result<()> {
         let rb = self.rb;
-        let near = &stage.near[j..e];
-        let touched = near.iter().fold(0u32, |t, &m| t | SLOTS[usize::from(m)]);
-        if touched == 0 {
-            return Ok(());
+        let mut near = std::mem::take(&mut self.near_run);
+        near.clear();
+        let mut touched = 0u32;
+        for (i, &m) in stage.near[j..e].iter().enumerate() {
+            if m != 0 {
+                let slots = SLOTS[usize::from(m)];
+                near.push((slots, j + i));
+                touched |= slots;
+            }
         }
         let mut gathered = std::mem::take(&mut self.gathered);
         let mut left = touched;
@@ -352,10 +359,9 @@ impl Binner<'_> {
             let slot = left.trailing_zeros();
             left &= left - 1;
             gathered.clear();
-            for (i, &m) in near.iter().enumerate() {
-                if SLOTS[usize::from(m)] >> slot & 1 == 1 {
-                    let at = (j + i) * rb;
-                    gathered.extend_from_slice(&stage.recs[at..at + rb]);
+            for &(slots, i) in &near {
+                if slots >> slot & 1 == 1 {
+                    gathered.extend_from_slice(&stage.recs[i * rb..(i + 1) * rb]);
                 }
             }
             let d = slot_offset(slot);
@@ -367,6 +373,7 @@ impl Binner<'_> {
             }
         }
         self.gathered = gathered;
+        self.near_run = near;
         outcome
     }
 
@@ -444,8 +451,8 @@ pub(super) struct Stage {
     near: Vec<NearMask>,
     /// Its tile record.
     recs: Vec<u8>,
-    /// Per tiled axis, its tile index estimate (an exact integer in f64).
-    index: [Vec<f64>; 3],
+    /// Per axis, its tile index where settled (0 on an axis not tiled).
+    index: [Vec<i64>; 3],
     /// Its halo flags ([`NearMask`]), with [`UNSETTLED`] where the estimate needs the
     /// exact path.
     flags: Vec<u8>,
@@ -483,8 +490,12 @@ impl Stage {
         // edge tests and halo flags; then point by point, the keys and records.
         self.flags.clear();
         self.flags.resize(n, 0);
-        for (a, kf) in self.index.iter_mut().enumerate().take(dims) {
-            kf.resize(n, 0.0);
+        for (a, kf) in self.index.iter_mut().enumerate() {
+            kf.resize(n, 0);
+            if a >= dims {
+                kf.fill(0);
+                continue;
+            }
             let v: &[f64] = match &prep.normalize {
                 Some(t) => {
                     let raw = [&c.x, &c.y, &c.z][a];
@@ -516,11 +527,8 @@ impl Stage {
             self.points[i] = p;
             let fl = self.flags[i];
             let (key, mask) = if fl & UNSETTLED == 0 {
-                let mut key = [0i64; 3];
-                for (k, kf) in key.iter_mut().zip(&self.index).take(dims) {
-                    *k = kf[i] as i64;
-                }
-                (key, fl)
+                let [x, y, z] = &self.index;
+                ([x[i], y[i], z[i]], fl)
             } else {
                 match grid.core_key_by(p, inv_size) {
                     Some(key) => (key, grid.near_mask(p, key)),

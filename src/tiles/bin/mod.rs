@@ -152,6 +152,7 @@ pub(super) fn run(
             failed: &failed,
             stages: Default::default(),
             gathered: Vec::new(),
+            near_run: Vec::new(),
         };
         // Resume: the spill files hold exactly the journal's counts.
         for e in &journal.spills {
