@@ -361,7 +361,7 @@ impl Binner<'_> {
             gathered.clear();
             for &(slots, i) in &near {
                 if slots >> slot & 1 == 1 {
-                    gathered.extend_from_slice(&stage.recs[i * rb..(i + 1) * rb]);
+                    push_record(&mut gathered, &stage.recs[i * rb..(i + 1) * rb]);
                 }
             }
             let d = slot_offset(slot);
@@ -407,6 +407,17 @@ impl Binner<'_> {
             }
         }
         Ok(())
+    }
+}
+
+/// Appends one record: with the two record sizes spelled out, the copy is inlined instead
+/// of a `memmove` call per 32 or 48 bytes.
+#[inline(always)]
+fn push_record(out: &mut Vec<u8>, rec: &[u8]) {
+    match rec.len() {
+        32 => out.extend_from_slice(&rec[..32]),
+        48 => out.extend_from_slice(&rec[..48]),
+        _ => out.extend_from_slice(rec),
     }
 }
 
@@ -517,43 +528,51 @@ impl Stage {
                 &mut self.flags,
             );
         }
-        for i in 0..n {
-            let j = from + i;
-            let raw = [c.x[j], c.y[j], c.z[j]];
+        // Point by point: the position, the key (the exact path where unsettled) and the
+        // record. Slices of exactly n and the branches that do not depend on the point
+        // taken out of the loop: its bounds checks and `match`es were most of what was left
+        // of the staging's time (perf).
+        let (xs, ys, zs) = (&c.x[from..to], &c.y[from..to], &c.z[from..to]);
+        let [ix, iy, iz] = &self.index;
+        let (ix, iy, iz) = (&ix[..n], &iy[..n], &iz[..n]);
+        let flags = &self.flags[..n];
+        let normals = (prep.normals && has_normals)
+            .then(|| (&c.nx[from..to], &c.ny[from..to], &c.nz[from..to]));
+        let zero_normal = (prep.normals && !has_normals).then_some([0.0f32; 3]);
+        let kept = (!batch.kept.is_empty()).then(|| &batch.kept[from..to]);
+        let first = input.first + batch.first;
+        let staged = self.points[..n]
+            .iter_mut()
+            .zip(&mut self.keys[..n])
+            .zip(&mut self.near[..n])
+            .zip(self.recs[..n * rb].chunks_exact_mut(rb));
+        for (i, (((point, key), near), rec)) in staged.enumerate() {
+            let raw = [xs[i], ys[i], zs[i]];
             let p = match &prep.normalize {
                 Some(t) => t.apply(raw),
                 None => raw,
             };
-            self.points[i] = p;
-            let fl = self.flags[i];
-            let (key, mask) = if fl & UNSETTLED == 0 {
-                let [x, y, z] = &self.index;
-                ([x[i], y[i], z[i]], fl)
+            *point = p;
+            let fl = flags[i];
+            if fl & UNSETTLED == 0 {
+                *key = [ix[i], iy[i], iz[i]];
+                *near = fl;
+            } else if let Some(k) = grid.core_key_by(p, inv_size) {
+                *key = k;
+                *near = grid.near_mask(p, k);
             } else {
-                match grid.core_key_by(p, inv_size) {
-                    Some(key) => (key, grid.near_mask(p, key)),
-                    None => {
-                        self.keys[i] = [NO_KEY; 3];
-                        continue;
-                    }
-                }
+                *key = [NO_KEY; 3];
+                continue;
+            }
+            let normal = match normals {
+                Some((nx, ny, nz)) => Some([nx[i], ny[i], nz[i]]),
+                None => zero_normal,
             };
-            self.keys[i] = key;
-            self.near[i] = mask;
-            let normal = if !prep.normals {
-                None
-            } else if has_normals {
-                Some([c.nx[j], c.ny[j], c.nz[j]])
-            } else {
-                Some([0.0; 3])
+            let local = match kept {
+                Some(k) => u64::from(k[i]),
+                None => (from + i) as u64,
             };
-            let local = self.local(batch, i);
-            encode(
-                &mut self.recs[i * rb..(i + 1) * rb],
-                p,
-                input.first + local,
-                normal,
-            );
+            encode(rec, p, first + local, normal);
         }
     }
 }
