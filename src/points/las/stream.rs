@@ -53,8 +53,12 @@ impl LasStream {
                 .map(&self.file)
         }
         .map_err(|e| Error::io(&self.path, "cannot map point data", e))?;
-        // Sequential access: let the kernel read ahead and drop pages behind us.
-        let _ = map.advise(memmap2::Advice::Sequential);
+        // Ask for the whole window to be read ahead now. `Sequential` (read ahead on each
+        // fault, drop pages behind) cost more in the fault path than it saved: tiling 20M
+        // points, 7 alternated runs, was 1.05x (1,024 tiles) and 1.13x (9 tiles) faster
+        // with `WillNeed`. The window is unmapped after the chunk, so the resident set is
+        // the same either way.
+        let _ = map.advise(memmap2::Advice::WillNeed);
         self.layout.decode(&map[skip..], out);
         self.next += n;
         Ok(n as usize)
