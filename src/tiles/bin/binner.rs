@@ -432,8 +432,10 @@ static SLOTS: [u32; 64] = {
     t
 };
 
-/// Points a staged block holds: about `rb + 49` bytes each, so two blocks (the pipeline's
-/// depth) take about 660 KiB, within a core's L2 and negligible beside the memory plan.
+/// Points a staged block holds: about `rb + 82` bytes each (position, key, flags, the
+/// per-axis indices, one normalised axis, the record), so two blocks (the pipeline's depth)
+/// take about 1 MiB, with the halo gather's buffers another 256 KiB at most: negligible
+/// beside the memory plan's 16 MiB of slack.
 const BLOCK: usize = 4096;
 
 /// What the parallel phase needs of the binner (copied, so the two phases share nothing
