@@ -242,6 +242,10 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
 
 /// Runs `args(kills)` and SIGKILLs it after a varied delay (`base_ms` plus up to 90 ms)
 /// until a run finishes; returns the kills and how many landed in the middle of binning.
+/// Each kill that finds no progress since the last (the same phase, checkpoint and
+/// finished tiles: on a loaded machine a run may not reach its first checkpoint in time)
+/// lengthens the delay by 40 ms, so the test ends however slow the machine is, and still
+/// kills mid-binning when it is not.
 fn kill_until_done(
     victim: &Path,
     base_ms: f64,
@@ -250,6 +254,8 @@ fn kill_until_done(
     let mut delay_ms = 15.0;
     let mut kills = 0;
     let mut mid_binning = 0;
+    let mut last: Option<(String, String, usize)> = None;
+    let mut stalled = 0u32;
     loop {
         let mut child = Command::new(env!("CARGO_BIN_EXE_patchdict"))
             .args(args(kills))
@@ -282,9 +288,16 @@ fn kill_until_done(
                 j["phase"], j["next_record"]
             );
         }
+        let tiles = std::fs::read_dir(victim.join("tiles")).map_or(0, |d| d.count());
+        let now = journal
+            .as_ref()
+            .map(|j| (j["phase"].to_string(), j["next_record"].to_string(), tiles));
+        // No journal yet twice running is no progress either.
+        stalled = if now == last { stalled + 1 } else { 0 };
+        last = now;
         // Each rerun resumes from the last checkpoint, so short, varied lifetimes still
         // finish, landing kills all through binning and assembling.
-        delay_ms = base_ms + f64::from((kills as u32 * 37) % 90);
+        delay_ms = base_ms + f64::from((kills as u32 * 37) % 90) + 40.0 * f64::from(stalled);
         assert!(kills < 300, "never finished");
     }
     (kills, mid_binning)
