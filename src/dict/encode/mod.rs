@@ -1,36 +1,32 @@
 //! `patchdict encode`: the sparse code of every input row under a trained dictionary,
 //! written to `OUT/part-NNNNN.parquet` with `OUT/_manifest.json` last.
 //!
-//! A reader thread decodes Parquet into fixed-size blocks that flow through a bounded
-//! channel to the coder (Batch-OMP on the rayon pool) and on to a writer thread, so memory
-//! is a few blocks whatever the input size. Its parameters: [`params`].
+//! A reader thread (`read.rs`) decodes Parquet into fixed-size blocks that flow through a
+//! bounded channel to the coder (Batch-OMP on the rayon pool) and on to a writer thread
+//! (`write.rs`), so memory is a few blocks whatever the input size. Its parameters:
+//! [`params`].
 
 pub mod params;
+mod read;
+mod write;
 
 pub use params::{EncodeParams, ValidEncodeParams, DEFAULT_SHARD_ROWS};
 
 use super::omp::{self, Codes, Dictionary};
 use super::output;
-use super::pages::Step;
-use super::signals::{self, Cursor, SignalSet};
+use super::signals::{self, SignalSet};
 use super::surface::{SurfaceError, SurfaceNorm};
 use crate::error::{Error, Result};
-use crate::io::{AtomicFile, OutputFolder};
+use crate::io::OutputFolder;
 use crate::params::ParamError;
 use crate::progress::{Observer, Phase};
-use arrow_array::builder::{Float32Builder, ListBuilder, UInt16Builder};
-use arrow_array::{ArrayRef, Float32Array, RecordBatch, StringArray, UInt64Array};
-use arrow_schema::{DataType, Field, Schema};
 use crossbeam::channel::bounded;
-use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::metadata::KeyValue;
-use parquet::file::properties::WriterProperties;
+use read::{read_blocks, Span};
 use serde::{Deserialize, Serialize};
-use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
+use write::{schema, write_shards};
 
 /// Rows coded per block.
 pub const BLOCK_ROWS: usize = 8192;
@@ -80,28 +76,6 @@ struct Block {
     row: Vec<u64>,
     patch_id: Vec<u64>,
     codes: Codes,
-}
-
-fn schema(with_patch_id: bool) -> Arc<Schema> {
-    let mut f = vec![
-        Field::new("source", DataType::Utf8, false),
-        Field::new("row", DataType::UInt64, false),
-    ];
-    if with_patch_id {
-        f.push(Field::new("patch_id", DataType::UInt64, false));
-    }
-    f.push(Field::new(
-        "atoms",
-        DataType::List(Arc::new(Field::new("item", DataType::UInt16, true))),
-        false,
-    ));
-    f.push(Field::new(
-        "values",
-        DataType::List(Arc::new(Field::new("item", DataType::Float32, true))),
-        false,
-    ));
-    f.push(Field::new("residual_norm", DataType::Float32, false));
-    Arc::new(Schema::new(f))
 }
 
 fn pq(path: &Path, e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Error {
@@ -556,332 +530,4 @@ fn clean(dir: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// The rows a reader fills blocks with: `lo..hi` (global indices), in shards of
-/// `shard_rows` counted from row 0.
-#[derive(Debug, Clone, Copy)]
-struct Span {
-    lo: u64,
-    hi: u64,
-    shard_rows: u64,
-}
-
-/// The reader's state: the block being filled and where full ones go.
-struct Filler<'a> {
-    n: usize,
-    with_pid: bool,
-    shard_rows: u64,
-    block: Block,
-    tx: crossbeam::channel::Sender<Result<Block>>,
-    back: &'a crossbeam::channel::Receiver<Block>,
-}
-
-impl Filler<'_> {
-    fn fresh(&self) -> Block {
-        match self.back.try_recv() {
-            Ok(mut b) => {
-                b.start = 0;
-                b.signals.clear();
-                b.file.clear();
-                b.row.clear();
-                b.patch_id.clear();
-                b
-            }
-            Err(_) => Block {
-                start: 0,
-                signals: Vec::with_capacity(BLOCK_ROWS * self.n),
-                file: Vec::with_capacity(BLOCK_ROWS),
-                row: Vec::with_capacity(BLOCK_ROWS),
-                patch_id: Vec::new(),
-                codes: Codes::default(),
-            },
-        }
-    }
-
-    /// The rows of the block that starts at global row `start`: up to the next multiple of
-    /// `BLOCK_ROWS` or the next shard boundary, whichever comes first. Only the global
-    /// index decides, so a shard coded alone is cut into the same blocks as in a whole
-    /// run (the writer's bytes, and the sums' order, depend on them), and no block
-    /// straddles two shards.
-    fn cut(&self, start: u64) -> usize {
-        let to_block = BLOCK_ROWS as u64 - start % BLOCK_ROWS as u64;
-        let to_shard = self.shard_rows - start % self.shard_rows;
-        to_block.min(to_shard) as usize
-    }
-
-    /// Sends the block on once it holds its [`Filler::cut`] of rows. Any rows past it (the
-    /// direct decoder appends a page at a time) start the next block. False when the
-    /// coder has gone.
-    fn flush_full(&mut self) -> bool {
-        loop {
-            let cut = self.cut(self.block.start);
-            if self.block.row.len() < cut {
-                return true;
-            }
-            let mut next = self.fresh();
-            let b = &mut self.block;
-            next.start = b.start + cut as u64;
-            next.signals.extend_from_slice(&b.signals[cut * self.n..]);
-            b.signals.truncate(cut * self.n);
-            next.file.extend_from_slice(&b.file[cut..]);
-            b.file.truncate(cut);
-            next.row.extend_from_slice(&b.row[cut..]);
-            b.row.truncate(cut);
-            if b.patch_id.len() > cut {
-                next.patch_id.extend_from_slice(&b.patch_id[cut..]);
-                b.patch_id.truncate(cut);
-            }
-            let full = std::mem::replace(&mut self.block, next);
-            if self.tx.send(Ok(full)).is_err() {
-                return false;
-            }
-        }
-    }
-
-    /// Rows `from..to` of file `fi` through the Arrow path.
-    fn arrow_rows(&mut self, set: &SignalSet, fi: usize, from: u64, to: u64) -> Result<bool> {
-        let n = self.n;
-        let rows = to.min(set.files[fi].rows);
-        let mut stream = set.stream(
-            Cursor {
-                file: fi,
-                row: from,
-            },
-            self.with_pid,
-        );
-        while stream.cursor().file == fi && stream.cursor().row < rows {
-            let Some(d) = stream.next_batch()? else { break };
-            let view = signals::Rows::new(set, &d)
-                .map_err(|w| signals::decoded_row_error(set, &d, 0, w))?;
-            let take = (d.batch.num_rows() as u64).min(rows.saturating_sub(d.first_row)) as usize;
-            for i in 0..take {
-                let b = &mut self.block;
-                let at = b.signals.len();
-                b.signals.resize(at + n, 0.0);
-                view.get(i, &mut b.signals[at..])
-                    .map_err(|w| signals::decoded_row_error(set, &d, i, w))?;
-                b.file.push(d.file as u32);
-                b.row.push(d.first_row + i as u64);
-                if self.with_pid {
-                    b.patch_id.push(signals::row_patch_id(&d, i).unwrap_or(0));
-                }
-                if !self.flush_full() {
-                    return Ok(false);
-                }
-            }
-        }
-        Ok(true)
-    }
-
-    /// Rows `from..to` of file `fi` through the direct decoder as far as it goes, then the
-    /// Arrow path for the rest (`dict::pages`). False when the coder has gone.
-    fn file_rows(&mut self, set: &SignalSet, fi: usize, from: u64, to: u64) -> Result<bool> {
-        let f = &set.files[fi];
-        let Ok(mut direct) = super::pages::Direct::open(set, fi) else {
-            return self.arrow_rows(set, fi, from, to);
-        };
-        // Whole row groups before `from` are skipped; the rows before it in its own row
-        // group are decoded and dropped.
-        let mut drop = direct.seek(from);
-        let mut pids = if self.with_pid {
-            Some(signals::PatchIds::open_at(f, from)?)
-        } else {
-            None
-        };
-        let n = self.n;
-        let mut row = from;
-        loop {
-            let before = self.block.signals.len();
-            match direct.next(&mut self.block.signals) {
-                Step::Rows(r) => {
-                    let b = &mut self.block;
-                    let mut r = r as u64;
-                    if drop > 0 {
-                        let d = drop.min(r);
-                        b.signals.drain(before..before + d as usize * n);
-                        drop -= d;
-                        r -= d;
-                    }
-                    if r > to - row {
-                        b.signals
-                            .truncate(b.signals.len() - (r - (to - row)) as usize * n);
-                        r = to - row;
-                    }
-                    for _ in 0..r {
-                        b.file.push(fi as u32);
-                        b.row.push(row);
-                        if let Some(p) = pids.as_mut() {
-                            b.patch_id.push(p.next(row)?);
-                        }
-                        row += 1;
-                    }
-                    if !self.flush_full() {
-                        return Ok(false);
-                    }
-                    if row >= to {
-                        return Ok(true);
-                    }
-                }
-                Step::End => return Ok(true),
-                // Rows already kept (or dropped) are not read again.
-                Step::Fallback { row: at, .. } => return self.arrow_rows(set, fi, at.max(row), to),
-            }
-        }
-    }
-}
-
-fn read_blocks(
-    set: &SignalSet,
-    n: usize,
-    with_pid: bool,
-    span: Span,
-    tx: crossbeam::channel::Sender<Result<Block>>,
-    back: crossbeam::channel::Receiver<Block>,
-) {
-    let mut fill = Filler {
-        n,
-        with_pid,
-        shard_rows: span.shard_rows,
-        block: Block {
-            start: span.lo,
-            signals: Vec::with_capacity(BLOCK_ROWS * n),
-            file: Vec::with_capacity(BLOCK_ROWS),
-            row: Vec::with_capacity(BLOCK_ROWS),
-            patch_id: Vec::new(),
-            codes: Codes::default(),
-        },
-        tx,
-        back: &back,
-    };
-    // The files' parts of `lo..hi`, in order.
-    let mut first = 0u64;
-    for fi in 0..set.files.len() {
-        let rows = set.files[fi].rows;
-        let (a, b) = (span.lo.max(first), span.hi.min(first + rows));
-        first += rows;
-        if a >= b {
-            continue;
-        }
-        match fill.file_rows(set, fi, a - (first - rows), b - (first - rows)) {
-            Ok(true) => {}
-            Ok(false) => return,
-            Err(e) => {
-                let _ = fill.tx.send(Err(e));
-                return;
-            }
-        }
-    }
-    if !fill.block.row.is_empty() {
-        let _ = fill.tx.send(Ok(fill.block));
-    }
-}
-
-struct Open {
-    name: String,
-    file: AtomicFile,
-    writer: ArrowWriter<File>,
-    rows: u64,
-}
-
-fn write_shards(
-    out: &Path,
-    schema: Arc<Schema>,
-    names: Arc<Vec<String>>,
-    shard_rows: u64,
-    first_shard: usize,
-    rx: crossbeam::channel::Receiver<Block>,
-    back: crossbeam::channel::Sender<Block>,
-) -> Result<Vec<(String, u64)>> {
-    let mut done = Vec::new();
-    let mut open: Option<Open> = None;
-    let with_pid = schema.fields().len() == 6;
-    for block in rx.iter() {
-        let codes = &block.codes;
-        let mut start = 0usize;
-        while start < block.row.len() {
-            if open.is_none() {
-                let name = shard_name(first_shard + done.len());
-                let path = out.join(&name);
-                let props = WriterProperties::builder()
-                    .set_compression(Compression::ZSTD(ZstdLevel::default()))
-                    .set_max_row_group_row_count(Some(64 * 1024))
-                    // Dictionary encoding pays only for the repeated file names; codes
-                    // and values would spend time building dictionaries they then drop.
-                    .set_dictionary_enabled(false)
-                    .set_column_dictionary_enabled("source".into(), true)
-                    .set_key_value_metadata(Some(vec![KeyValue::new(
-                        "patchdict.version".to_string(),
-                        env!("CARGO_PKG_VERSION").to_string(),
-                    )]))
-                    .build();
-                let file = AtomicFile::create(&path)?;
-                let writer = ArrowWriter::try_new(file.handle()?, schema.clone(), Some(props))
-                    .map_err(|e| pq(&path, e))?;
-                open = Some(Open {
-                    name,
-                    file,
-                    writer,
-                    rows: 0,
-                });
-            }
-            let Some(o) = open.as_mut() else { break };
-            let room = (shard_rows - o.rows) as usize;
-            let end = (start + room).min(block.row.len());
-            let path = out.join(&o.name);
-            let mut atoms = ListBuilder::new(UInt16Builder::new());
-            let mut values = ListBuilder::new(Float32Builder::new());
-            for i in start..end {
-                let (a, v) = codes.get(i);
-                for &x in a {
-                    atoms.values().append_value(x as u16);
-                }
-                atoms.append(true);
-                values.values().append_slice(v);
-                values.append(true);
-            }
-            let mut cols: Vec<ArrayRef> = vec![
-                Arc::new(StringArray::from_iter_values(
-                    block.file[start..end]
-                        .iter()
-                        .map(|&f| names[f as usize].as_str()),
-                )),
-                Arc::new(UInt64Array::from(block.row[start..end].to_vec())),
-            ];
-            if with_pid {
-                cols.push(Arc::new(UInt64Array::from(
-                    block.patch_id[start..end].to_vec(),
-                )));
-            }
-            cols.push(Arc::new(atoms.finish()));
-            cols.push(Arc::new(values.finish()));
-            cols.push(Arc::new(Float32Array::from_iter_values(
-                codes.residual2[start..end].iter().map(|&r| r.sqrt() as f32),
-            )));
-            let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|e| pq(&path, e))?;
-            o.writer.write(&batch).map_err(|e| pq(&path, e))?;
-            o.rows += (end - start) as u64;
-            start = end;
-            // Fault tests: a worker killed with a shard half written.
-            crate::io::kill_once("encode");
-            if o.rows >= shard_rows {
-                if let Some(o) = open.take() {
-                    done.push(close(o, out)?);
-                }
-            }
-        }
-        // Back to the reader for reuse; dropped if it has enough already.
-        let _ = back.try_send(block);
-    }
-    if let Some(o) = open.take() {
-        done.push(close(o, out)?);
-    }
-    Ok(done)
-}
-
-fn close(o: Open, out: &Path) -> Result<(String, u64)> {
-    let path = out.join(&o.name);
-    o.writer.close().map_err(|e| pq(&path, e))?;
-    o.file.commit()?;
-    Ok((o.name, o.rows))
 }
