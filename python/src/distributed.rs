@@ -34,6 +34,21 @@ fn to_json<T: serde::Serialize>(v: &T) -> patchdict::Result<String> {
     serde_json::to_string(v).map_err(|e| Error::Internal(format!("cannot write JSON: {e}")))
 }
 
+/// Runs a unit of work without the GIL, reporting to a fresh [`PyObserver`]; its warnings
+/// are issued once the work returns, and the work's own error, if any, is raised before a
+/// warning turned into an error is.
+fn observed(
+    py: Python<'_>,
+    work: impl FnOnce(&PyObserver) -> patchdict::Result<String> + Send,
+) -> PyResult<String> {
+    let observer = PyObserver::default();
+    let result = py.detach(|| work(&observer));
+    let warned = observer.emit(py);
+    let text = result.map_err(|e| to_py(py, &e))?;
+    warned?;
+    Ok(text)
+}
+
 /// Processes group `group` of a patch stage's `plan` and writes its shard into `out` (temp
 /// file, fsync, rename), as `patchdict run` would: the patch stage's unit of work. `params`
 /// and `plan` are the JSON texts `run`'s `patch_groups` hook receives. Returns the group's
@@ -50,18 +65,13 @@ pub(crate) fn patches_group(
     group: usize,
     threads: Option<usize>,
 ) -> PyResult<String> {
-    let observer = PyObserver::default();
     let threads = threads_or_all(threads);
-    let result = py.detach(|| {
+    observed(py, |observer| {
         let params: ValidPatchParams = from_json("params", params)?;
         let plan: Plan = from_json("plan", plan)?;
-        let r = patches::run_group(&tiles, &out, &params, &plan, group, threads, &observer)?;
+        let r = patches::run_group(&tiles, &out, &params, &plan, group, threads, observer)?;
         to_json(&r)
-    });
-    let warned = observer.emit(py);
-    let text = result.map_err(|e| to_py(py, &e))?;
-    warned?;
-    Ok(text)
+    })
 }
 
 /// Bins input `input` of a tiling's `plan` into its part folder under `out` (the tile
@@ -77,17 +87,12 @@ pub(crate) fn tile_bin(
     input: usize,
     threads: Option<usize>,
 ) -> PyResult<String> {
-    let observer = PyObserver::default();
     let threads = threads_or_all(threads);
-    let result = py.detach(|| {
+    observed(py, |observer| {
         let plan: tiles::units::Plan = from_json("plan", plan)?;
-        let part = tiles::units::bin_input(&out, &plan, input, threads, &observer)?;
+        let part = tiles::units::bin_input(&out, &plan, input, threads, observer)?;
         to_json(&part)
-    });
-    let warned = observer.emit(py);
-    let text = result.map_err(|e| to_py(py, &e))?;
-    warned?;
-    Ok(text)
+    })
 }
 
 /// Assembles one tile (`tile`, the JSON text of one of the units `run`'s
