@@ -218,8 +218,8 @@ fn finish(
     sum.update(&head);
     sum.read_spill(&f, &core_path, hb..core_end, buf, |_| Ok(()))?;
     let mut at = core_end;
+    let halo_path = spill_path(spill_dir, s.key, dims, 1);
     if s.halo > 0 {
-        let halo_path = spill_path(spill_dir, s.key, dims, 1);
         let h = File::open(&halo_path)
             .map_err(|e| Error::io(&halo_path, "cannot open spill file", e))?;
         let want = s.halo * rb;
@@ -249,5 +249,16 @@ fn finish(
     // The rename is the commit: `tiles/` never holds a partial tile.
     std::fs::rename(&core_path, dest)
         .map_err(|e| Error::io(dest, "cannot move the finished tile to", e))?;
+    // The halo spill is spent: removed here, in parallel over tiles, rather than with the
+    // spill folder after the manifest, one thread unlinking a thousand files and dropping
+    // their cached pages. A kill before this line leaves it for that final removal.
+    if s.halo > 0 {
+        match std::fs::remove_file(&halo_path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(Error::io(&halo_path, "cannot remove spent spill file", e))
+            }
+            _ => {}
+        }
+    }
     Ok(checksum)
 }
