@@ -323,9 +323,7 @@ impl Binner<'_> {
         }
         Ok(())
     }
-}
 
-impl Binner<'_> {
     /// The halo copies of the run `j..e` (core tile `key`), one neighbour at a time: each
     /// neighbour's records of the run are gathered in input order and appended in one
     /// copy. At 1,024 tiles a quarter of the points are near a halo, and appending them one
@@ -509,6 +507,8 @@ impl Stage {
                 kf.fill(0);
                 continue;
             }
+            // Normalised by `Normalize::apply`'s expression, so the point loop's copy below
+            // has the same bits.
             let v: &[f64] = match &prep.normalize {
                 Some(t) => {
                     let raw = [&c.x, &c.y, &c.z][a];
