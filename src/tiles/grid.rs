@@ -300,8 +300,8 @@ impl Grid {
     /// either way per flagged axis ([`halo_slots`]), as [`Grid::halo_range`] would walk
     /// them. That holds when H ≤ size / 2: the walk's second step would need
     /// `edge(k − 1) + H ≥ v ≥ edge(k)`, short of the edge by size/2 in exact arithmetic,
-    /// while the f64 edges are off by a few ulps of the coordinates, which the grid's
-    /// checks keep below 10⁻⁹ of the size.
+    /// while the f64 edges are off by a few ulps of the coordinates: the grid refuses a
+    /// tile size under 10⁻⁹ of their magnitude, so that is under 10⁻⁶ of the size.
     pub fn halo_by_mask(&self) -> bool {
         self.halo <= 0.5 * self.size
     }
