@@ -15,7 +15,8 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-/// The codes' schema: `source`, `row`, [`patch_id`], `atoms`, `values`, `residual_norm`.
+/// The codes' schema: `source`, `row`, `patch_id` (when the input has one), `atoms`,
+/// `values`, `residual_norm`.
 pub(super) fn schema(with_patch_id: bool) -> Arc<Schema> {
     let mut f = vec![
         Field::new("source", DataType::Utf8, false),
