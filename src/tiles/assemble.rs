@@ -253,12 +253,7 @@ fn finish(
     // spill folder after the manifest, one thread unlinking a thousand files and dropping
     // their cached pages. A kill before this line leaves it for that final removal.
     if s.halo > 0 {
-        match std::fs::remove_file(&halo_path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(Error::io(&halo_path, "cannot remove spent spill file", e))
-            }
-            _ => {}
-        }
+        super::remove_any(&halo_path)?;
     }
     Ok(checksum)
 }

@@ -478,6 +478,19 @@ mod tests {
         }
     }
 
+    /// `n` points uniform in [−3, 3)³ from the generator seeded with `seed`.
+    fn random_points(seed: u64, n: usize) -> Vec<[f64; 3]> {
+        let mut rng = seed;
+        (0..n)
+            .map(|_| {
+                [0; 3].map(|_| {
+                    rng = crate::hash::lcg(rng);
+                    crate::hash::unit(rng) * 6.0 - 3.0
+                })
+            })
+            .collect()
+    }
+
     /// The reference: every tile within a few of the core, tested one by one.
     fn brute_halo(g: &Grid, p: [f64; 3]) -> Vec<Key> {
         let core = g.core_key(p).unwrap();
@@ -553,16 +566,7 @@ mod tests {
             (Mode::Xy, 2.0, 0.0),
         ] {
             let g = grid(mode, s, h);
-            let mut rng = 99u64;
-            let mut pts = Vec::new();
-            for _ in 0..4000 {
-                let mut p = [0.0; 3];
-                for v in &mut p {
-                    rng = crate::hash::lcg(rng);
-                    *v = crate::hash::unit(rng) * 6.0 - 3.0;
-                }
-                pts.push(p);
-            }
+            let mut pts = random_points(99, 4000);
             // Points exactly on edges and exactly H away from them.
             for k in -3..3 {
                 let e = g.edge(0, k);
@@ -627,16 +631,7 @@ mod tests {
         ] {
             let g = grid(mode, s, h);
             assert!(g.halo_by_mask());
-            let mut rng = 5u64;
-            let mut pts = Vec::new();
-            for _ in 0..4000 {
-                let mut p = [0.0; 3];
-                for v in &mut p {
-                    rng = crate::hash::lcg(rng);
-                    *v = crate::hash::unit(rng) * 6.0 - 3.0;
-                }
-                pts.push(p);
-            }
+            let mut pts = random_points(5, 4000);
             // On edges, H away, and one ulp either side of both: where the estimate from
             // the multiplication is a tile off and the exact path must settle it.
             for k in -4..4 {
