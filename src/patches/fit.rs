@@ -481,54 +481,37 @@ fn substitute_banded(a: &[f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> 
 
 /// Solves the `n`×`n` SPD system whose lower triangle is in `k` (row-major; overwritten
 /// by its Cholesky factor L) for `rhs`.
+///
+/// The factorisation runs column by column (right-looking): once column c of L is known,
+/// every later entry subtracts its term `L_ic·L_jc` at once, in independent, vectorisable
+/// row updates. Each entry still subtracts its terms in ascending c from `a_ij` and then
+/// divides by `L_jj`, exactly the operations of the row-by-row (left-looking) form, so the
+/// bits are the same; the row form's entries waited on one another in a single chain of
+/// dependent subtractions and divisions, half the fit of a 31-point support. The forward
+/// substitution runs by columns for the same reason and with the same bits.
 fn solve_dense_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
-    for j in 0..n {
-        let (done, rest) = k.split_at_mut(j * n);
-        let row_j = &mut rest[..n];
-        // L[j][i] for i < j, then L[j][j]. Four i at a time: their sums over m < i0 run as
-        // four independent chains, then each finishes in order (every sum keeps its order
-        // of terms, so the bits are those of the one-at-a-time loop).
-        let mut i0 = 0;
-        while i0 + 4 <= j {
-            let mut s = [row_j[i0], row_j[i0 + 1], row_j[i0 + 2], row_j[i0 + 3]];
-            for m in 0..i0 {
-                let v = row_j[m];
-                for (t, st) in s.iter_mut().enumerate() {
-                    *st -= v * done[(i0 + t) * n + m];
-                }
-            }
-            for (t, &st) in s.iter().enumerate() {
-                let i = i0 + t;
-                let row_i = &done[i * n..i * n + i + 1];
-                let mut st = st;
-                for m in i0..i {
-                    st -= row_j[m] * row_i[m];
-                }
-                row_j[i] = st / row_i[i];
-            }
-            i0 += 4;
+    let mut col = vec![0.0; n];
+    for c in 0..n {
+        let d = k[c * n + c].max(f64::MIN_POSITIVE).sqrt();
+        k[c * n + c] = d;
+        for i in c + 1..n {
+            col[i] = k[i * n + c] / d;
+            k[i * n + c] = col[i];
         }
-        for i in i0..j {
-            let row_i = &done[i * n..i * n + i + 1];
-            let mut s = row_j[i];
-            for m in 0..i {
-                s -= row_j[m] * row_i[m];
+        for i in c + 1..n {
+            let lic = col[i];
+            for (kij, &ljc) in k[i * n + c + 1..=i * n + i].iter_mut().zip(&col[c + 1..=i]) {
+                *kij -= lic * ljc;
             }
-            row_j[i] = s / row_i[i];
         }
-        let mut d = row_j[j];
-        for v in &row_j[..j] {
-            d -= v * v;
-        }
-        row_j[j] = d.max(f64::MIN_POSITIVE).sqrt();
     }
     let mut x = rhs.to_vec();
-    for i in 0..n {
-        let mut s = x[i];
-        for m in 0..i {
-            s -= k[i * n + m] * x[m];
+    for m in 0..n {
+        let xm = x[m] / k[m * n + m];
+        x[m] = xm;
+        for i in m + 1..n {
+            x[i] -= k[i * n + m] * xm;
         }
-        x[i] = s / k[i * n + i];
     }
     for i in (0..n).rev() {
         let mut s = x[i];
@@ -706,6 +689,106 @@ mod tests {
                 (fa.rmse - fb.rmse).abs() <= 1e-6 * fb.rmse.max(1e-9),
                 "{np}"
             );
+        }
+    }
+
+    /// The row-by-row (left-looking) Cholesky solve the column form replaced.
+    fn row_form_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
+        for j in 0..n {
+            let (done, rest) = k.split_at_mut(j * n);
+            let row_j = &mut rest[..n];
+            // L[j][i] for i < j, then L[j][j]. Four i at a time: their sums over m < i0 run as
+            // four independent chains, then each finishes in order (every sum keeps its order
+            // of terms, so the bits are those of the one-at-a-time loop).
+            let mut i0 = 0;
+            while i0 + 4 <= j {
+                let mut s = [row_j[i0], row_j[i0 + 1], row_j[i0 + 2], row_j[i0 + 3]];
+                for m in 0..i0 {
+                    let v = row_j[m];
+                    for (t, st) in s.iter_mut().enumerate() {
+                        *st -= v * done[(i0 + t) * n + m];
+                    }
+                }
+                for (t, &st) in s.iter().enumerate() {
+                    let i = i0 + t;
+                    let row_i = &done[i * n..i * n + i + 1];
+                    let mut st = st;
+                    for m in i0..i {
+                        st -= row_j[m] * row_i[m];
+                    }
+                    row_j[i] = st / row_i[i];
+                }
+                i0 += 4;
+            }
+            for i in i0..j {
+                let row_i = &done[i * n..i * n + i + 1];
+                let mut s = row_j[i];
+                for m in 0..i {
+                    s -= row_j[m] * row_i[m];
+                }
+                row_j[i] = s / row_i[i];
+            }
+            let mut d = row_j[j];
+            for v in &row_j[..j] {
+                d -= v * v;
+            }
+            row_j[j] = d.max(f64::MIN_POSITIVE).sqrt();
+        }
+        let mut x = rhs.to_vec();
+        for i in 0..n {
+            let mut s = x[i];
+            for m in 0..i {
+                s -= k[i * n + m] * x[m];
+            }
+            x[i] = s / k[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut s = x[i];
+            for m in i + 1..n {
+                s -= k[m * n + i] * x[m];
+            }
+            x[i] = s / k[i * n + i];
+        }
+        x
+    }
+
+    /// The column-by-column factorisation and forward substitution against the row form,
+    /// bit for bit, on random SPD systems of 1 to 40 unknowns, well and badly conditioned.
+    #[test]
+    fn the_column_cholesky_has_the_bits_of_the_row_form() {
+        let mut st = 5u64;
+        let mut rnd = || {
+            st = crate::hash::lcg(st);
+            crate::hash::unit(st) * 2.0 - 1.0
+        };
+        for n in 1..=40 {
+            for ridge in [1.0, 1e-9] {
+                // A = I·ridge + XXᵀ over n + 3 random columns; the lower triangle is used.
+                let x: Vec<f64> = (0..n * (n + 3)).map(|_| rnd()).collect();
+                let mut a = vec![0.0; n * n];
+                for i in 0..n {
+                    for j in 0..=i {
+                        let mut v = if i == j { ridge } else { 0.0 };
+                        for t in 0..n + 3 {
+                            v += x[i * (n + 3) + t] * x[j * (n + 3) + t];
+                        }
+                        a[i * n + j] = v;
+                    }
+                }
+                let rhs: Vec<f64> = (0..n).map(|_| rnd()).collect();
+                let (mut ka, mut kb) = (a.clone(), a);
+                let want = row_form_spd(&mut ka, &rhs, n);
+                let got = solve_dense_spd(&mut kb, &rhs, n);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "n {n} ridge {ridge}");
+                for i in 0..n {
+                    assert_eq!(
+                        bits(&kb[i * n..=i * n + i]),
+                        bits(&ka[i * n..=i * n + i]),
+                        "n {n} row {i}"
+                    );
+                }
+            }
         }
     }
 
