@@ -381,33 +381,66 @@ impl Fitter {
     }
 }
 
+/// `y` += a₀x₀ + a₁x₁ + a₂x₂ + a₃x₃, each element's four products added in that order:
+/// the bits of four AXPYs one after another, with one load and store of `y` instead of four
+/// (an AXPY is bound by its stores).
+#[inline(always)]
+fn axpy4(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
+    let [x0, x1, x2, x3] = x;
+    for ((((y, &v0), &v1), &v2), &v3) in y.iter_mut().zip(x0).zip(x1).zip(x2).zip(x3) {
+        let mut t = *y + a[0] * v0;
+        t += a[1] * v1;
+        t += a[2] * v2;
+        t += a[3] * v3;
+        *y = t;
+    }
+}
+
 multiversion! {
     /// `g` (N rows of `n`) += Φ·`m` for the sparse rows of Φ (`rows[starts[p]..starts[p + 1]]`
     /// for point p) and the dense `n`×`n` row-major `m`: N·(touched centres) AXPYs of `n`
-    /// doubles, the data-space solve's main cost, so compiled for AVX2 where the CPU has
-    /// it (no FMA: the same bits either way).
+    /// doubles, the data-space solve's main cost, run four centres at a time
+    /// ([`axpy4`], the same bits). Compiled for AVX2 where the CPU has it (no FMA: the same
+    /// bits either way).
     fn phi_times(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) => phi_times_body
 }
 
 #[inline(always)]
 fn phi_times_body(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) {
+    let row = |c: usize| &m[c * n..(c + 1) * n];
     for (gp, w) in g.chunks_exact_mut(n).zip(starts.windows(2)) {
-        for &(c, phi) in &rows[w[0]..w[1]] {
-            crate::dict::simd::axpy_f64(gp, phi, &m[c * n..(c + 1) * n]);
+        let mut quads = rows[w[0]..w[1]].chunks_exact(4);
+        for q in &mut quads {
+            let a = [q[0].1, q[1].1, q[2].1, q[3].1];
+            axpy4(gp, a, [row(q[0].0), row(q[1].0), row(q[2].0), row(q[3].0)]);
+        }
+        for &(c, phi) in quads.remainder() {
+            crate::dict::simd::axpy_f64(gp, phi, row(c));
         }
     }
 }
 
 multiversion! {
     /// `c` += Σ_p `w[p]`·(row p of the row-major `g`, rows of `c.len()`): AXPYs of G²
-    /// doubles, compiled for AVX2 where the CPU has it (no FMA: the same bits).
+    /// doubles, four rows at a time ([`axpy4`], the same bits), compiled for AVX2 where
+    /// the CPU has it (no FMA: the same bits).
     fn combine_rows(c: &mut [f64], w: &[f64], g: &[f64]) => combine_rows_body
 }
 
 #[inline(always)]
 fn combine_rows_body(c: &mut [f64], w: &[f64], g: &[f64]) {
     let n = c.len();
-    for (&wp, row) in w.iter().zip(g.chunks_exact(n)) {
+    let mut rows = g.chunks_exact(n);
+    let mut weights = w.chunks_exact(4);
+    for q in &mut weights {
+        let (Some(r0), Some(r1), Some(r2), Some(r3)) =
+            (rows.next(), rows.next(), rows.next(), rows.next())
+        else {
+            return;
+        };
+        axpy4(c, [q[0], q[1], q[2], q[3]], [r0, r1, r2, r3]);
+    }
+    for (&wp, row) in weights.remainder().iter().zip(rows) {
         crate::dict::simd::axpy_f64(c, wp, row);
     }
 }
@@ -789,6 +822,53 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// The four-at-a-time products against one AXPY per term, bit for bit: points with
+    /// 1 to 25 centres (whole fours and remainders), G² not a multiple of 4, one column,
+    /// no points.
+    #[test]
+    fn blocked_products_have_the_bits_of_row_axpys() {
+        let mut st = 11u64;
+        let mut rnd = || {
+            st = crate::hash::lcg(st);
+            crate::hash::unit(st) * 2.0 - 1.0
+        };
+        for (n, np) in [(256, 31), (100, 7), (49, 3), (16, 1), (1, 2), (36, 0)] {
+            let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+            let (mut rows, mut starts) = (Vec::new(), Vec::new());
+            for p in 0..np {
+                starts.push(rows.len());
+                // Ascending centres, 1 to 25 of them, as Basis::each gives.
+                let mut c = (p * 7) % n;
+                for _ in 0..1 + (p * 5) % 25 {
+                    rows.push((c, rnd()));
+                    c += 1 + p % 3;
+                    if c >= n {
+                        break;
+                    }
+                }
+            }
+            starts.push(rows.len());
+            let mut want = vec![0.0; np * n];
+            for (gp, w) in want.chunks_exact_mut(n).zip(starts.windows(2)) {
+                for &(c, phi) in &rows[w[0]..w[1]] {
+                    crate::dict::simd::axpy_f64(gp, phi, &m[c * n..(c + 1) * n]);
+                }
+            }
+            let mut got = vec![0.0; np * n];
+            phi_times(&mut got, &rows, &starts, &m, n);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "phi_times n {n} np {np}");
+            let w: Vec<f64> = (0..np).map(|_| rnd()).collect();
+            let mut want_c = vec![0.0; n];
+            for (&wp, row) in w.iter().zip(want.chunks_exact(n)) {
+                crate::dict::simd::axpy_f64(&mut want_c, wp, row);
+            }
+            let mut got_c = vec![0.0; n];
+            combine_rows(&mut got_c, &w, &want);
+            assert_eq!(bits(&got_c), bits(&want_c), "combine_rows n {n} np {np}");
         }
     }
 
