@@ -149,6 +149,15 @@ impl Basis {
         self.each_near(u, v, |i, _, _, r2| f(i, (-r2 * inv).exp()));
     }
 
+    /// [`Basis::each`], also telling whether the centre lies within w of `(u, v)` (what a
+    /// fit's coverage counts), from the same squared distance.
+    #[inline]
+    pub fn each_within(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64, bool)) {
+        let w2 = self.w * self.w;
+        let inv = 1.0 / w2;
+        self.each_near(u, v, |i, _, _, r2| f(i, (-r2 * inv).exp(), r2 <= w2));
+    }
+
     /// Calls `f(centre index, [φ_uu, φ_uv, φ_vv])` for every centre within 2w of `(u, v)`.
     fn each_second(&self, u: f64, v: f64, mut f: impl FnMut(usize, [f64; 3])) {
         let inv = 1.0 / (self.w * self.w);

@@ -195,27 +195,18 @@ impl Fitter {
         let n = self.prior.basis.len();
         let b = &self.prior.basis;
         self.covered.fill(false);
-        let w2 = b.width() * b.width();
-        let inv_r = 1.0 / self.r;
-        for p in uv {
-            let (u, v) = (p[0] * inv_r, p[1] * inv_r);
-            for j in b.span(v) {
-                for i in b.span(u) {
-                    let (du, dv) = (u - b.centre(i), v - b.centre(j));
-                    if du * du + dv * dv <= w2 {
-                        self.covered[j * b.grid() + i] = true;
-                    }
-                }
-            }
-        }
         // Φ's rows (centre, φ) once: the solves and the residual below all need them, and
-        // the exponentials are a sizeable part of a small support's fit.
+        // the exponentials are a sizeable part of a small support's fit. The coverage
+        // comes from the same distances.
         self.rows.clear();
         self.starts.clear();
         for p in uv {
             self.starts.push(self.rows.len());
-            let rows = &mut self.rows;
-            b.each(p[0] / self.r, p[1] / self.r, |c, phi| rows.push((c, phi)));
+            let (rows, covered) = (&mut self.rows, &mut self.covered);
+            b.each_within(p[0] / self.r, p[1] / self.r, |c, phi, near| {
+                rows.push((c, phi));
+                covered[c] |= near;
+            });
         }
         self.starts.push(self.rows.len());
         let c = if self.smoothness > 0.0 {
