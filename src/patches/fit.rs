@@ -239,10 +239,12 @@ impl Fitter {
         let np = uv.len();
         let mu = self.smoothness * np as f64 / std::f64::consts::PI;
         let binv = self.prior.inverse(mu, self.lambda);
-        // G = ΦB⁻¹, N × G².
-        self.g.clear();
-        self.g.resize(np * n, 0.0);
-        phi_times(&mut self.g, &self.rows, &self.starts, &binv, n);
+        // G = ΦB⁻¹, N × G², over whatever the buffer held (phi_times writes every entry).
+        if self.g.len() < np * n {
+            self.g.resize(np * n, 0.0);
+        }
+        let g = &mut self.g[..np * n];
+        phi_times(g, &self.rows, &self.starts, &binv, n);
         // K = I + GΦᵀ (symmetric; the lower triangle is filled, then factorised). Column q
         // is made four rows at a time: four independent sums share each (centre, φ) of q,
         // instead of one chain of dependent additions; each sum keeps its own order.
@@ -275,7 +277,7 @@ impl Fitter {
         let w = solve_dense_spd(&mut self.k, h, np);
         // c = B⁻¹Φᵀw = Gᵀw.
         let mut c = vec![0.0; n];
-        combine_rows(&mut c, &w, &self.g);
+        combine_rows(&mut c, &w, &self.g[..np * n]);
         c
     }
 
@@ -375,11 +377,14 @@ impl Fitter {
 /// `y` += a₀x₀ + a₁x₁ + a₂x₂ + a₃x₃, each element's four products added in that order:
 /// the bits of four AXPYs one after another, with one load and store of `y` instead of four
 /// (an AXPY is bound by its stores).
+///
+/// With `FIRST`, `y` is not read: each element starts from 0 (`0 + a₀x₀`, the bits of an
+/// AXPY into zeros, −0 included), so the caller need not zero it.
 #[inline(always)]
-fn axpy4(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
+fn axpy4<const FIRST: bool>(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
     let [x0, x1, x2, x3] = x;
     for ((((y, &v0), &v1), &v2), &v3) in y.iter_mut().zip(x0).zip(x1).zip(x2).zip(x3) {
-        let mut t = *y + a[0] * v0;
+        let mut t = if FIRST { 0.0 } else { *y } + a[0] * v0;
         t += a[1] * v1;
         t += a[2] * v2;
         t += a[3] * v3;
@@ -388,10 +393,11 @@ fn axpy4(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
 }
 
 multiversion! {
-    /// `g` (N rows of `n`) += Φ·`m` for the sparse rows of Φ (`rows[starts[p]..starts[p + 1]]`
+    /// `g` (N rows of `n`) = Φ·`m` for the sparse rows of Φ (`rows[starts[p]..starts[p + 1]]`
     /// for point p) and the dense `n`×`n` row-major `m`: N·(touched centres) AXPYs of `n`
-    /// doubles, the data-space solve's main cost, run four centres at a time
-    /// ([`axpy4`], the same bits). Compiled for AVX2 where the CPU has it (no FMA: the same
+    /// doubles into zeros, the data-space solve's main cost, run four centres at a time
+    /// ([`axpy4`], the same bits). `g` is written, not read: its earlier contents do not
+    /// matter. Compiled for AVX2 where the CPU has it (no FMA: the same
     /// bits either way).
     fn phi_times(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) => phi_times_body
 }
@@ -401,12 +407,29 @@ fn phi_times_body(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f
     let row = |c: usize| &m[c * n..(c + 1) * n];
     for (gp, w) in g.chunks_exact_mut(n).zip(starts.windows(2)) {
         let mut quads = rows[w[0]..w[1]].chunks_exact(4);
+        let mut first = true;
         for q in &mut quads {
             let a = [q[0].1, q[1].1, q[2].1, q[3].1];
-            axpy4(gp, a, [row(q[0].0), row(q[1].0), row(q[2].0), row(q[3].0)]);
+            let x = [row(q[0].0), row(q[1].0), row(q[2].0), row(q[3].0)];
+            if first {
+                axpy4::<true>(gp, a, x);
+                first = false;
+            } else {
+                axpy4::<false>(gp, a, x);
+            }
         }
         for &(c, phi) in quads.remainder() {
-            crate::dict::simd::axpy_f64(gp, phi, row(c));
+            if first {
+                for (y, &x) in gp.iter_mut().zip(row(c)) {
+                    *y = 0.0 + phi * x;
+                }
+                first = false;
+            } else {
+                crate::dict::simd::axpy_f64(gp, phi, row(c));
+            }
+        }
+        if first {
+            gp.fill(0.0);
         }
     }
 }
@@ -429,7 +452,7 @@ fn combine_rows_body(c: &mut [f64], w: &[f64], g: &[f64]) {
         else {
             return;
         };
-        axpy4(c, [q[0], q[1], q[2], q[3]], [r0, r1, r2, r3]);
+        axpy4::<false>(c, [q[0], q[1], q[2], q[3]], [r0, r1, r2, r3]);
     }
     for (&wp, row) in weights.remainder().iter().zip(rows) {
         crate::dict::simd::axpy_f64(c, wp, row);
@@ -816,9 +839,9 @@ mod tests {
         }
     }
 
-    /// The four-at-a-time products against one AXPY per term, bit for bit: points with
-    /// 1 to 25 centres (whole fours and remainders), G² not a multiple of 4, one column,
-    /// no points.
+    /// The four-at-a-time products against one AXPY per term into zeros, bit for bit:
+    /// points with 0 to 25 centres (whole fours and remainders), −0 entries, G² not a
+    /// multiple of 4, one column, no points; `phi_times` over a buffer of NaNs.
     #[test]
     fn blocked_products_have_the_bits_of_row_axpys() {
         let mut st = 11u64;
@@ -827,13 +850,17 @@ mod tests {
             crate::hash::unit(st) * 2.0 - 1.0
         };
         for (n, np) in [(256, 31), (100, 7), (49, 3), (16, 1), (1, 2), (36, 0)] {
-            let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+            // Some −0 entries: 0 + φ·(−0) is +0, which the first terms must keep.
+            let m: Vec<f64> = (0..n * n)
+                .map(|i| if i % 5 == 2 { -0.0 } else { rnd() })
+                .collect();
             let (mut rows, mut starts) = (Vec::new(), Vec::new());
             for p in 0..np {
                 starts.push(rows.len());
                 // Ascending centres, 1 to 25 of them, as Basis::each gives.
                 let mut c = (p * 7) % n;
-                for _ in 0..1 + (p * 5) % 25 {
+                // Point 3 touches no centre: its row of G is all zeros.
+                for _ in 0..if p == 3 { 0 } else { 1 + (p * 5) % 25 } {
                     rows.push((c, rnd()));
                     c += 1 + p % 3;
                     if c >= n {
@@ -848,7 +875,7 @@ mod tests {
                     crate::dict::simd::axpy_f64(gp, phi, &m[c * n..(c + 1) * n]);
                 }
             }
-            let mut got = vec![0.0; np * n];
+            let mut got = vec![f64::NAN; np * n];
             phi_times(&mut got, &rows, &starts, &m, n);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "phi_times n {n} np {np}");
