@@ -739,6 +739,15 @@ mod tests {
         }
     }
 
+    /// Uniform values in [−1, 1) from the LCG, seeded.
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut st = seed;
+        move || {
+            st = crate::hash::lcg(st);
+            crate::hash::unit(st) * 2.0 - 1.0
+        }
+    }
+
     /// The row-by-row (left-looking) Cholesky solve the column form replaced.
     fn row_form_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
         for j in 0..n {
@@ -803,11 +812,7 @@ mod tests {
     /// bit for bit, on random SPD systems of 1 to 40 unknowns, well and badly conditioned.
     #[test]
     fn the_column_cholesky_has_the_bits_of_the_row_form() {
-        let mut st = 5u64;
-        let mut rnd = || {
-            st = crate::hash::lcg(st);
-            crate::hash::unit(st) * 2.0 - 1.0
-        };
+        let mut rnd = uniform(5);
         for n in 1..=40 {
             for ridge in [1.0, 1e-9] {
                 // A = I·ridge + XXᵀ over n + 3 random columns; the lower triangle is used.
@@ -843,12 +848,8 @@ mod tests {
     /// points with 0 to 25 centres (whole fours and remainders), −0 entries, G² not a
     /// multiple of 4, one column, no points; `phi_times` over a buffer of NaNs.
     #[test]
-    fn blocked_products_have_the_bits_of_row_axpys() {
-        let mut st = 11u64;
-        let mut rnd = || {
-            st = crate::hash::lcg(st);
-            crate::hash::unit(st) * 2.0 - 1.0
-        };
+    fn four_term_products_have_the_bits_of_one_axpy_per_term() {
+        let mut rnd = uniform(11);
         for (n, np) in [(256, 31), (100, 7), (49, 3), (16, 1), (1, 2), (36, 0)] {
             // Some −0 entries: 0 + φ·(−0) is +0, which the first terms must keep.
             let m: Vec<f64> = (0..n * n)
