@@ -397,8 +397,7 @@ multiversion! {
     /// for point p) and the dense `n`×`n` row-major `m`: N·(touched centres) AXPYs of `n`
     /// doubles into zeros, the data-space solve's main cost, run four centres at a time
     /// ([`axpy4`], the same bits). `g` is written, not read: its earlier contents do not
-    /// matter. Compiled for AVX2 where the CPU has it (no FMA: the same
-    /// bits either way).
+    /// matter. Compiled for AVX2 where the CPU has it (no FMA: the same bits either way).
     fn phi_times(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) => phi_times_body
 }
 
@@ -534,8 +533,9 @@ fn substitute_banded(a: &[f64], rhs: &[f64], n: usize, band: usize) -> Vec<f64> 
 /// row updates. Each entry still subtracts its terms in ascending c from `a_ij` and then
 /// divides by `L_jj`, exactly the operations of the row-by-row (left-looking) form, so the
 /// bits are the same; the row form's entries waited on one another in a single chain of
-/// dependent subtractions and divisions, half the fit of a 31-point support. The forward
-/// substitution runs by columns for the same reason and with the same bits.
+/// dependent subtractions and divisions (`fit_kernel`: N = 96 fits about 15 % faster, N = 31
+/// a few per cent). The forward substitution runs by columns for the same reason and with
+/// the same bits.
 fn solve_dense_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
     let mut col = vec![0.0; n];
     for c in 0..n {
