@@ -17,6 +17,7 @@ pub mod basis;
 pub mod extract;
 pub mod fit;
 pub mod knn;
+mod linalg;
 pub mod manifest;
 pub mod params;
 pub mod plan;
