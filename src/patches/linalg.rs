@@ -1,9 +1,9 @@
 //! The RBF fit's linear algebra (paper §II.B, [`super::fit`]): banded Cholesky solves of
 //! the G² normal equations, the dense Cholesky solve of the data-space N×N system, and the
 //! sparse-times-dense products that form G = ΦB⁻¹ and c = Gᵀw. Every kernel here keeps a
-//! fixed order of operations per result, and each rewrite for speed was checked to keep
-//! the bits of the plain form it replaced (the tests below), so the signals do not depend
-//! on which of them, or which CPU path, ran.
+//! fixed order of operations per result (no FMA), so its AVX2 and plain builds give the same
+//! bits. The column Cholesky and the four-term products are checked bit for bit against the
+//! plain forms they replaced (the tests below).
 
 use crate::dict::simd::multiversion;
 
