@@ -145,8 +145,7 @@ impl Basis {
     /// index order.
     #[inline]
     pub fn each(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64)) {
-        let inv = 1.0 / (self.w * self.w);
-        self.each_near(u, v, |i, _, _, r2| f(i, (-r2 * inv).exp()));
+        self.each_within(u, v, |i, phi, _| f(i, phi));
     }
 
     /// [`Basis::each`], also telling whether the centre lies within w of `(u, v)` (what a
