@@ -227,7 +227,7 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
     );
 
     let victim = dir.path().join("victim");
-    let (kills, mid_binning) = kill_until_done(&victim, 30.0, &|k| args(&victim, k));
+    let (kills, mid_binning) = kill_with_coverage(&victim, 30.0, 3, &|k| args(&victim, k));
     assert!(
         kills >= 3 && mid_binning >= 1,
         "{kills} kills, {mid_binning} mid-binning: too quick for this test"
@@ -238,6 +238,36 @@ fn kill_9_at_any_moment_then_rerun_gives_identical_bytes() {
         "after {kills} kills"
     );
     check_tiling(&victim, 1_560_000 - nan as u64);
+}
+
+/// [`kill_until_done`] until its kills cover the run: at least `min_kills`, one of them mid
+/// binning. A base delay measured on a loaded machine (the whole suite running) can outlast
+/// the victim's run once the load is gone, so a run that finished too soon is done again
+/// from an empty folder with half the base delay, up to four times; the last counts are
+/// returned for the caller's assertion.
+fn kill_with_coverage(
+    victim: &Path,
+    base_ms: f64,
+    min_kills: usize,
+    args: &dyn Fn(usize) -> Vec<String>,
+) -> (usize, usize) {
+    let mut base = base_ms;
+    let mut got = (0, 0);
+    for _ in 0..4 {
+        let _ = std::fs::remove_dir_all(victim);
+        got = kill_until_done(victim, base, args);
+        if got.0 >= min_kills && got.1 >= 1 {
+            break;
+        }
+        eprintln!(
+            "{} kills, {} mid-binning: again with base {:.0} ms",
+            got.0,
+            got.1,
+            base / 2.0
+        );
+        base /= 2.0;
+    }
+    got
 }
 
 /// Runs `args(kills)` and SIGKILLs it after a varied delay (`base_ms` plus up to 90 ms)
@@ -381,7 +411,7 @@ fn a_window_tiles_exactly_its_points_and_resumes_to_the_same_bytes() {
     assert_eq!(m.bounds_window, Some(w));
 
     let victim = dir.path().join("victim");
-    let (kills, mid_binning) = kill_until_done(&victim, base_ms, &|k| args(&victim, k));
+    let (kills, mid_binning) = kill_with_coverage(&victim, base_ms, 2, &|k| args(&victim, k));
     assert!(
         kills >= 2 && mid_binning >= 1,
         "{kills} kills, {mid_binning} mid-binning"
