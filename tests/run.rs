@@ -275,6 +275,22 @@ fn from_checks_the_earlier_stage_and_force_restarts_after_a_change() {
     let c = cfg.to_str().expect("utf8");
     let o = run_in(dir.path(), &[c, "--work", "w", "-q"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A killed run's temporaries beside the generated data (the stamp's, written by a
+    // process now gone, and the generator's) are removed by the next run, which regenerates
+    // nothing.
+    let data = dir.path().join("w/data");
+    let litter = [".s.json.partial-2147483000", ".s.partial.ply"];
+    for f in litter {
+        std::fs::write(data.join(f), b"x").expect("plant");
+    }
+    let before = std::fs::metadata(data.join("s.ply")).and_then(|m| m.modified());
+    let o = run_in(dir.path(), &[c, "--work", "w", "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in litter {
+        assert!(!data.join(f).exists(), "{f} left behind");
+    }
+    let after = std::fs::metadata(data.join("s.ply")).and_then(|m| m.modified());
+    assert_eq!(before.expect("mtime"), after.expect("mtime"), "regenerated");
     // An unfinished patch stage is not trained on.
     let m = dir.path().join("w/r/patches-s/_manifest.json");
     let t = std::fs::read_to_string(&m).expect("manifest");

@@ -26,6 +26,16 @@ pub(super) fn dataset_inputs(
     let path = data.join(format!("{}.{ext}", d.name));
     let stamp = data.join(format!("{}.json", d.name));
     let want = serde_json::to_string(g).map_err(|e| Error::Internal(e.to_string()))?;
+    let tmp = data.join(format!(".{}.partial.{ext}", d.name));
+    // `run` holds the work folder's lock, so any temporary here is a killed run's: the
+    // stamp's `.NAME.json.partial-PID` and the generator's own file go before anything else.
+    crate::io::remove_stale_temporaries(&[&data])?;
+    match std::fs::remove_file(&tmp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(Error::io(&tmp, "cannot remove", e))
+        }
+        _ => {}
+    }
     if path.exists() && std::fs::read_to_string(&stamp).ok().as_deref() == Some(want.as_str()) {
         return Ok(vec![path]);
     }
@@ -44,7 +54,6 @@ pub(super) fn dataset_inputs(
         }
         _ => {}
     }
-    let tmp = data.join(format!(".{}.partial.{ext}", d.name));
     // A write that fails is an I/O error (exit 1 for a full disk; a missing or forbidden
     // folder is the user's, exit 2); only bad parameters are the config's fault.
     let gen = |e: datasets_tools::error::Error| match e {
