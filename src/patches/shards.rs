@@ -1,5 +1,6 @@
-//! Parquet shards of patch rows: `DIR/part-NNNNN.parquet`, zstd, row groups of 64Ki rows,
-//! each written under a temporary name, fsynced and renamed when it closes.
+//! Parquet shards of patch rows: `DIR/part-NNNNN.parquet`, row groups of 64Ki rows (zstd,
+//! except `coeffs`: see `column_encodings`), each written under a temporary name, fsynced
+//! and renamed when it closes.
 
 use super::extract::Row;
 use crate::error::{Error, Result};
@@ -69,6 +70,42 @@ pub fn schema(g2: usize) -> Arc<Schema> {
     ]))
 }
 
+/// The columns whose values repeat within a row group (`coverage` is a count of G² centres
+/// over G²): only these are dictionary-encoded.
+/// Every other column is near-unique per row (ids, coordinates, fitted floats, WKB points),
+/// where a dictionary only costs a hash per value and ends up larger than the values.
+const DICTIONARY_COLUMNS: [&str; 9] = [
+    "source",
+    "tile_x",
+    "tile_y",
+    "tile_z",
+    "radius",
+    "rotation_deg",
+    "point_count",
+    "support_points",
+    "coverage",
+];
+
+/// zstd and dictionaries where they pay, and `coeffs` stored plain and uncompressed. The
+/// signals are noise-like floats: zstd saved 7.4 % of their bytes on a 2M-point terrain
+/// (63.0 MB of 68.1 MB a row group) while compressing them was most of the writer's CPU,
+/// and every `train` epoch and `encode` pays the decompression again on the read side.
+/// Their min/max statistics serve no predicate, so they are not computed either.
+fn column_encodings(
+    b: parquet::file::properties::WriterPropertiesBuilder,
+) -> parquet::file::properties::WriterPropertiesBuilder {
+    use parquet::file::properties::EnabledStatistics;
+    use parquet::schema::types::ColumnPath;
+    let coeffs = ColumnPath::from(vec!["coeffs".into(), "list".into(), "item".into()]);
+    let b = DICTIONARY_COLUMNS.iter().fold(
+        b.set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .set_dictionary_enabled(false),
+        |b, c| b.set_column_dictionary_enabled(ColumnPath::from(*c), true),
+    );
+    b.set_column_compression(coeffs.clone(), Compression::UNCOMPRESSED)
+        .set_column_statistics_enabled(coeffs, EnabledStatistics::None)
+}
+
 /// One open shard.
 pub struct Shard {
     path: PathBuf,
@@ -95,8 +132,7 @@ impl Shard {
         geo: Arc<GeoContext>,
     ) -> Result<Shard> {
         let schema = schema(g2);
-        let props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        let props = column_encodings(WriterProperties::builder())
             .set_max_row_group_row_count(Some(row_group_rows(g2)))
             .set_key_value_metadata(Some(
                 metadata
