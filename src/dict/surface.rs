@@ -15,10 +15,12 @@ use rayon::prelude::*;
 /// added in order, are the same bits for any thread count.
 const CHUNK_ROWS: usize = 256;
 
-/// The Gram matrix of one basis over the unit disc.
+/// The Gram matrix of one basis over the unit disc, stored by diagonals for [`quad`].
 #[derive(Debug, Clone)]
 pub struct SurfaceNorm {
-    gram: Banded,
+    n: usize,
+    /// `diagonals[k][i]` = A[i][i + k], k = 0..=band.
+    diagonals: Vec<Vec<f64>>,
 }
 
 /// Sums of squared surface norms over rows, to divide at the end.
@@ -51,37 +53,46 @@ impl SurfaceNorm {
         {
             return None;
         }
-        Some(SurfaceNorm {
-            gram: Basis::new(grid, width).gram(),
-        })
+        Some(SurfaceNorm::of(&Basis::new(grid, width).gram()))
+    }
+
+    fn of(gram: &Banded) -> SurfaceNorm {
+        let (n, bw) = (gram.n, gram.band + 1);
+        let diagonals = (0..=gram.band.min(n.saturating_sub(1)))
+            .map(|k| (0..n - k).map(|i| gram.a[i * bw + k]).collect())
+            .collect();
+        SurfaceNorm { n, diagonals }
     }
 
     /// Adds the rows `x` (row-major, `n` = G² each) and their reconstructions `xhat`.
     pub fn add(&self, x: &[f32], xhat: &[f64], acc: &mut SurfaceError) {
-        let n = self.gram.n;
+        let n = self.n;
         let mut e = vec![0.0; n];
         let mut xd = vec![0.0; n];
+        let mut buf = vec![0.0; n];
         for (xr, hr) in x.chunks_exact(n).zip(xhat.chunks_exact(n)) {
-            self.row(xr, hr, &mut xd, &mut e, acc);
+            self.row(xr, hr, &mut xd, &mut e, &mut buf, acc);
         }
     }
 
     /// `‖Φx‖²` of one signal `x`.
     pub fn norm2(&self, x: &[f32]) -> f64 {
         let xd: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
-        self.gram.form(&xd, &xd)
+        let mut acc = vec![0.0; self.n];
+        quad(&self.diagonals, &xd, &mut acc)
     }
 
     /// Adds the rows `x` and their codes (row i of `x` is code i) over the K×n `atoms`, in
     /// parallel on the current rayon pool; the sums do not depend on its size.
     pub fn add_codes(&self, atoms: &[f32], x: &[f32], codes: &Codes, acc: &mut SurfaceError) {
-        let n = self.gram.n;
+        let n = self.n;
         let parts: Vec<SurfaceError> = x
             .par_chunks(CHUNK_ROWS * n)
             .enumerate()
             .map(|(c, xs)| {
                 let mut part = SurfaceError::default();
                 let (mut xd, mut e, mut hr) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                let mut acc = vec![0.0; n];
                 for (r, xr) in xs.chunks_exact(n).enumerate() {
                     hr.iter_mut().for_each(|v| *v = 0.0);
                     let (ids, values) = codes.get(c * CHUNK_ROWS + r);
@@ -91,7 +102,7 @@ impl SurfaceNorm {
                             *o += f64::from(v) * f64::from(d);
                         }
                     }
-                    self.row(xr, &hr, &mut xd, &mut e, &mut part);
+                    self.row(xr, &hr, &mut xd, &mut e, &mut acc, &mut part);
                 }
                 part
             })
@@ -102,14 +113,53 @@ impl SurfaceNorm {
         }
     }
 
-    fn row(&self, xr: &[f32], hr: &[f64], xd: &mut [f64], e: &mut [f64], acc: &mut SurfaceError) {
+    fn row(
+        &self,
+        xr: &[f32],
+        hr: &[f64],
+        xd: &mut [f64],
+        e: &mut [f64],
+        buf: &mut [f64],
+        acc: &mut SurfaceError,
+    ) {
         for i in 0..xr.len() {
             xd[i] = f64::from(xr[i]);
             e[i] = xd[i] - hr[i];
         }
-        acc.missed += self.gram.form(e, e);
-        acc.total += self.gram.form(xd, xd);
+        acc.missed += quad(&self.diagonals, e, buf);
+        acc.total += quad(&self.diagonals, xd, buf);
     }
+}
+
+crate::dict::simd::multiversion! {
+    /// `xᵀAx` for the symmetric band matrix A whose diagonals are `diagonals`, with `buf`
+    /// (x's length) as scratch. By diagonals, every step is elementwise over a contiguous
+    /// run (`buf[i] += A[i][i+k]·x[i+k]`), which vectorises at any width with the same
+    /// bits; the row-by-row form (`Banded::form`) was one chain of dependent additions and
+    /// took 87 % of `encode`'s CPU on a terrain's patches. Then `Σ x_i (A_ii x_i + 2 buf_i)`
+    /// in the fixed lanes of [`crate::dict::simd::dot_f64`].
+    fn quad(diagonals: &[Vec<f64>], x: &[f64], buf: &mut [f64]) -> f64 => quad_body
+}
+
+#[inline(always)]
+fn quad_body(diagonals: &[Vec<f64>], x: &[f64], buf: &mut [f64]) -> f64 {
+    let n = x.len();
+    let buf = &mut buf[..n];
+    buf.iter_mut().for_each(|v| *v = 0.0);
+    for (k, d) in diagonals.iter().enumerate().skip(1) {
+        if k >= n {
+            break;
+        }
+        for ((b, &a), &xv) in buf[..n - k].iter_mut().zip(d).zip(&x[k..]) {
+            *b += a * xv;
+        }
+    }
+    if let Some(d0) = diagonals.first() {
+        for ((b, &a), &xv) in buf.iter_mut().zip(d0).zip(x) {
+            *b = a * xv + 2.0 * *b;
+        }
+    }
+    crate::dict::simd::dot_f64(x, buf)
 }
 
 /// The top `s` principal directions of the training rows about the origin.
@@ -210,6 +260,30 @@ mod tests {
         let mut b = SurfaceError::default();
         norm.add(&x, &vec![0.0; 128], &mut b);
         assert!((b.relative() - 1.0).abs() < 1e-12);
+    }
+
+    /// The by-diagonals form against the row-by-row one on the default grid's Gram matrix
+    /// and on a small dense one, and its AVX2 build against the baseline, bit for bit.
+    #[test]
+    fn quad_is_the_band_form_and_the_same_bits_in_both_builds() {
+        for (g, w) in [(16, 2.0 / 15.0), (3, 1.5)] {
+            let gram = Basis::new(g, w).gram();
+            let norm = SurfaceNorm::of(&gram);
+            for seed in 0..4u64 {
+                let x: Vec<f64> = (0..gram.n as u64)
+                    .map(|i| ((i * 37 + seed * 11) % 17) as f64 / 8.0 - 1.0)
+                    .collect();
+                let mut buf = vec![7.0; gram.n];
+                let fast = quad(&norm.diagonals, &x, &mut buf);
+                let plain = quad_body(&norm.diagonals, &x, &mut buf);
+                let rows = gram.form(&x, &x);
+                assert_eq!(fast.to_bits(), plain.to_bits());
+                assert!(
+                    (fast - rows).abs() <= 1e-12 * rows.abs(),
+                    "{fast} vs {rows}"
+                );
+            }
+        }
     }
 
     #[test]
