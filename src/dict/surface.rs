@@ -162,6 +162,38 @@ fn quad_body(diagonals: &[Vec<f64>], x: &[f64], buf: &mut [f64]) -> f64 {
     crate::dict::simd::dot_f64(x, buf)
 }
 
+crate::dict::simd::multiversion! {
+    /// `row[j] += a·r[j]` for every term `(a, r)` in order: the second moments' inner loop,
+    /// which was half of a one-epoch `train`'s CPU on 257k patch rows. Four terms per pass
+    /// over `row`, each entry kept in a register and given the four additions in order, so
+    /// the bits are those of one term at a time with a quarter of the loads and stores of
+    /// `row`; elementwise, so every vector width gives them too.
+    fn moments_row(row: &mut [f64], terms: &[(f64, &[f32])]) => moments_row_body
+}
+
+#[inline(always)]
+fn moments_row_body(row: &mut [f64], terms: &[(f64, &[f32])]) {
+    let len = row.len();
+    let mut quads = terms.chunks_exact(4);
+    for q in &mut quads {
+        let [(a0, r0), (a1, r1), (a2, r2), (a3, r3)] = [q[0], q[1], q[2], q[3]];
+        let (r0, r1, r2, r3) = (&r0[..len], &r1[..len], &r2[..len], &r3[..len]);
+        for j in 0..len {
+            let mut v = row[j];
+            v += a0 * f64::from(r0[j]);
+            v += a1 * f64::from(r1[j]);
+            v += a2 * f64::from(r2[j]);
+            v += a3 * f64::from(r3[j]);
+            row[j] = v;
+        }
+    }
+    for &(a, r) in quads.remainder() {
+        for (v, &b) in row.iter_mut().zip(&r[..len]) {
+            *v += a * f64::from(b);
+        }
+    }
+}
+
 /// The top `s` principal directions of the training rows about the origin.
 #[derive(Debug, Clone)]
 pub struct Pca {
@@ -193,17 +225,21 @@ impl Moments {
         let n = self.n;
         // Blocks of rows small enough to stay in cache while every entry row reads them.
         for block in x.chunks(CHUNK_ROWS * n) {
-            self.m.par_chunks_mut(n).enumerate().for_each(|(i, row)| {
-                for r in block.chunks_exact(n) {
-                    let a = f64::from(r[i]);
-                    if a == 0.0 {
-                        continue;
-                    }
-                    for (v, &b) in row[i..].iter_mut().zip(&r[i..]) {
-                        *v += a * f64::from(b);
-                    }
-                }
-            });
+            self.m
+                .par_chunks_mut(n)
+                .enumerate()
+                .for_each_init(Vec::new, |terms, (i, row)| {
+                    // The rows with a nonzero i-th entry, in order: those a·r terms are
+                    // what each entry adds, one after another.
+                    terms.clear();
+                    terms.extend(
+                        block
+                            .chunks_exact(n)
+                            .filter(|r| r[i] != 0.0)
+                            .map(|r| (f64::from(r[i]), &r[i..])),
+                    );
+                    moments_row(&mut row[i..], terms);
+                });
         }
     }
 
@@ -283,6 +319,36 @@ mod tests {
                     "{fast} vs {rows}"
                 );
             }
+        }
+    }
+
+    /// The blocked second moments against one row at a time, bit for bit, with zeros in
+    /// the rows (skipped) and a count of rows that is not a multiple of four.
+    #[test]
+    fn moments_have_the_bits_of_one_row_at_a_time() {
+        let n = 19;
+        let x: Vec<f32> = (0..n * 23)
+            .map(|i| match i % 7 {
+                0 => 0.0,
+                k => ((i * 31 % 13) as f32 - 6.0) * 0.37 / k as f32,
+            })
+            .collect();
+        let mut m = Moments::new(n);
+        m.add(&x);
+        let mut plain = vec![0.0f64; n * n];
+        for r in x.chunks_exact(n) {
+            for i in 0..n {
+                let a = f64::from(r[i]);
+                if a == 0.0 {
+                    continue;
+                }
+                for j in i..n {
+                    plain[i * n + j] += a * f64::from(r[j]);
+                }
+            }
+        }
+        for (a, b) in m.m.iter().zip(&plain) {
+            assert_eq!(a.to_bits(), b.to_bits());
         }
     }
 
