@@ -69,7 +69,7 @@ impl SurfaceNorm {
         let n = self.n;
         let mut e = vec![0.0; n];
         let mut xd = vec![0.0; n];
-        let mut buf = vec![0.0; n];
+        let mut buf = vec![0.0; 2 * n];
         for (xr, hr) in x.chunks_exact(n).zip(xhat.chunks_exact(n)) {
             self.row(xr, hr, &mut xd, &mut e, &mut buf, acc);
         }
@@ -92,7 +92,7 @@ impl SurfaceNorm {
             .map(|(c, xs)| {
                 let mut part = SurfaceError::default();
                 let (mut xd, mut e, mut hr) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-                let mut acc = vec![0.0; n];
+                let mut acc = vec![0.0; 2 * n];
                 for (r, xr) in xs.chunks_exact(n).enumerate() {
                     hr.iter_mut().for_each(|v| *v = 0.0);
                     let (ids, values) = codes.get(c * CHUNK_ROWS + r);
@@ -126,9 +126,93 @@ impl SurfaceNorm {
             xd[i] = f64::from(xr[i]);
             e[i] = xd[i] - hr[i];
         }
-        acc.missed += quad(&self.diagonals, e, buf);
-        acc.total += quad(&self.diagonals, xd, buf);
+        let (missed, total) = quad2(&self.diagonals, e, xd, buf);
+        acc.missed += missed;
+        acc.total += total;
     }
+}
+
+crate::dict::simd::multiversion! {
+    /// `(aᵀAa, bᵀAb)` with the bits of two [`quad`] calls, `buf` twice x's length. One
+    /// pass over the diagonals serves both vectors, four diagonals at a time: each entry
+    /// of the two sums stays in a register for four additions, in the order `quad` makes
+    /// them (k ascending), so the loads and stores per product fall from four to about two.
+    fn quad2(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) => quad2_body
+}
+
+#[inline(always)]
+fn quad2_body(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) {
+    let n = a.len();
+    let b = &b[..n];
+    let (sa, sb) = buf[..2 * n].split_at_mut(n);
+    sa.iter_mut().for_each(|v| *v = 0.0);
+    sb.iter_mut().for_each(|v| *v = 0.0);
+    // Diagonals 1..last, each of length n − k.
+    let last = diagonals.len().min(n) - 1;
+    let mut k = 1;
+    while k + 3 <= last {
+        let d = [
+            &diagonals[k],
+            &diagonals[k + 1],
+            &diagonals[k + 2],
+            &diagonals[k + 3],
+        ];
+        // Entries 0..m meet all four diagonals; m..n − k only the first few.
+        let m = n - k - 3;
+        let (d0, d1, d2, d3) = (&d[0][..m], &d[1][..m], &d[2][..m], &d[3][..m]);
+        let (a0, a1, a2, a3) = (
+            &a[k..k + m],
+            &a[k + 1..k + 1 + m],
+            &a[k + 2..k + 2 + m],
+            &a[k + 3..k + 3 + m],
+        );
+        let (b0, b1, b2, b3) = (
+            &b[k..k + m],
+            &b[k + 1..k + 1 + m],
+            &b[k + 2..k + 2 + m],
+            &b[k + 3..k + 3 + m],
+        );
+        let (ta, tb) = (&mut sa[..m], &mut sb[..m]);
+        for i in 0..m {
+            let mut va = ta[i];
+            va += d0[i] * a0[i];
+            va += d1[i] * a1[i];
+            va += d2[i] * a2[i];
+            va += d3[i] * a3[i];
+            ta[i] = va;
+            let mut vb = tb[i];
+            vb += d0[i] * b0[i];
+            vb += d1[i] * b1[i];
+            vb += d2[i] * b2[i];
+            vb += d3[i] * b3[i];
+            tb[i] = vb;
+        }
+        for i in m..n - k {
+            for (t, dt) in d.iter().enumerate() {
+                if i + k + t < n {
+                    sa[i] += dt[i] * a[i + k + t];
+                    sb[i] += dt[i] * b[i + k + t];
+                }
+            }
+        }
+        k += 4;
+    }
+    for (k, d) in diagonals.iter().enumerate().take(last + 1).skip(k) {
+        for i in 0..n - k {
+            sa[i] += d[i] * a[i + k];
+            sb[i] += d[i] * b[i + k];
+        }
+    }
+    if let Some(d0) = diagonals.first() {
+        for i in 0..n {
+            sa[i] = d0[i] * a[i] + 2.0 * sa[i];
+            sb[i] = d0[i] * b[i] + 2.0 * sb[i];
+        }
+    }
+    (
+        crate::dict::simd::dot_f64(a, sa),
+        crate::dict::simd::dot_f64(b, sb),
+    )
 }
 
 crate::dict::simd::multiversion! {
@@ -302,7 +386,7 @@ mod tests {
     /// and on a small dense one, and its AVX2 build against the baseline, bit for bit.
     #[test]
     fn quad_is_the_band_form_and_the_same_bits_in_both_builds() {
-        for (g, w) in [(16, 2.0 / 15.0), (3, 1.5)] {
+        for (g, w) in [(16, 2.0 / 15.0), (3, 1.5), (5, 0.6), (4, 0.2)] {
             let gram = Basis::new(g, w).gram();
             let norm = SurfaceNorm::of(&gram);
             for seed in 0..4u64 {
@@ -314,6 +398,16 @@ mod tests {
                 let plain = quad_body(&norm.diagonals, &x, &mut buf);
                 let rows = gram.form(&x, &x);
                 assert_eq!(fast.to_bits(), plain.to_bits());
+                let y: Vec<f64> = x.iter().map(|v| v * v - 0.5).collect();
+                let mut two = vec![3.0; 2 * gram.n];
+                let single = (fast, quad(&norm.diagonals, &y, &mut buf));
+                for pair in [
+                    quad2(&norm.diagonals, &x, &y, &mut two),
+                    quad2_body(&norm.diagonals, &x, &y, &mut two),
+                ] {
+                    assert_eq!(pair.0.to_bits(), single.0.to_bits());
+                    assert_eq!(pair.1.to_bits(), single.1.to_bits());
+                }
                 assert!(
                     (fast - rows).abs() <= 1e-12 * rows.abs(),
                     "{fast} vs {rows}"
