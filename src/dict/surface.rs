@@ -19,8 +19,20 @@ const CHUNK_ROWS: usize = 256;
 #[derive(Debug, Clone)]
 pub struct SurfaceNorm {
     n: usize,
-    /// `diagonals[k][i]` = A[i][i + k], k = 0..=band.
-    diagonals: Vec<Vec<f64>>,
+    diagonals: Diagonals,
+}
+
+/// A symmetric matrix by its diagonals: `main[i]` = A[i][i], and for each offset k ≥ 1
+/// (ascending) with a nonzero entry, `upper` holds `(k, d)` with `d[i]` = A[i][i + k].
+/// The band of a G×G basis is about 4G + 4 wide, but two centres interact only when
+/// their supports overlap (within 4W), so most of its diagonals are zero: at G = 16 only
+/// 23 of the 69 hold a nonzero entry. Leaving those out drops additions of exact zeros,
+/// which change no bit (a sum that starts at +0 never becomes −0, and the values are
+/// finite).
+#[derive(Debug, Clone)]
+struct Diagonals {
+    main: Vec<f64>,
+    upper: Vec<(usize, Vec<f64>)>,
 }
 
 /// Sums of squared surface norms over rows, to divide at the end.
@@ -58,10 +70,18 @@ impl SurfaceNorm {
 
     fn of(gram: &Banded) -> SurfaceNorm {
         let (n, bw) = (gram.n, gram.band + 1);
-        let diagonals = (0..=gram.band.min(n.saturating_sub(1)))
-            .map(|k| (0..n - k).map(|i| gram.a[i * bw + k]).collect())
+        let diagonal = |k: usize| -> Vec<f64> { (0..n - k).map(|i| gram.a[i * bw + k]).collect() };
+        let upper = (1..=gram.band.min(n.saturating_sub(1)))
+            .map(|k| (k, diagonal(k)))
+            .filter(|(_, d)| d.iter().any(|&v| v != 0.0))
             .collect();
-        SurfaceNorm { n, diagonals }
+        SurfaceNorm {
+            n,
+            diagonals: Diagonals {
+                main: diagonal(0),
+                upper,
+            },
+        }
     }
 
     /// Adds the rows `x` (row-major, `n` = G² each) and their reconstructions `xhat`.
@@ -137,43 +157,38 @@ crate::dict::simd::multiversion! {
     /// pass over the diagonals serves both vectors, four diagonals at a time: each entry
     /// of the two sums stays in a register for four additions, in the order `quad` makes
     /// them (k ascending), so the loads and stores per product fall from four to about two.
-    fn quad2(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) => quad2_body
+    fn quad2(m: &Diagonals, a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) => quad2_body
 }
 
 #[inline(always)]
-fn quad2_body(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) {
+fn quad2_body(m: &Diagonals, a: &[f64], b: &[f64], buf: &mut [f64]) -> (f64, f64) {
     let n = a.len();
     let b = &b[..n];
     let (sa, sb) = buf[..2 * n].split_at_mut(n);
     sa.iter_mut().for_each(|v| *v = 0.0);
     sb.iter_mut().for_each(|v| *v = 0.0);
-    // Diagonals 1..last, each of length n − k.
-    let last = diagonals.len().min(n) - 1;
-    let mut k = 1;
-    while k + 3 <= last {
-        let d = [
-            &diagonals[k],
-            &diagonals[k + 1],
-            &diagonals[k + 2],
-            &diagonals[k + 3],
-        ];
-        // Entries 0..m meet all four diagonals; m..n − k only the first few.
-        let m = n - k - 3;
-        let (d0, d1, d2, d3) = (&d[0][..m], &d[1][..m], &d[2][..m], &d[3][..m]);
+    let mut quads = m.upper.chunks_exact(4);
+    for q in &mut quads {
+        let [(k0, d0), (k1, d1), (k2, d2), (k3, d3)] = [&q[0], &q[1], &q[2], &q[3]];
+        let (k0, k1, k2, k3) = (*k0, *k1, *k2, *k3);
+        // Entries 0..len meet all four diagonals (k3 is the largest offset); the entries
+        // after meet only the first few.
+        let len = n - k3;
+        let (d0, d1, d2, d3) = (&d0[..len], &d1[..len], &d2[..len], &d3[..len]);
         let (a0, a1, a2, a3) = (
-            &a[k..k + m],
-            &a[k + 1..k + 1 + m],
-            &a[k + 2..k + 2 + m],
-            &a[k + 3..k + 3 + m],
+            &a[k0..k0 + len],
+            &a[k1..k1 + len],
+            &a[k2..k2 + len],
+            &a[k3..k3 + len],
         );
         let (b0, b1, b2, b3) = (
-            &b[k..k + m],
-            &b[k + 1..k + 1 + m],
-            &b[k + 2..k + 2 + m],
-            &b[k + 3..k + 3 + m],
+            &b[k0..k0 + len],
+            &b[k1..k1 + len],
+            &b[k2..k2 + len],
+            &b[k3..k3 + len],
         );
-        let (ta, tb) = (&mut sa[..m], &mut sb[..m]);
-        for i in 0..m {
+        let (ta, tb) = (&mut sa[..len], &mut sb[..len]);
+        for i in 0..len {
             let mut va = ta[i];
             va += d0[i] * a0[i];
             va += d1[i] * a1[i];
@@ -187,27 +202,24 @@ fn quad2_body(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> 
             vb += d3[i] * b3[i];
             tb[i] = vb;
         }
-        for i in m..n - k {
-            for (t, dt) in d.iter().enumerate() {
-                if i + k + t < n {
-                    sa[i] += dt[i] * a[i + k + t];
-                    sb[i] += dt[i] * b[i + k + t];
+        for i in len..n - k0 {
+            for (k, d) in q {
+                if i + k < n {
+                    sa[i] += d[i] * a[i + k];
+                    sb[i] += d[i] * b[i + k];
                 }
             }
         }
-        k += 4;
     }
-    for (k, d) in diagonals.iter().enumerate().take(last + 1).skip(k) {
+    for (k, d) in quads.remainder() {
         for i in 0..n - k {
             sa[i] += d[i] * a[i + k];
             sb[i] += d[i] * b[i + k];
         }
     }
-    if let Some(d0) = diagonals.first() {
-        for i in 0..n {
-            sa[i] = d0[i] * a[i] + 2.0 * sa[i];
-            sb[i] = d0[i] * b[i] + 2.0 * sb[i];
-        }
+    for i in 0..n {
+        sa[i] = m.main[i] * a[i] + 2.0 * sa[i];
+        sb[i] = m.main[i] * b[i] + 2.0 * sb[i];
     }
     (
         crate::dict::simd::dot_f64(a, sa),
@@ -216,32 +228,27 @@ fn quad2_body(diagonals: &[Vec<f64>], a: &[f64], b: &[f64], buf: &mut [f64]) -> 
 }
 
 crate::dict::simd::multiversion! {
-    /// `xᵀAx` for the symmetric band matrix A whose diagonals are `diagonals`, with `buf`
-    /// (x's length) as scratch. By diagonals, every step is elementwise over a contiguous
-    /// run (`buf[i] += A[i][i+k]·x[i+k]`), which vectorises at any width with the same
-    /// bits; the row-by-row form (`Banded::form`) was one chain of dependent additions and
-    /// took 87 % of `encode`'s CPU on a terrain's patches. Then `Σ x_i (A_ii x_i + 2 buf_i)`
-    /// in the fixed lanes of [`crate::dict::simd::dot_f64`].
-    fn quad(diagonals: &[Vec<f64>], x: &[f64], buf: &mut [f64]) -> f64 => quad_body
+    /// `xᵀAx` for the symmetric matrix A by its diagonals `m`, with `buf` (x's length) as
+    /// scratch. By diagonals, every step is elementwise over a contiguous run
+    /// (`buf[i] += A[i][i+k]·x[i+k]`), which vectorises at any width with the same bits;
+    /// the row-by-row form (`Banded::form`) was one chain of dependent additions and took
+    /// 87 % of `encode`'s CPU on a terrain's patches. Then `Σ x_i (A_ii x_i + 2 buf_i)` in
+    /// the fixed lanes of [`crate::dict::simd::dot_f64`].
+    fn quad(m: &Diagonals, x: &[f64], buf: &mut [f64]) -> f64 => quad_body
 }
 
 #[inline(always)]
-fn quad_body(diagonals: &[Vec<f64>], x: &[f64], buf: &mut [f64]) -> f64 {
+fn quad_body(m: &Diagonals, x: &[f64], buf: &mut [f64]) -> f64 {
     let n = x.len();
     let buf = &mut buf[..n];
     buf.iter_mut().for_each(|v| *v = 0.0);
-    for (k, d) in diagonals.iter().enumerate().skip(1) {
-        if k >= n {
-            break;
-        }
-        for ((b, &a), &xv) in buf[..n - k].iter_mut().zip(d).zip(&x[k..]) {
+    for (k, d) in &m.upper {
+        for ((b, &a), &xv) in buf[..n - k].iter_mut().zip(d).zip(&x[*k..]) {
             *b += a * xv;
         }
     }
-    if let Some(d0) = diagonals.first() {
-        for ((b, &a), &xv) in buf.iter_mut().zip(d0).zip(x) {
-            *b = a * xv + 2.0 * *b;
-        }
+    for ((b, &a), &xv) in buf.iter_mut().zip(&m.main).zip(x) {
+        *b = a * xv + 2.0 * *b;
     }
     crate::dict::simd::dot_f64(x, buf)
 }
@@ -398,6 +405,15 @@ mod tests {
                 let plain = quad_body(&norm.diagonals, &x, &mut buf);
                 let rows = gram.form(&x, &x);
                 assert_eq!(fast.to_bits(), plain.to_bits());
+                // Every diagonal of the band, the zero ones included: the same bits.
+                let bw = gram.band + 1;
+                let every = Diagonals {
+                    main: norm.diagonals.main.clone(),
+                    upper: (1..=gram.band.min(gram.n - 1))
+                        .map(|k| (k, (0..gram.n - k).map(|i| gram.a[i * bw + k]).collect()))
+                        .collect(),
+                };
+                assert_eq!(quad(&every, &x, &mut buf).to_bits(), fast.to_bits());
                 let y: Vec<f64> = x.iter().map(|v| v * v - 0.5).collect();
                 let mut two = vec![3.0; 2 * gram.n];
                 let single = (fast, quad(&norm.diagonals, &y, &mut buf));
@@ -418,6 +434,14 @@ mod tests {
 
     /// The blocked second moments against one row at a time, bit for bit, with zeros in
     /// the rows (skipped) and a count of rows that is not a multiple of four.
+    /// The default grid keeps 23 of its 69 diagonals, as the struct's comment says.
+    #[test]
+    fn the_default_grid_keeps_only_its_nonzero_diagonals() {
+        let gram = Basis::new(16, 2.0 / 15.0).gram();
+        let norm = SurfaceNorm::of(&gram);
+        assert_eq!((gram.band, norm.diagonals.upper.len() + 1), (68, 23));
+    }
+
     #[test]
     fn moments_have_the_bits_of_one_row_at_a_time() {
         let n = 19;
