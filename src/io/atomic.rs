@@ -17,6 +17,36 @@ pub struct AtomicFile {
     file: Option<File>,
 }
 
+/// Bytes a writer lets accumulate before it asks the kernel to start writing them back
+/// ([`start_writeback`]).
+pub const WRITEBACK_BYTES: u64 = 32 << 20;
+
+/// Asks the kernel to start writing `len` bytes of `file` from `offset` to the disk, without
+/// waiting (Linux `sync_file_range(SYNC_FILE_RANGE_WRITE)`; nothing elsewhere). A hint: the
+/// commit's fsync still gives the durability. Without it a large output's dirty pages stay
+/// in memory until that fsync, which then writes them all while nothing else runs: 0.48 s
+/// at the end of a 2M-point patch stage (a 283 MB shard). Started as the file grows, the
+/// writeback overlaps the work that produces the rest.
+pub fn start_writeback(file: &File, offset: u64, len: u64) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        let (Ok(off), Ok(n)) = (i64::try_from(offset), i64::try_from(len)) else {
+            return;
+        };
+        // SAFETY: sync_file_range only reads its integer arguments; the descriptor is open
+        // for as long as `file` is borrowed. An error (an fd that does not support it)
+        // leaves the data to the commit's fsync, which reports any real failure.
+        unsafe {
+            libc::sync_file_range(file.as_raw_fd(), off, n, libc::SYNC_FILE_RANGE_WRITE);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (file, offset, len);
+    }
+}
+
 impl AtomicFile {
     /// Creates the temporary beside `dest`.
     pub fn create(dest: &Path) -> Result<Self> {

@@ -14,7 +14,9 @@ mod folder;
 mod lock;
 mod sealed;
 
-pub use atomic::{remove_dead_temporaries, remove_stale_temporaries, AtomicFile};
+pub use atomic::{
+    remove_dead_temporaries, remove_stale_temporaries, start_writeback, AtomicFile, WRITEBACK_BYTES,
+};
 pub use folder::{same_params, OutputFolder};
 pub(crate) use lock::lock;
 pub use sealed::{parse_json, read_json, seal, unseal, write_json, SEAL_KEY};

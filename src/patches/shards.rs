@@ -269,6 +269,8 @@ struct Hashing {
     file: File,
     sum: twox_hash::XxHash64,
     bytes: u64,
+    /// Bytes whose writeback has been started ([`crate::io::start_writeback`]).
+    flushed: u64,
 }
 
 impl Hashing {
@@ -277,6 +279,7 @@ impl Hashing {
             file,
             sum: twox_hash::XxHash64::with_seed(0),
             bytes: 0,
+            flushed: 0,
         }
     }
 }
@@ -286,6 +289,10 @@ impl std::io::Write for Hashing {
         let n = self.file.write(buf)?;
         std::hash::Hasher::write(&mut self.sum, &buf[..n]);
         self.bytes += n as u64;
+        if self.bytes - self.flushed >= crate::io::WRITEBACK_BYTES {
+            crate::io::start_writeback(&self.file, self.flushed, self.bytes - self.flushed);
+            self.flushed = self.bytes;
+        }
         Ok(n)
     }
     fn flush(&mut self) -> std::io::Result<()> {
