@@ -17,6 +17,14 @@ pub struct AtomicFile {
     file: Option<File>,
 }
 
+/// Removes the file `p` if it is there; a missing file is not an error.
+pub fn remove_file_if_present(p: &Path) -> Result<()> {
+    match std::fs::remove_file(p) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(p, "cannot remove", e)),
+        _ => Ok(()),
+    }
+}
+
 /// Bytes a writer lets accumulate before it asks the kernel to start writing them back
 /// ([`start_writeback`]).
 pub const WRITEBACK_BYTES: u64 = 32 << 20;

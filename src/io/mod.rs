@@ -15,7 +15,8 @@ mod lock;
 mod sealed;
 
 pub use atomic::{
-    remove_dead_temporaries, remove_stale_temporaries, start_writeback, AtomicFile, WRITEBACK_BYTES,
+    remove_dead_temporaries, remove_file_if_present, remove_stale_temporaries, start_writeback,
+    AtomicFile, WRITEBACK_BYTES,
 };
 pub use folder::{same_params, OutputFolder};
 pub(crate) use lock::lock;

@@ -30,12 +30,7 @@ pub(super) fn dataset_inputs(
     // `run` holds the work folder's lock, so any temporary here is a killed run's: the
     // stamp's `.NAME.json.partial-PID` and the generator's own file go before anything else.
     crate::io::remove_stale_temporaries(&[&data])?;
-    match std::fs::remove_file(&tmp) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            return Err(Error::io(&tmp, "cannot remove", e))
-        }
-        _ => {}
-    }
+    crate::io::remove_file_if_present(&tmp)?;
     if path.exists() && std::fs::read_to_string(&stamp).ok().as_deref() == Some(want.as_str()) {
         return Ok(vec![path]);
     }
@@ -48,12 +43,7 @@ pub(super) fn dataset_inputs(
     ));
     // The stamp goes first, so a kill between the rename and the new stamp never leaves new
     // data beside an old stamp.
-    match std::fs::remove_file(&stamp) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            return Err(Error::io(&stamp, "cannot remove", e))
-        }
-        _ => {}
-    }
+    crate::io::remove_file_if_present(&stamp)?;
     // A write that fails is an I/O error (exit 1 for a full disk; a missing or forbidden
     // folder is the user's, exit 2); only bad parameters are the config's fault.
     let gen = |e: datasets_tools::error::Error| match e {
