@@ -55,7 +55,7 @@ def rmse_omp(Xe, D):
     return float(np.sqrt(np.mean((Xe - C @ D) ** 2)))
 
 
-def spams_omp(X, D, threads):
+def spams_omp(X, D, threads, l=L):
     """spams.omp with L atoms a signal, refusing a result that is not L atoms a signal.
 
     eps and lambda1 are passed explicitly (0: no early stop). Without them spams-bin 2.6.14's
@@ -63,9 +63,9 @@ def spams_omp(X, D, threads):
     came back empty, in a third of the time, which an earlier version of this script timed
     as coding."""
     import spams
-    C = spams.omp(X, D, L=L, eps=0.0, lambda1=0.0, numThreads=threads)
-    if C.nnz != L * X.shape[1]:
-        sys.exit(f"spams.omp ({X.dtype}) returned {C.nnz} nonzeros for {X.shape[1]} signals, expected {L} each")
+    C = spams.omp(X, D, L=l, eps=0.0, lambda1=0.0, numThreads=threads)
+    if C.nnz != l * X.shape[1]:
+        sys.exit(f"spams.omp ({X.dtype}) returned {C.nnz} nonzeros for {X.shape[1]} signals, expected {l} each")
     return C
 
 

@@ -60,7 +60,6 @@ def main():
     D = np.load(os.path.join(a.model, "dictionary.npy")).astype(np.float32)
     with open(os.path.join(a.model, "train.json")) as f:
         L = json.load(f)["params"]["sparsity"]
-    dict_bench.L = L
     # SPAMS takes signals and atoms as columns, Fortran order.
     Xs = np.asfortranarray(X.T)
     Ds = np.asfortranarray(D.T)
@@ -69,7 +68,7 @@ def main():
     spams_s, ours_s, base_s, summary = [], [], [], None
     for r in range(a.repeats):
         t = time.perf_counter()
-        dict_bench.spams_omp(Xs, Ds, a.threads)
+        dict_bench.spams_omp(Xs, Ds, a.threads, L)
         spams_s.append(time.perf_counter() - t)
         w, summary = encode(a.bin, a.patches, a.model, work, a.threads)
         ours_s.append(w)

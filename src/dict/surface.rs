@@ -98,8 +98,8 @@ impl SurfaceNorm {
     /// `‖Φx‖²` of one signal `x`.
     pub fn norm2(&self, x: &[f32]) -> f64 {
         let xd: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
-        let mut acc = vec![0.0; self.n];
-        quad(&self.diagonals, &xd, &mut acc)
+        let mut buf = vec![0.0; self.n];
+        quad(&self.diagonals, &xd, &mut buf)
     }
 
     /// Adds the rows `x` and their codes (row i of `x` is code i) over the K×n `atoms`, in
@@ -112,7 +112,7 @@ impl SurfaceNorm {
             .map(|(c, xs)| {
                 let mut part = SurfaceError::default();
                 let (mut xd, mut e, mut hr) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-                let mut acc = vec![0.0; 2 * n];
+                let mut buf = vec![0.0; 2 * n];
                 for (r, xr) in xs.chunks_exact(n).enumerate() {
                     hr.iter_mut().for_each(|v| *v = 0.0);
                     let (ids, values) = codes.get(c * CHUNK_ROWS + r);
@@ -122,7 +122,7 @@ impl SurfaceNorm {
                             *o += f64::from(v) * f64::from(d);
                         }
                     }
-                    self.row(xr, &hr, &mut xd, &mut e, &mut acc, &mut part);
+                    self.row(xr, &hr, &mut xd, &mut e, &mut buf, &mut part);
                 }
                 part
             })
