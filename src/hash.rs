@@ -3,9 +3,9 @@
 //! - Seeded hashing and [`SplitMix`]: everything random in training is a pure function of
 //!   `--seed` and the data, so runs repeat exactly and a checkpoint can hold the state.
 //! - [`lcg`]: Knuth's MMIX linear congruential step, for test and benchmark data only
-//!   (its low bits are weak; take the high ones, as [`unit`] does).
+//!   (its low bits are weak; take the high ones, as [`fn@unit`] does).
 //!
-//! [`KeyHasher`] hashes small integer keys (tile keys in the tiler's id table, grid cells
+//! `KeyHasher` hashes small integer keys (tile keys in the tiler's id table, grid cells
 //! in the patch stage's neighbour search) for `HashMap`s, much more cheaply than the
 //! standard library's SipHash. It does not resist chosen keys: use it only for keys the
 //! program computes itself. (File checksums are another matter: tile files and sealed

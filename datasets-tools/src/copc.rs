@@ -3,7 +3,7 @@
 //! with the octree's hierarchy in an extended VLR. Same input and arguments, same bytes.
 //!
 //! Three steps: [`Points::read`] loads the input as format 6/7 records (30 or 36 bytes a
-//! point), [`Octree::build`] assigns every point to a node, and [`write`] compresses each
+//! point), [`Octree::build`] assigns every point to a node, and [`write()`] compresses each
 //! node as one LAZ chunk and writes the header, VLRs, chunk table and hierarchy around them.
 //!
 //! # The octree

@@ -7,7 +7,7 @@
 //! place: a 6 × 16 FMA kernel broadcasts each signal's entries straight from its row.
 //!
 //! **Bits.** Each C entry is the FMA chain Σₚ f_p·d_p from zero in p's order, cut into
-//! chunks of [`KC`] = 256 terms whose sums are added in order. That is the arithmetic of
+//! chunks of `KC` = 256 terms whose sums are added in order. That is the arithmetic of
 //! matrixmultiply's FMA kernel at its default KC, so on a CPU with FMA the codes keep the
 //! bits they had with matrixmultiply; `tests` compare the two bit for bit. Without FMA the
 //! GEMM is matrixmultiply's, as before.

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 /// added in order, are the same bits for any thread count.
 const CHUNK_ROWS: usize = 256;
 
-/// The Gram matrix of one basis over the unit disc, stored by diagonals for [`quad`].
+/// The Gram matrix of one basis over the unit disc, stored by diagonals for its `quad` form.
 #[derive(Debug, Clone)]
 pub struct SurfaceNorm {
     n: usize,

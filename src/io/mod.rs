@@ -3,7 +3,7 @@
 //! - [`OutputFolder`] and [`same_params`]: the stage protocol, once (create, lock, remove
 //!   stale temporaries, read the sealed manifest, compare parameters).
 //! - [`AtomicFile`]: a file that appears under its name only when complete.
-//! - [`lock`]: the exclusive `flock` a stage holds on its output folder while it works
+//! - `lock`: the exclusive `flock` a stage holds on its output folder while it works
 //!   there, so that two runs never write the same folder.
 //! - Sealed JSON ([`seal`], [`unseal`], [`write_json`], [`read_json`], [`parse_json`]):
 //!   every JSON file patchdict writes ends with an XXH64 checksum of its own text, so a

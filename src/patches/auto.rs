@@ -6,7 +6,7 @@
 //! its tile (the point itself the first, so that a ball of that radius around it holds k
 //! points, as a support counts its seed), and let R be the median of those distances, to
 //! 3 significant digits (the estimate is good to about 2%, see
-//! [`AUTO_SAMPLES`](super::params::AUTO_SAMPLES); a short number is one a user can
+//! [`super::params::AUTO_SAMPLES`]; a short number is one a user can
 //! retype). At that R, half the sampled points have at least k points within R, so a seed
 //! placed at a typical point has a support of about k.
 //!

@@ -14,7 +14,7 @@
 //! 2. **Bin** ([`bin`]): points stream through bounded channels into a fixed pool of
 //!    buffers and out to per-tile spill files, with checkpoints in a journal.
 //! 3. **Assemble** ([`assemble`]): each tile's spill files become one tile file
-//!    ([`format`]), then `manifest.json` ([`manifest`]) is written atomically.
+//!    ([`mod@format`]), then `manifest.json` ([`manifest`]) is written atomically.
 //!
 //! The output folder:
 //!

@@ -244,7 +244,7 @@ fn generate(
 
 /// Generates the tile into `out` and closes the LAS/LAZ stream; returns `out` rewound.
 ///
-/// Generation runs on its own thread, [`QUEUE_BATCHES`] batches ahead of the writer, so that
+/// Generation runs on its own thread, `QUEUE_BATCHES` batches ahead of the writer, so that
 /// LAZ compression (itself parallel over chunks) overlaps with making the next points.
 pub fn write<W>(out: W, params: &TerrainParams) -> las::Result<(W, Summary)>
 where

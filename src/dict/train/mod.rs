@@ -9,7 +9,7 @@
 //! - `batch`: exact K-SVD (Aharon, Elad & Bruckstein 2006) for data that fits the budget,
 //!   each atom replaced by the leading singular pair of its restricted residual.
 //!
-//! Everything that decides the result is in [`State`], which a checkpoint stores bit for
+//! Everything that decides the result is in `State`, which a checkpoint stores bit for
 //! bit, and every computation is identical for any thread count, so a resumed run ends
 //! with the same bytes as an uninterrupted one.
 //!

@@ -75,7 +75,7 @@ pub(crate) fn sub_batch_statistics(
 
 /// A coded part of a mini-batch (consecutive whole sub-batches, but for the batch's last
 /// part): its signals' codes, and each of its sub-batches' ΔA (K×K) and ΔB (K×n), summed
-/// from zero ([`sub_batch_statistics`]), one after the other in `da` and `db`.
+/// from zero (`sub_batch_statistics`), one after the other in `da` and `db`.
 #[derive(Debug, Clone, Default)]
 pub struct CodedPart {
     /// The part's codes, signal by signal.

@@ -1,6 +1,6 @@
 //! Pass 2: stream every input and bin its points into per-tile spill files.
 //!
-//! Threads: one reader per input (decoding on the tiling's rayon pool) feeds [`Batch`]es
+//! Threads: one reader per input (decoding on the tiling's rayon pool) feeds `Batch`es
 //! through a bounded channel to the binner (the calling thread), which appends each point's
 //! record to its core tile's buffer and to the halo buffer of every neighbour whose grown
 //! box holds it. Full buffers go through bounded channels to the writer threads, which
