@@ -501,3 +501,80 @@ fn a_layer_size_past_its_chunk_is_refused_before_the_decoder_fills_it() {
     });
     expect_input_error(&f, &["info", "--verify"], "the chunk is damaged");
 }
+
+/// Two small Polars files, 40 rows of a `coeffs` column of 16 written by Polars 1.x with
+/// `write_parquet(compression="uncompressed")`: `tests/data/polars-list-40x16-uncompressed`
+/// (`List(Float32)`) and `polars-array-40x16-uncompressed` (`Array(Float32, 16)`), the small
+/// siblings of what `tests/python/foreign_signals.py` writes. Each byte below, changed as
+/// given, made `train` or `encode` panic; the foreign Parquet mutants of `tests/mutants.rs`
+/// found them. Both commands must now refuse the file by name with what is wrong:
+///
+/// - list bytes 44 and 45, in the first page's repetition levels: an overlong run-length
+///   header, on which the parquet crate's level decoder overflowed a shift
+///   (`BitReader::get_vlq_int`, release builds too);
+/// - array byte 2892, in the footer: a panic in the parquet crate's metadata;
+/// - array byte 3165, in the embedded Arrow schema: a fixed-size list of negative length,
+///   which became a huge dimension and overflowed `train`'s memory plan.
+#[test]
+fn corrupt_polars_files_are_errors_not_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let list = data.join("polars-list-40x16-uncompressed.parquet");
+    let array = data.join("polars-array-40x16-uncompressed.parquet");
+    let model = dir.path().join("model");
+    let (code, _, err) = patchdict(
+        &[
+            "train",
+            "--out",
+            model.to_str().unwrap(),
+            "--atoms",
+            "4",
+            "--sparsity",
+            "2",
+            "--epochs",
+            "1",
+            "--quiet",
+        ],
+        &list,
+    );
+    assert_eq!(code, 0, "the unmodified file trains: {err}");
+    let cases: [(&Path, usize, u8, &str); 6] = [
+        (&list, 44, 0x00, "corrupt"),
+        (&list, 44, 0x21, "corrupt"),
+        (&list, 45, 0x90, "corrupt"),
+        (&list, 45, 0xff, "corrupt"),
+        (&array, 2892, 0x73, "corrupt"),
+        (&array, 3165, 0x73, "fixed-size list of length -"),
+    ];
+    for (i, &(src, at, v, needle)) in cases.iter().enumerate() {
+        let bad = patched(dir.path(), src, &format!("case-{i}.parquet"), |b| b[at] = v);
+        let out = dir.path().join(format!("m-{i}"));
+        expect_input_error(
+            &bad,
+            &[
+                "train",
+                "--out",
+                out.to_str().unwrap(),
+                "--atoms",
+                "4",
+                "--sparsity",
+                "2",
+                "--quiet",
+            ],
+            needle,
+        );
+        let codes = dir.path().join(format!("c-{i}"));
+        expect_input_error(
+            &bad,
+            &[
+                "encode",
+                "--model",
+                model.to_str().unwrap(),
+                "--out",
+                codes.to_str().unwrap(),
+                "--quiet",
+            ],
+            needle,
+        );
+    }
+}

@@ -710,7 +710,9 @@ fn encode_writes_codes_that_reconstruct_and_join_back() {
     let (code, e) = run_err(c);
     assert_eq!(code, 2);
     assert!(
-        e.contains("16 values per row") && e.contains("dimension 24"),
+        e.contains("other.parquet")
+            && e.contains("16 values per row")
+            && e.contains("dimension 24"),
         "{e}"
     );
 }

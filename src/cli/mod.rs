@@ -211,7 +211,7 @@ enum Command {
 
 /// Runs the command line and returns the process exit code.
 pub fn main() -> ExitCode {
-    quiet_laz_panics();
+    quiet_decoder_panics();
     ignore_sigxfsz();
     tune_malloc();
     let cli = match Cli::try_parse() {
@@ -445,17 +445,20 @@ fn read_options(chunk_points: u64) -> Result<ReadOptions> {
     })
 }
 
-/// The LAZ decoder panics on some corrupt streams. `points` catches those panics and turns
-/// them into input errors naming the file, so the default hook's "thread panicked at
-/// laz-…" report would only be noise before the real message. Every other panic, a bug of
-/// ours, is still reported in full.
-fn quiet_laz_panics() {
+/// The LAZ decoder and the parquet crate's page decoders panic on some corrupt input.
+/// `points` and `dict::signals` catch those panics and turn them into input errors naming
+/// the file, so the default hook's "thread panicked at laz-…" (or "parquet-…") report
+/// would only be noise before the real message. Every other panic, a bug of ours, is still
+/// reported in full.
+fn quiet_decoder_panics() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        let in_laz = info
-            .location()
-            .is_some_and(|l| l.file().contains("/laz-") || l.file().contains("\\laz-"));
-        if !in_laz {
+        let in_decoder = info.location().is_some_and(|l| {
+            ["laz-", "parquet-"].iter().any(|c| {
+                l.file().contains(&format!("/{c}")) || l.file().contains(&format!("\\{c}"))
+            })
+        });
+        if !in_decoder {
             default(info);
         }
     }));

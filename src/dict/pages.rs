@@ -164,7 +164,26 @@ impl Direct {
 
     /// Appends the next page's complete rows to `out` (only complete rows: `out` grows by
     /// a multiple of `dim`). After `End` or `Fallback` it keeps returning `End`.
+    ///
+    /// The parquet crate's page reader panics on some corrupt footers and page headers
+    /// (`tests/hostile.rs` keeps one); such a panic hands over to the Arrow path at the
+    /// first row not returned, as any page this decoder cannot read does, with `out` and
+    /// the row count as they were before the call. The Arrow path then refuses the file by
+    /// name ([`super::signals`] guards it the same way).
     pub fn next(&mut self, out: &mut Vec<f32>) -> Step {
+        let (len, rows) = (out.len(), self.rows);
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.next_page(out))) {
+            Ok(step) => step,
+            Err(_) => {
+                out.truncate(len);
+                self.rows = rows;
+                self.tail.clear();
+                self.stop("the parquet crate's page reader failed on corrupt data")
+            }
+        }
+    }
+
+    fn next_page(&mut self, out: &mut Vec<f32>) -> Step {
         loop {
             if self.done {
                 return Step::End;

@@ -218,6 +218,15 @@ impl SignalSet {
         if dim == 0 {
             return Err(bad(&files[0].path, format!("column `{column}` is empty")));
         }
+        // A bound that keeps every size derived from n (the dictionary, its statistics,
+        // the memory plan's products) far inside u64; a corrupt footer can claim any
+        // list length.
+        if dim > MAX_DIM {
+            return Err(bad(
+                &files[0].path,
+                format!("column `{column}` has {dim} values per row; at most {MAX_DIM} are read"),
+            ));
+        }
         let total_rows = files.iter().map(|f| f.rows).sum();
         Ok(SignalSet {
             files,
@@ -272,7 +281,14 @@ fn open_file(path: &Path, column: &str) -> Result<Opened> {
     };
     let item_ok = |t: &DataType| matches!(t, DataType::Float32 | DataType::Float64);
     let fixed = match field.data_type() {
-        DataType::FixedSizeList(item, n) if item_ok(item.data_type()) => Some(*n as usize),
+        DataType::FixedSizeList(item, n) if item_ok(item.data_type()) => {
+            Some(usize::try_from(*n).map_err(|_| {
+                bad(
+                    path,
+                    format!("column `{column}` is a fixed-size list of length {n}"),
+                )
+            })?)
+        }
         DataType::List(item) | DataType::LargeList(item) if item_ok(item.data_type()) => None,
         t => {
             return Err(bad(
@@ -469,7 +485,7 @@ impl<'a> SignalStream<'a> {
             let Some(reader) = self.reader.as_mut() else {
                 continue;
             };
-            match reader.next() {
+            match next_guarded(reader) {
                 Some(Ok(batch)) => {
                     let d = Decoded {
                         file: self.cursor.file,
@@ -480,11 +496,12 @@ impl<'a> SignalStream<'a> {
                     return Ok(Some(d));
                 }
                 Some(Err(e)) => {
+                    self.reader = None;
                     return Err(row_err(
                         &f.path,
                         self.cursor.row,
                         format!("cannot decode: {e}"),
-                    ))
+                    ));
                 }
                 None => {
                     return Err(bad(
@@ -619,6 +636,10 @@ pub fn decoded_row_error(set: &SignalSet, d: &Decoded, i: usize, what: String) -
     row_err(&set.files[d.file].path, d.first_row + i as u64, what)
 }
 
+/// The most values per signal row: 2²⁰ (a 1024 × 1024 grid), far beyond the patch stage's
+/// grids and a bound for a footer that claims more.
+pub const MAX_DIM: usize = 1 << 20;
+
 /// Bytes the stream's decoding holds at most for dimension `n` (a decoded batch in the
 /// widest type, with offsets, plus the page buffers).
 pub fn decode_bytes(n: usize) -> u64 {
@@ -681,7 +702,7 @@ impl PatchIds {
                     return Ok(v);
                 }
             }
-            let batch = match self.reader.next() {
+            let batch = match next_guarded(&mut self.reader) {
                 Some(Ok(b)) => b,
                 Some(Err(e)) => {
                     return Err(row_err(&self.path, row, format!("cannot decode: {e}")))
@@ -697,5 +718,21 @@ impl PatchIds {
             self.batch = Some(col);
             self.at = 0;
         }
+    }
+}
+
+/// The next batch of `reader`, with a panic inside the parquet crate turned into the error
+/// it should have been. Its level decoder panics on a few corrupt pages (an overlong
+/// run-length header overflows a shift in `BitReader::get_vlq_int` where overflow checks
+/// are on, found by `tests/mutants.rs` on a Polars-written file); a panic on input is a
+/// bug for us. After an error the reader is not used again.
+fn next_guarded(
+    reader: &mut ParquetRecordBatchReader,
+) -> Option<std::result::Result<arrow_array::RecordBatch, String>> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.next())) {
+        Ok(Some(Ok(b))) => Some(Ok(b)),
+        Ok(Some(Err(e))) => Some(Err(e.to_string())),
+        Ok(None) => None,
+        Err(_) => Some(Err("the Parquet decoder failed on corrupt data".to_string())),
     }
 }

@@ -154,8 +154,14 @@ fn prepare(files: Vec<PathBuf>, model: &Path, params: &ValidEncodeParams) -> Res
     }
     let set = SignalSet::open_files(files, &column)?;
     if set.dim != n {
+        // Name an input: the refusal is about the pair, and a user with many inputs needs
+        // to see which signals are meant (every input has the same dimension).
+        let input = set
+            .files
+            .first()
+            .map_or_else(String::new, |f| format!("{}: ", f.path.display()));
         return Err(Error::Usage(format!(
-            "the inputs' `{column}` has {} values per row, but {} has atoms of dimension {n}",
+            "{input}`{column}` has {} values per row, but {} has atoms of dimension {n}",
             set.dim,
             dict_path.display()
         )));

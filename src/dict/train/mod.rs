@@ -104,9 +104,17 @@ pub fn train_with(
     let set = SignalSet::open(inputs, &params.column)?;
     let n = set.dim;
     if s > n {
-        return Err(
-            ParamError::new("sparsity", s, format!("at most the signal dimension {n}")).into(),
-        );
+        return Err(ParamError::new(
+            "sparsity",
+            s,
+            format!(
+                "at most the signal dimension {n} of {}",
+                set.files
+                    .first()
+                    .map_or_else(String::new, |f| f.path.display().to_string())
+            ),
+        )
+        .into());
     }
     // The stage protocol (lock, a killed run's temporaries here and in checkpoints/):
     // `io::folder`. The parameters are compared with the resumed checkpoint's below.
