@@ -369,9 +369,10 @@ fn direct_decoder_hands_over_to_arrow_where_it_should() {
     }
 }
 
-/// Files from other writers, checked by hand: `PATCHDICT_FOREIGN_PARQUET=DIR` names a folder
-/// of Parquet files with a `coeffs` column (`tests/python/foreign_signals.py` writes
-/// pyarrow, Polars and DuckDB ones). Skipped when unset.
+/// Files from other writers: `PATCHDICT_FOREIGN_PARQUET=DIR` names a folder of Parquet
+/// files with a `coeffs` column (`tests/python/foreign_signals.py` writes pyarrow, Polars
+/// and DuckDB ones; `.ci/run` does so in its Python phase and runs this). Skipped when
+/// unset.
 #[test]
 fn files_from_other_writers_read_like_arrow() {
     let Ok(dir) = std::env::var("PATCHDICT_FOREIGN_PARQUET") else {

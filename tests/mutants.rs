@@ -920,7 +920,75 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     ]);
     let files = [shard, v1, v2];
     // Every `stride`-th mutant by default: about 130 mutants, two commands each.
+    for f in &files {
+        // Several row groups: truncations and header mutants land on more than one page.
+        let pages = parquet_pages(f);
+        assert!(pages.len() >= 3, "{}: {} pages", f.display(), pages.len());
+    }
     let stride = if full { 1 } else { 24 };
+    mutate_parquet_files(dir, &files, &model, stride, 0x7071, "Parquet");
+}
+
+/// Mutants of signal files as pyarrow, Polars and DuckDB write them, through `train` and
+/// `encode` like the parquet crate's files above. `PATCHDICT_FOREIGN_PARQUET=DIR` names the
+/// folder `tests/python/foreign_signals.py DIR 600 16` writes (CI does, in its Python
+/// phase); skipped when unset. The model is trained on the folder's first file.
+#[test]
+fn foreign_parquet_mutants_fail_cleanly_or_succeed() {
+    let Ok(src) = std::env::var("PATCHDICT_FOREIGN_PARQUET") else {
+        eprintln!("PATCHDICT_FOREIGN_PARQUET is not set: skipped");
+        return;
+    };
+    let full = std::env::var("PATCHDICT_FULL_SUITE").as_deref() == Ok("1");
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&src)
+        .expect("list the foreign files")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    files.sort();
+    assert!(
+        files.len() >= 10,
+        "{src}: only {} Parquet files",
+        files.len()
+    );
+    let model = dir.path().join("model");
+    let first = files[0].to_str().expect("utf-8");
+    let o = Command::new(BIN)
+        .args(["train", first, "--out", model.to_str().expect("utf-8")])
+        .args([
+            "--atoms",
+            "8",
+            "--sparsity",
+            "2",
+            "--epochs",
+            "1",
+            "--quiet",
+        ])
+        .output()
+        .expect("spawn");
+    assert!(
+        o.status.success(),
+        "train {first}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // Every 40th mutant of each file by default: about 150 in all, two commands each.
+    let stride = if full { 1 } else { 40 };
+    mutate_parquet_files(dir, &files, &model, stride, 0xf0e1, "foreign Parquet");
+}
+
+/// Runs every `stride`-th Parquet mutant of each of `files` through `train` and through
+/// `encode --model model`, on up to four workers in `dir`, and fails on any run that
+/// panics, times out, overspends memory, or refuses without naming the file.
+fn mutate_parquet_files(
+    dir: tempfile::TempDir,
+    files: &[PathBuf],
+    model: &Path,
+    stride: usize,
+    seed: u64,
+    label: &str,
+) {
+    let d = dir.path();
     let mut jobs = Vec::new();
     let originals: Vec<Vec<u8>> = files
         .iter()
@@ -929,8 +997,8 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     for (fi, f) in files.iter().enumerate() {
         let b = &originals[fi];
         let pages = parquet_pages(f);
-        assert!(pages.len() >= 3, "{}: {} pages", f.display(), pages.len());
-        for (mi, m) in parquet_mutants(b, &pages, 0x7071 ^ fi as u64)
+        assert!(!pages.is_empty(), "{}: no pages", f.display());
+        for (mi, m) in parquet_mutants(b, &pages, seed ^ fi as u64)
             .into_iter()
             .enumerate()
         {
@@ -1014,7 +1082,7 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     let failures = failures.into_inner().expect("failures");
     let [succeeded, refused] = counts.into_inner().expect("counts");
     eprintln!(
-        "{} Parquet mutants of {} files: {succeeded} command runs succeeded, {refused} refused with exit 2, {} failed",
+        "{} {label} mutants of {} files: {succeeded} command runs succeeded, {refused} refused with exit 2, {} failed",
         jobs.len(),
         files.len(),
         failures.len()
@@ -1022,7 +1090,7 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     if !failures.is_empty() {
         let kept = dir.keep();
         panic!(
-            "{} Parquet mutant runs misbehaved (bytes kept in {}):\n{}",
+            "{} {label} mutant runs misbehaved (bytes kept in {}):\n{}",
             failures.len(),
             kept.display(),
             failures[..failures.len().min(30)].join("\n")

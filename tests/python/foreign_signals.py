@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Writes `coeffs` signal files as other writers make them, for the hand-run check
-`PATCHDICT_FOREIGN_PARQUET=DIR cargo test --test direct_decoder files_from_other_writers`.
-Usage: foreign_signals.py OUT_DIR  (needs numpy, pyarrow; Polars and DuckDB when present)."""
+`PATCHDICT_FOREIGN_PARQUET=DIR cargo test --test direct_decoder files_from_other_writers`
+and for the mutants of `cargo test --test mutants foreign` (CI writes 600 rows of 16).
+Usage: foreign_signals.py OUT_DIR [ROWS=5000] [DIM=64]  (needs numpy, pyarrow; Polars and
+DuckDB when present)."""
 import os, sys
 import numpy as np
 import pyarrow as pa, pyarrow.parquet as pq
@@ -9,7 +11,8 @@ import pyarrow as pa, pyarrow.parquet as pq
 out = sys.argv[1]
 os.makedirs(out, exist_ok=True)
 rng = np.random.default_rng(3)
-N, n = 5000, 64
+N = int(sys.argv[2]) if len(sys.argv) > 2 else 5000
+n = int(sys.argv[3]) if len(sys.argv) > 3 else 64
 X = rng.standard_normal((N, n)).astype(np.float32)
 Xq = np.round(X * 2) / 2  # few distinct values: dictionaries stay
 fixed = lambda A: pa.FixedSizeListArray.from_arrays(pa.array(A.ravel()), n)
@@ -17,7 +20,7 @@ lst = lambda A: pa.ListArray.from_arrays(pa.array(np.arange(0, N * n + 1, n, dty
 for name, arr in [("fixed", fixed(X)), ("fixedq", fixed(Xq)), ("list", lst(X))]:
     t = pa.table({"coeffs": arr})
     pq.write_table(t, f"{out}/pyarrow-{name}-default.parquet")
-    pq.write_table(t, f"{out}/pyarrow-{name}-dict.parquet", use_dictionary=True, row_group_size=1500, compression="zstd")
+    pq.write_table(t, f"{out}/pyarrow-{name}-dict.parquet", use_dictionary=True, row_group_size=max(1, (N * 3) // 10), compression="zstd")
     pq.write_table(t, f"{out}/pyarrow-{name}-v2.parquet", data_page_version="2.0", compression="zstd")
     pq.write_table(t, f"{out}/pyarrow-{name}-nodict-none.parquet", use_dictionary=False, compression="none",
                    data_page_size=4000)
