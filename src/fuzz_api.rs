@@ -108,6 +108,7 @@ pub fn manifest(bytes: &[u8]) {
 /// Where both read the file they must agree bit for bit: a direct decoder that accepts a
 /// page the Arrow path reads differently is a bug even without a panic.
 pub fn signals(bytes: &[u8]) {
+    let_parquet_panics_unwind();
     if !bytes.starts_with(b"PAR1") {
         return;
     }
@@ -123,4 +124,25 @@ pub fn signals(bytes: &[u8]) {
             "the direct decoder and the Arrow path disagree"
         );
     }
+}
+
+/// patchdict catches panics inside the parquet crate where it calls it (`dict::signals`,
+/// `dict::pages`) and turns them into errors naming the file. libFuzzer's panic hook aborts
+/// on every panic, caught or not, so without this the target would stop at each of the
+/// crate's known panics instead of looking for ours. This hook lets a panic located in the
+/// parquet crate unwind to that guard and keeps libFuzzer's abort for every other panic;
+/// one that escapes the guard still crashes the target (libfuzzer-sys catches it).
+fn let_parquet_panics_unwind() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let fuzzer = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            let in_parquet = info
+                .location()
+                .is_some_and(|l| l.file().contains("/parquet-") || l.file().contains("\\parquet-"));
+            if !in_parquet {
+                fuzzer(info);
+            }
+        }));
+    });
 }

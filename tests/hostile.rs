@@ -515,6 +515,10 @@ fn a_layer_size_past_its_chunk_is_refused_before_the_decoder_fills_it() {
 /// - array byte 2892, in the footer: a panic in the parquet crate's metadata;
 /// - array byte 3165, in the embedded Arrow schema: a fixed-size list of negative length,
 ///   which became a huge dimension and overflowed `train`'s memory plan.
+///
+/// And `tests/data/fuzz-v2-page-without-v2-header.parquet`, from the `signals` fuzz target
+/// (4.9 KiB): a page typed `DATA_PAGE_V2` whose header lacks the v2 part, on which the
+/// parquet crate's page reader unwrapped a `None`.
 #[test]
 fn corrupt_polars_files_are_errors_not_panics() {
     let dir = tempfile::tempdir().unwrap();
@@ -538,13 +542,16 @@ fn corrupt_polars_files_are_errors_not_panics() {
         &list,
     );
     assert_eq!(code, 0, "the unmodified file trains: {err}");
-    let cases: [(&Path, usize, u8, &str); 6] = [
+    let fuzzed = data.join("fuzz-v2-page-without-v2-header.parquet");
+    let cases: [(&Path, usize, u8, &str); 7] = [
         (&list, 44, 0x00, "corrupt"),
         (&list, 44, 0x21, "corrupt"),
         (&list, 45, 0x90, "corrupt"),
         (&list, 45, 0xff, "corrupt"),
         (&array, 2892, 0x73, "corrupt"),
         (&array, 3165, 0x73, "fixed-size list of length -"),
+        // As found: the byte set is the one already there.
+        (&fuzzed, 0, b'P', "cannot decode"),
     ];
     for (i, &(src, at, v, needle)) in cases.iter().enumerate() {
         let bad = patched(dir.path(), src, &format!("case-{i}.parquet"), |b| b[at] = v);
