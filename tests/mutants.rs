@@ -905,26 +905,14 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     write_signal_file(&v1, 600, 16, false);
     write_signal_file(&v2, 600, 16, true);
     let model = d.join("model");
-    run_ok(&[
-        "train",
-        &ds(&v1),
-        "--out",
-        &ds(&model),
-        "--atoms",
-        "8",
-        "--sparsity",
-        "2",
-        "--epochs",
-        "1",
-        "--quiet",
-    ]);
+    train_small_model(&v1, &model);
     let files = [shard, v1, v2];
-    // Every `stride`-th mutant by default: about 130 mutants, two commands each.
     for f in &files {
         // Several row groups: truncations and header mutants land on more than one page.
         let pages = parquet_pages(f);
         assert!(pages.len() >= 3, "{}: {} pages", f.display(), pages.len());
     }
+    // Every `stride`-th mutant by default: about 130 mutants, two commands each.
     let stride = if full { 1 } else { 24 };
     mutate_parquet_files(dir, &files, &model, stride, 0x7071, "Parquet");
 }
@@ -953,28 +941,39 @@ fn foreign_parquet_mutants_fail_cleanly_or_succeed() {
         files.len()
     );
     let model = dir.path().join("model");
-    let first = files[0].to_str().expect("utf-8");
+    train_small_model(&files[0], &model);
+    // Every 40th mutant of each file by default: about 150 in all, two commands each.
+    let stride = if full { 1 } else { 40 };
+    mutate_parquet_files(dir, &files, &model, stride, 0xf0e1, "foreign Parquet");
+}
+
+/// `train`'s options for the Parquet mutants: a model of 8 atoms, 2 a signal, one epoch.
+const SMALL_TRAIN: [&str; 7] = [
+    "--atoms",
+    "8",
+    "--sparsity",
+    "2",
+    "--epochs",
+    "1",
+    "--quiet",
+];
+
+/// The model the Parquet mutants are encoded with, trained on `input`.
+fn train_small_model(input: &Path, model: &Path) {
     let o = Command::new(BIN)
-        .args(["train", first, "--out", model.to_str().expect("utf-8")])
-        .args([
-            "--atoms",
-            "8",
-            "--sparsity",
-            "2",
-            "--epochs",
-            "1",
-            "--quiet",
-        ])
+        .arg("train")
+        .arg(input)
+        .arg("--out")
+        .arg(model)
+        .args(SMALL_TRAIN)
         .output()
         .expect("spawn");
     assert!(
         o.status.success(),
-        "train {first}: {}",
+        "train {}: {}",
+        input.display(),
         String::from_utf8_lossy(&o.stderr)
     );
-    // Every 40th mutant of each file by default: about 150 in all, two commands each.
-    let stride = if full { 1 } else { 40 };
-    mutate_parquet_files(dir, &files, &model, stride, 0xf0e1, "foreign Parquet");
 }
 
 /// Runs every `stride`-th Parquet mutant of each of `files` through `train` and through
@@ -1038,19 +1037,7 @@ fn mutate_parquet_files(
                     );
                     let mdl = model.to_str().expect("utf-8");
                     let runs: [Vec<&str>; 2] = [
-                        vec![
-                            "train",
-                            m,
-                            "--out",
-                            om,
-                            "--atoms",
-                            "8",
-                            "--sparsity",
-                            "2",
-                            "--epochs",
-                            "1",
-                            "--quiet",
-                        ],
+                        [["train", m, "--out", om].as_slice(), &SMALL_TRAIN].concat(),
                         vec!["encode", m, "--model", mdl, "--out", oc, "--quiet"],
                     ];
                     for args in runs {
