@@ -516,9 +516,11 @@ fn a_layer_size_past_its_chunk_is_refused_before_the_decoder_fills_it() {
 /// - array byte 3165, in the embedded Arrow schema: a fixed-size list of negative length,
 ///   which became a huge dimension and overflowed `train`'s memory plan.
 ///
-/// And `tests/data/fuzz-v2-page-without-v2-header.parquet`, from the `signals` fuzz target
-/// (4.9 KiB): a page typed `DATA_PAGE_V2` whose header lacks the v2 part, on which the
-/// parquet crate's page reader unwrapped a `None`.
+/// And four inputs from the `signals` fuzz target (1.1–4.9 KiB), one for each place the
+/// parquet crate panicked: `fuzz-v2-page-without-v2-header` and
+/// `fuzz-v1-page-without-v1-header` (page headers whose typed part is missing: the crate
+/// unwrapped a `None`), and `fuzz-negative-chunk-range-direct` and `-arrow` (a column
+/// chunk of negative start or length, reached by the direct decoder and by the Arrow path).
 #[test]
 fn corrupt_polars_files_are_errors_not_panics() {
     let dir = tempfile::tempdir().unwrap();
@@ -542,8 +544,16 @@ fn corrupt_polars_files_are_errors_not_panics() {
         &list,
     );
     assert_eq!(code, 0, "the unmodified file trains: {err}");
-    let fuzzed = data.join("fuzz-v2-page-without-v2-header.parquet");
-    let cases: [(&Path, usize, u8, &str); 7] = [
+    let fuzzed: Vec<PathBuf> = [
+        "fuzz-v2-page-without-v2-header",
+        "fuzz-v1-page-without-v1-header",
+        "fuzz-negative-chunk-range-direct",
+        "fuzz-negative-chunk-range-arrow",
+    ]
+    .iter()
+    .map(|f| data.join(format!("{f}.parquet")))
+    .collect();
+    let cases: [(&Path, usize, u8, &str); 10] = [
         (&list, 44, 0x00, "corrupt"),
         (&list, 44, 0x21, "corrupt"),
         (&list, 45, 0x90, "corrupt"),
@@ -551,7 +561,10 @@ fn corrupt_polars_files_are_errors_not_panics() {
         (&array, 2892, 0x73, "corrupt"),
         (&array, 3165, 0x73, "fixed-size list of length -"),
         // As found: the byte set is the one already there.
-        (&fuzzed, 0, b'P', "cannot decode"),
+        (&fuzzed[0], 0, b'P', "cannot decode"),
+        (&fuzzed[1], 0, b'P', "cannot decode"),
+        (&fuzzed[2], 0, b'P', "cannot decode"),
+        (&fuzzed[3], 0, b'P', "cannot decode"),
     ];
     for (i, &(src, at, v, needle)) in cases.iter().enumerate() {
         let bad = patched(dir.path(), src, &format!("case-{i}.parquet"), |b| b[at] = v);
