@@ -215,3 +215,53 @@ impl Error {
         }
     }
 }
+
+/// Whether a panic at `loc` happened in the source of one of the dependency `crates`
+/// (`"laz"`, `"parquet"`): a crate's files lie under a folder named `NAME-VERSION`. Those
+/// crates panic on some corrupt input, and patchdict catches the panics where it calls
+/// them and reports the input instead; the CLI's panic hook keeps quiet for them, and the
+/// fuzz targets let them unwind to that guard.
+pub fn panicked_in(loc: Option<&std::panic::Location<'_>>, crates: &[&str]) -> bool {
+    loc.is_some_and(|l| file_in(l.file(), crates))
+}
+
+/// Whether source file `file` has a folder `NAME-VERSION` for a name in `crates`.
+fn file_in(file: &str, crates: &[&str]) -> bool {
+    file.split(['/', '\\']).any(|dir| {
+        crates
+            .iter()
+            .any(|c| dir.strip_prefix(c).is_some_and(|v| v.starts_with('-')))
+    })
+}
+
+#[cfg(test)]
+mod panic_location_tests {
+    use super::{file_in, panicked_in};
+
+    #[test]
+    fn a_crate_is_a_folder_named_for_it_and_its_version() {
+        assert!(!panicked_in(
+            Some(std::panic::Location::caller()),
+            &["laz", "parquet"]
+        ));
+        assert!(!panicked_in(None, &["parquet"]));
+        // The registry's layout, on Unix and on Windows; `parquet_derive-…` is another crate.
+        for (file, want) in [
+            (
+                "/root/.cargo/registry/src/index/parquet-60.2.0/src/util/bit_util.rs",
+                true,
+            ),
+            (
+                r"C:\cargo\registry\src\index\laz-0.9.2\src\las\point10.rs",
+                true,
+            ),
+            (
+                "/root/.cargo/registry/src/index/parquet_derive-60.2.0/src/lib.rs",
+                false,
+            ),
+            ("src/dict/signals.rs", false),
+        ] {
+            assert_eq!(file_in(file, &["laz", "parquet"]), want, "{file}");
+        }
+    }
+}

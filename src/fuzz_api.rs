@@ -137,10 +137,7 @@ fn let_parquet_panics_unwind() {
     ONCE.call_once(|| {
         let fuzzer = std::panic::take_hook();
         std::panic::set_hook(Box::new(move |info| {
-            let in_parquet = info
-                .location()
-                .is_some_and(|l| l.file().contains("/parquet-") || l.file().contains("\\parquet-"));
-            if !in_parquet {
+            if !crate::error::panicked_in(info.location(), &["parquet"]) {
                 fuzzer(info);
             }
         }));

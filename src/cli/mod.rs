@@ -453,12 +453,7 @@ fn read_options(chunk_points: u64) -> Result<ReadOptions> {
 fn quiet_decoder_panics() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        let in_decoder = info.location().is_some_and(|l| {
-            ["laz-", "parquet-"].iter().any(|c| {
-                l.file().contains(&format!("/{c}")) || l.file().contains(&format!("\\{c}"))
-            })
-        });
-        if !in_decoder {
+        if !patchdict::error::panicked_in(info.location(), &["laz", "parquet"]) {
             default(info);
         }
     }));
