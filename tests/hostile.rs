@@ -544,33 +544,37 @@ fn corrupt_polars_files_are_errors_not_panics() {
         &list,
     );
     assert_eq!(code, 0, "the unmodified file trains: {err}");
-    let fuzzed: Vec<PathBuf> = [
-        "fuzz-v2-page-without-v2-header",
-        "fuzz-v1-page-without-v1-header",
-        "fuzz-negative-chunk-range-direct",
-        "fuzz-negative-chunk-range-arrow",
-    ]
-    .iter()
-    .map(|f| data.join(format!("{f}.parquet")))
-    .collect();
-    let cases: [(&Path, usize, u8, &str); 10] = [
+    let edits: [(&Path, usize, u8, &str); 6] = [
         (&list, 44, 0x00, "corrupt"),
         (&list, 44, 0x21, "corrupt"),
         (&list, 45, 0x90, "corrupt"),
         (&list, 45, 0xff, "corrupt"),
         (&array, 2892, 0x73, "corrupt"),
         (&array, 3165, 0x73, "fixed-size list of length -"),
-        // As found: the byte set is the one already there.
-        (&fuzzed[0], 0, b'P', "cannot decode"),
-        (&fuzzed[1], 0, b'P', "cannot decode"),
-        (&fuzzed[2], 0, b'P', "cannot decode"),
-        (&fuzzed[3], 0, b'P', "cannot decode"),
     ];
-    for (i, &(src, at, v, needle)) in cases.iter().enumerate() {
-        let bad = patched(dir.path(), src, &format!("case-{i}.parquet"), |b| b[at] = v);
+    let mut cases: Vec<(PathBuf, &str)> = edits
+        .iter()
+        .enumerate()
+        .map(|(i, &(src, at, v, needle))| {
+            let name = format!("case-{i}.parquet");
+            (patched(dir.path(), src, &name, |b| b[at] = v), needle)
+        })
+        .collect();
+    // The fuzz target's inputs, as found.
+    cases.extend(
+        [
+            "fuzz-v2-page-without-v2-header",
+            "fuzz-v1-page-without-v1-header",
+            "fuzz-negative-chunk-range-direct",
+            "fuzz-negative-chunk-range-arrow",
+        ]
+        .iter()
+        .map(|f| (data.join(format!("{f}.parquet")), "cannot decode")),
+    );
+    for (i, (bad, needle)) in cases.iter().enumerate() {
         let out = dir.path().join(format!("m-{i}"));
         expect_input_error(
-            &bad,
+            bad,
             &[
                 "train",
                 "--out",
@@ -585,7 +589,7 @@ fn corrupt_polars_files_are_errors_not_panics() {
         );
         let codes = dir.path().join(format!("c-{i}"));
         expect_input_error(
-            &bad,
+            bad,
             &[
                 "encode",
                 "--model",
