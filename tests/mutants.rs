@@ -907,14 +907,10 @@ fn parquet_mutants_fail_cleanly_or_succeed() {
     let model = d.join("model");
     train_small_model(&v1, &model);
     let files = [shard, v1, v2];
-    for f in &files {
-        // Several row groups: truncations and header mutants land on more than one page.
-        let pages = parquet_pages(f);
-        assert!(pages.len() >= 3, "{}: {} pages", f.display(), pages.len());
-    }
-    // Every `stride`-th mutant by default: about 130 mutants, two commands each.
+    // Every `stride`-th mutant by default: about 130 mutants, two commands each. Several
+    // row groups each, so that truncations and header mutants land on more than one page.
     let stride = if full { 1 } else { 24 };
-    mutate_parquet_files(dir, &files, &model, stride, 0x7071, "Parquet");
+    mutate_parquet_files(dir, &files, &model, stride, 3, 0x7071, "Parquet");
 }
 
 /// Mutants of signal files as pyarrow, Polars and DuckDB write them, through `train` and
@@ -944,7 +940,7 @@ fn foreign_parquet_mutants_fail_cleanly_or_succeed() {
     train_small_model(&files[0], &model);
     // Every 40th mutant of each file by default: about 150 in all, two commands each.
     let stride = if full { 1 } else { 40 };
-    mutate_parquet_files(dir, &files, &model, stride, 0xf0e1, "foreign Parquet");
+    mutate_parquet_files(dir, &files, &model, stride, 1, 0xf0e1, "foreign Parquet");
 }
 
 /// `train`'s options for the Parquet mutants: a model of 8 atoms, 2 a signal, one epoch.
@@ -976,14 +972,16 @@ fn train_small_model(input: &Path, model: &Path) {
     );
 }
 
-/// Runs every `stride`-th Parquet mutant of each of `files` through `train` and through
-/// `encode --model model`, on up to four workers in `dir`, and fails on any run that
-/// panics, times out, overspends memory, or refuses without naming the file.
+/// Runs every `stride`-th Parquet mutant of each of `files` (each with at least
+/// `min_pages` page starts in its footer) through `train` and through `encode --model
+/// model`, on up to four workers in `dir`, and fails on any run that panics, times out,
+/// overspends memory, or refuses without naming the file.
 fn mutate_parquet_files(
     dir: tempfile::TempDir,
     files: &[PathBuf],
     model: &Path,
     stride: usize,
+    min_pages: usize,
     seed: u64,
     label: &str,
 ) {
@@ -996,7 +994,12 @@ fn mutate_parquet_files(
     for (fi, f) in files.iter().enumerate() {
         let b = &originals[fi];
         let pages = parquet_pages(f);
-        assert!(!pages.is_empty(), "{}: no pages", f.display());
+        assert!(
+            pages.len() >= min_pages,
+            "{}: {} pages",
+            f.display(),
+            pages.len()
+        );
         for (mi, m) in parquet_mutants(b, &pages, seed ^ fi as u64)
             .into_iter()
             .enumerate()
