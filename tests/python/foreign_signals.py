@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""Writes `coeffs` signal files as other writers make them, for the hand-run check
+"""Writes `coeffs` signal files as other writers make them, for
 `PATCHDICT_FOREIGN_PARQUET=DIR cargo test --test direct_decoder files_from_other_writers`
-and for the mutants of `cargo test --test mutants foreign` (CI writes 600 rows of 16).
+and the mutants of `cargo test --test mutants foreign`; `.ci/run` writes 600 rows of 16
+and runs both.
 Usage: foreign_signals.py OUT_DIR [ROWS=5000] [DIM=64]  (needs numpy, pyarrow; Polars and
 DuckDB when present)."""
 import os, sys
