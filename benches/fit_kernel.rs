@@ -2,7 +2,7 @@
 //! Supports of N = 16, 31 (the median at R = 1 on a 10 pts/m² scan), 64 and 96 points,
 //! uniform over the unit disc (R = 1), heights a smooth bowl with a step plus noise, fitted
 //! with the default grid (G = 16, W = Δ), λ and κ, so every size takes the data-space solve.
-//! The prior inverse for each N is made before timing (a run makes it once per size). Prints
+//! The lattice tables are made before timing (a run makes them once). Prints
 //! the median and the least of 11 runs of µs per fit and a checksum of the coefficients, so
 //! that two builds can be compared for speed and for bits. Sizes given as arguments
 //! (`cargo bench --bench fit_kernel -- 31`) replace the four.

@@ -192,7 +192,7 @@ def patches(
     support: Literal["ball", "cell"] = "ball",
     min_points: int = 16,
     smoothness: float = 4e-05,
-    lambda_: float = 0.001,
+    lambda_: float = 0.0001,
     shard_rows: int = 100000,
 ) -> dict[str, Any]:
     """Cuts the tiling in ``tiles`` into patches and fits their signals, into ``out``.
@@ -201,8 +201,8 @@ def patches(
     nearest-seed patches of radius ``radius`` (``"auto"``: measured from the tiles), a
     ``grid`` x ``grid`` Gaussian RBF fit each, written as Parquet shards
     ``part-NNNNN.parquet`` with ``_manifest.json``. ``orient`` is ``auto``, ``up``,
-    ``outward`` or ``viewpoint:X,Y,Z``; ``lambda_`` is the ridge λ (``lambda`` in a
-    config). The tiles' halo must be at least 2R + 7S. An interrupted run resumes.
+    ``outward`` or ``viewpoint:X,Y,Z``; ``lambda_`` is the ridge λ, weighed like the
+    smoothness by N/π (``lambda`` in a config). The tiles' halo must be at least 2R + 7S. An interrupted run resumes.
 
     Returns the summary: ``out``, ``totals`` (``patches``, ``rows``, ``points``, ...),
     ``shards``, ``radius``, ``radius_auto``, ``resumed`` and timings.

@@ -157,6 +157,38 @@ impl Basis {
         self.each_near(u, v, |i, _, _, r2| f(i, (-r2 * inv).exp(), r2 <= w2));
     }
 
+    /// [`Basis::each_within`] with φ formed as `exp(−du²/w²)·exp(−dv²/w²)`: the same
+    /// function to rounding, from one exponential per grid column and row of the span
+    /// (10 at the default width) instead of one per centre (about 21). What a fit's
+    /// residual and coverage use, where the exponentials were a fifth of a small fit.
+    #[inline]
+    pub fn each_within_separable(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64, bool)) {
+        const MAX_SPAN: usize = 17;
+        let (su, sv) = (self.span(u), self.span(v));
+        if su.clone().count() > MAX_SPAN || sv.clone().count() > MAX_SPAN {
+            return self.each_within(u, v, f);
+        }
+        let w2 = self.w * self.w;
+        let (inv, cut) = (1.0 / w2, 4.0 * w2);
+        let u0 = *su.start();
+        let mut eu = [(0.0, 0.0); MAX_SPAN];
+        for i in su.clone() {
+            let du = u - self.centre(i);
+            eu[i - u0] = (du * du, (-du * du * inv).exp());
+        }
+        for j in sv {
+            let dv = v - self.centre(j);
+            let (dv2, ev) = (dv * dv, (-dv * dv * inv).exp());
+            for i in su.clone() {
+                let (du2, e) = eu[i - u0];
+                let r2 = du2 + dv2;
+                if r2 <= cut {
+                    f(j * self.g + i, e * ev, r2 <= w2);
+                }
+            }
+        }
+    }
+
     /// Calls `f(centre index, [φ_uu, φ_uv, φ_vv])` for every centre within 2w of `(u, v)`.
     fn each_second(&self, u: f64, v: f64, mut f: impl FnMut(usize, [f64; 3])) {
         let inv = 1.0 / (self.w * self.w);

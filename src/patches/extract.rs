@@ -200,16 +200,11 @@ pub fn process(
                 Support::Ball => &balls[x],
             }
         };
-        // Fitted in order of support size: supports of one size share the fit's cached
-        // prior inverse (512 KiB at G = 16, an L2 cache), so it stays in cache from one
-        // fit to the next. Each fit is independent, so the order changes no bit.
-        let mut order: Vec<usize> = (0..batch.len()).collect();
-        order.sort_by_key(|&x| support_of(x).len());
-        let fitted: Vec<(usize, Option<Vec<Row>>)> = order
-            .par_iter()
+        let fitted: Vec<(usize, Option<Vec<Row>>)> = (0..batch.len())
+            .into_par_iter()
             .map_init(
                 || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
-                |fitter, &x| {
+                |fitter, x| {
                     let s = batch[x];
                     let support = support_of(x);
                     if support.len() < p.min_points {
@@ -232,13 +227,8 @@ pub fn process(
                 },
             )
             .collect();
-        let mut rows: Vec<(usize, Option<Vec<Row>>)> =
-            (0..batch.len()).map(|_| (0, None)).collect();
-        for (&x, r) in order.iter().zip(fitted) {
-            rows[x] = r;
-        }
-        let mut kept = Vec::with_capacity(rows.len() * p.rotations);
-        for (size, r) in rows {
+        let mut kept = Vec::with_capacity(fitted.len() * p.rotations);
+        for (size, r) in fitted {
             let size = (size as u32).min(super::manifest::SUPPORT_SIZES_CAP);
             *result.support_sizes.entry(size).or_insert(0) += 1;
             match r {

@@ -5,39 +5,45 @@
 //!
 //! `φ(r) = exp(−(r/W)²)`, truncated to zero beyond `r > 2W` (where φ < 0.02), so a point
 //! touches at most (4W/Δ + 1)² centres (25 at the default `W = Δ`, the grid spacing) and the
-//! normal matrix `ΦᵀΦ + μT + λI` (T the thin-plate prior, see [`Fitter`]) is banded: two
+//! normal matrix `ΦᵀWΦ + (N/π)(κT + λI)` (T the thin-plate prior, see [`Fitter`]) is banded: two
 //! centres that touch one point are at most 4W apart, so in row-major centre order its
 //! half-bandwidth is `2s·(G + 1)` with `s = ⌈2W/Δ⌉`. It is solved by a banded Cholesky
 //! factorisation in `O(G²·b²)` instead of the dense `O(G⁶)`.
 
 use super::basis::{Banded, Basis};
-use super::linalg::{
-    combine_rows, factor_banded, phi_times, solve_banded, solve_dense_spd, substitute_banded,
-};
+use super::linalg::{factor_banded, phi_times, solve_banded, solve_dense_spd, substitute_banded};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-/// Supports of at most this many points are fitted in the data space (Woodbury, see
+/// Supports of at most this many lattice nodes are fitted in the data space (Woodbury, see
 /// [`Fitter`]); larger ones by the banded Cholesky factorisation of the G² system. The two
-/// cost about the same near 140 points at G = 16 (≈ 3.3k·N + 13N² + N³/6 multiply-adds
-/// against ≈ 0.6M); below it the data space wins by up to ten times (N ≈ 30, a 1 m patch
-/// of a 10 pts/m² scan).
+/// cost about the same near 140 nodes at G = 16 (≈ m³/6 + m² + 256m multiply-adds against
+/// ≈ 0.6M); below it the data space wins by up to fifty times (m ≈ 30, a 1 m patch of a
+/// 10 pts/m² scan).
 pub const WOODBURY_MAX_POINTS: usize = 96;
 
-/// The data-space solve is used up to this many centres (G = 16): each prior inverse is
-/// G⁴ doubles (512 KiB at G = 16, 8 MiB at G = 32) and costs G² banded solves to make.
+/// The data-space solve is used up to this many centres (G = 16): its lattice tables are
+/// about (2G − 1)⁴/2 + (2G − 1)²G² doubles (5.7 MB at G = 16, 79 MB at G = 32).
 pub const WOODBURY_MAX_CENTRES: usize = 256;
 
-/// Bytes the prior inverses of one run may take: one per support size up to
-/// [`WOODBURY_MAX_POINTS`] (μ = κN/π; κ and λ are fixed in a run), at most 48 MiB at
-/// G = 16. The patch stage's memory check counts them.
+/// Lattice nodes per centre spacing and axis: support positions are quantised to a lattice
+/// of spacing Δ/2 (see [`Fitter`]).
+pub const LATTICE_PER_STEP: usize = 2;
+
+/// Bytes the fit's shared tables take in one run (the patch stage's memory check counts
+/// them): the data-space lattice tables of one (κ, λ) at G ≤ 16, nothing beyond.
 pub fn inverse_cache_bytes(g: usize) -> u64 {
-    let n = (g * g) as u64;
     if g * g <= WOODBURY_MAX_CENTRES {
-        WOODBURY_MAX_POINTS as u64 * n * n * 8
+        let nodes = lattice_side(g) * lattice_side(g);
+        ((tri(nodes) + nodes * g * g) * 8) as u64
     } else {
         0
     }
+}
+
+/// Lattice nodes per axis over `[−1, 1]` for a G×G grid of centres.
+fn lattice_side(g: usize) -> usize {
+    LATTICE_PER_STEP * (g.max(2) - 1) + 1
 }
 
 /// The fitted signal of one patch.
@@ -46,28 +52,42 @@ pub struct Fit {
     /// G² coefficients, row-major: index `j·G + i` is the centre at `u = −R + iΔ`,
     /// `v = −R + jΔ`, in the input's height units.
     pub coeffs: Vec<f32>,
-    /// Root-mean-square residual of the fitted surface at the support's points, in input
-    /// units.
+    /// Root-mean-square residual of the fitted surface at the support's points (their
+    /// true positions, not the lattice's), in input units.
     pub rmse: f64,
     /// The fraction of centres with a point within W.
     pub coverage: f64,
 }
 
-/// What every fit of a run shares, computed once: the basis in units of R and its
-/// thin-plate energy over the square the centres span.
+/// What every fit of a run shares, computed once: the basis in units of R, its thin-plate
+/// energy over the square the centres span, and the data-space tables.
 #[derive(Debug)]
 pub struct Prior {
     basis: Basis,
     thin_plate: Banded,
-    /// `(μT + λI)⁻¹`, dense row-major, by the bits of (μ, λ): μ = κN/π takes one value
-    /// per support size N, so a run needs only as many as it meets sizes up to
-    /// [`WOODBURY_MAX_POINTS`]. Each is computed the same way whichever thread asks, so
-    /// the cache changes no bit.
-    inverses: Mutex<Inverses>,
+    /// The lattice tables by the bits of (κ, λ), which are fixed in a run. Each is
+    /// computed the same way whichever thread asks, so sharing them changes no bit.
+    lattices: Mutex<Lattices>,
 }
 
-/// Prior inverses by the bits of (μ, λ).
-type Inverses = HashMap<(u64, u64), Arc<Vec<f64>>>;
+/// Lattice tables by the bits of (κ, λ).
+type Lattices = HashMap<(u64, u64), Arc<Lattice>>;
+
+/// With `B₀ = κT + λI` and Φ_L the basis at the lattice's nodes: `p = Φ_L B₀⁻¹` (one row
+/// of G² a node) and the lower triangle of `q = Φ_L B₀⁻¹ Φ_Lᵀ` (symmetric, nodes × nodes;
+/// row x at [`tri`]`(x)`), so the data-space solve reads its system instead of forming it
+/// (see [`Fitter`]).
+#[derive(Debug)]
+struct Lattice {
+    p: Vec<f64>,
+    q: Vec<f64>,
+}
+
+/// Where row `x` of a packed lower triangle starts.
+#[inline]
+fn tri(x: usize) -> usize {
+    x * (x + 1) / 2
+}
 
 impl Prior {
     /// For a `g`×`g` grid of width `w_over_r` = W/R.
@@ -77,24 +97,47 @@ impl Prior {
         Prior {
             basis,
             thin_plate,
-            inverses: Mutex::new(HashMap::new()),
+            lattices: Mutex::new(HashMap::new()),
         }
     }
 
-    /// `(μT + λI)⁻¹` as G² rows (the matrix is symmetric, so row i is also column i):
-    /// row i solves `(μT + λI)x = e_i` by the banded factorisation.
-    fn inverse(&self, mu: f64, lambda: f64) -> Arc<Vec<f64>> {
-        let key = (mu.to_bits(), lambda.to_bits());
-        if let Some(v) = self.inverses.lock().ok().and_then(|m| m.get(&key).cloned()) {
+    /// The basis.
+    pub fn basis(&self) -> &Basis {
+        &self.basis
+    }
+
+    /// The coordinate (units of R) of lattice index `a`.
+    #[inline]
+    fn node(&self, a: usize) -> f64 {
+        -1.0 + a as f64 * self.basis.step() / LATTICE_PER_STEP as f64
+    }
+
+    /// The lattice index nearest to `x` (units of R), clamped to the lattice.
+    #[inline]
+    fn snap(&self, x: f64) -> usize {
+        let l = lattice_side(self.basis.grid());
+        let a = ((x + 1.0) * LATTICE_PER_STEP as f64 / self.basis.step()).round();
+        if a <= 0.0 {
+            0
+        } else {
+            (a as usize).min(l - 1)
+        }
+    }
+
+    /// The lattice tables of `B₀ = κT + λI`, made on first use.
+    fn lattice(&self, kappa: f64, lambda: f64) -> Arc<Lattice> {
+        let key = (kappa.to_bits(), lambda.to_bits());
+        if let Some(v) = self.lattices.lock().ok().and_then(|m| m.get(&key).cloned()) {
             return v;
         }
         let t = &self.thin_plate;
         let (n, bw) = (t.n, t.band + 1);
-        let mut a: Vec<f64> = t.a.iter().map(|&v| mu * v).collect();
+        let mut a: Vec<f64> = t.a.iter().map(|&v| kappa * v).collect();
         for k in 0..n {
             a[k * bw] += lambda;
         }
         factor_banded(&mut a, n, t.band);
+        // B₀⁻¹ row by row (it is symmetric): row i solves B₀x = e_i.
         let mut inv = vec![0.0; n * n];
         let mut e = vec![0.0; n];
         for i in 0..n {
@@ -103,21 +146,41 @@ impl Prior {
             let x = substitute_banded(&a, &e, n, t.band);
             inv[i * n..(i + 1) * n].copy_from_slice(&x);
         }
-        let inv = Arc::new(inv);
-        if let Ok(mut m) = self.inverses.lock() {
-            // One run meets at most WOODBURY_MAX_POINTS values of μ; another (κ, λ) on the
-            // same prior starts afresh rather than outgrow the memory check.
-            if m.len() >= WOODBURY_MAX_POINTS {
-                m.clear();
+        let side = lattice_side(self.basis.grid());
+        let nodes = side * side;
+        // Φ_L's rows, node by node (row-major: index b·side + a is (node a, node b)).
+        let mut rows: Vec<(usize, f64)> = Vec::new();
+        let mut starts = Vec::with_capacity(nodes + 1);
+        for b in 0..side {
+            for a in 0..side {
+                starts.push(rows.len());
+                self.basis
+                    .each(self.node(a), self.node(b), |c, phi| rows.push((c, phi)));
             }
-            m.insert(key, inv.clone());
         }
-        inv
-    }
-
-    /// The basis.
-    pub fn basis(&self) -> &Basis {
-        &self.basis
+        starts.push(rows.len());
+        let mut p = vec![0.0; nodes * n];
+        phi_times(&mut p, &rows, &starts, &inv, n);
+        // The lower triangle of the symmetric q, row by row: row x holds y = 0..=x.
+        let mut q = Vec::with_capacity(tri(nodes));
+        for x in 0..nodes {
+            let px = &p[x * n..(x + 1) * n];
+            for y in 0..=x {
+                let mut s = 0.0;
+                for &(c, phi) in &rows[starts[y]..starts[y + 1]] {
+                    s += px[c] * phi;
+                }
+                q.push(s);
+            }
+        }
+        let lat = Arc::new(Lattice { p, q });
+        if let Ok(mut m) = self.lattices.lock() {
+            // One run has one (κ, λ); another on the same prior starts afresh rather than
+            // outgrow the memory check.
+            m.clear();
+            m.insert(key, lat.clone());
+        }
+        lat
     }
 }
 
@@ -126,22 +189,30 @@ impl Prior {
 /// The fit minimises, in units of R (u, v divided by R; heights kept in input units),
 ///
 /// ```text
-/// Σ_p (f(u_p, v_p) − h_p)²  +  μ·∫_[−1,1]² (f_uu² + 2f_uv² + f_vv²)  +  λ‖c‖²,   μ = κ·N/π,
+/// Σ_p (f(ũ_p, ṽ_p) − h_p)²  +  (N/π)·(κ·∫_[−1,1]² (f_uu² + 2f_uv² + f_vv²)  +  λ‖c‖²),
 /// ```
 ///
-/// with N the support's points. The data term is N/π times the mean squared misfit per
-/// unit of disc area, so κ weighs the thin-plate energy against that mean whatever N and
-/// R: the rule is scale-free. The energy is taken over the whole square of centres, not
-/// only the disc the signal is judged on: centres beyond the rim are constrained by a few
-/// rim points at most, and with the energy counted only inside the disc they were free to
-/// take up a rim point's noise as a spike (the spiky atoms of the signals issue). A plane
-/// along the frame has zero heights, hence zero coefficients. λ is a small ridge for the
-/// thin-plate energy's null space (the affine surfaces) where no point constrains it.
+/// with N the support's points and (ũ, ṽ) a point's position quantised to the nearest
+/// node of a lattice of spacing Δ/2 ([`LATTICE_PER_STEP`]), at most Δ/4 per axis from it
+/// (W = Δ by default, so well inside the Gaussian's width). The data term is N/π times the
+/// mean squared misfit per unit of disc area, so κ weighs the thin-plate energy and λ the
+/// ridge against that mean whatever N and R: the rule is scale-free. The energy is taken
+/// over the whole square of centres, not only the disc the signal is judged on: centres
+/// beyond the rim are constrained by a few rim points at most, and with the energy counted
+/// only inside the disc they were free to take up a rim point's noise as a spike (the spiky
+/// atoms of the signals issue). A plane along the frame has zero heights, hence zero
+/// coefficients. λ is a small ridge for the thin-plate energy's null space (the affine
+/// surfaces) where no point constrains it.
 ///
-/// With B = μT + λI, the solution `(B + ΦᵀΦ)⁻¹Φᵀh` equals `B⁻¹Φᵀ(I + ΦB⁻¹Φᵀ)⁻¹h` (the
-/// push-through identity). A support of N points has N rows in Φ, and for N up to
-/// [`WOODBURY_MAX_POINTS`] that N×N system, with G = ΦB⁻¹ from the cached B⁻¹ of this μ,
-/// is much cheaper than factorising the G² system, which the prior fills whatever N.
+/// Points on one node merge into one weighted datum (their count n_b and mean height h̄_b:
+/// the same minimiser). With B = (N/π)B₀, B₀ = κT + λI, W = diag(n_b) and Φ the basis at
+/// the m occupied nodes, the solution `(B + ΦᵀWΦ)⁻¹ΦᵀWh̄` equals
+/// `B₀⁻¹Φᵀ(Φ B₀⁻¹ Φᵀ + (N/π)W⁻¹)⁻¹h̄` (the push-through identity). B₀ is one matrix a run,
+/// and the nodes are a fixed set, so `Φ_L B₀⁻¹` and `Φ_L B₀⁻¹ Φ_Lᵀ` over every node are
+/// tabulated once ([`Prior`]): a fit of m ≤ [`WOODBURY_MAX_POINTS`] nodes reads its m×m
+/// system from the table, factorises it and sums m rows of the other. That is the
+/// quantisation's purpose: forming ΦB⁻¹ from exact positions took most of a fit
+/// (paper §II.B fits the same surface; the lattice only fixes where Φ is evaluated).
 #[derive(Debug, Clone)]
 pub struct Fitter {
     prior: Arc<Prior>,
@@ -152,12 +223,17 @@ pub struct Fitter {
     a: Vec<f64>,
     rhs: Vec<f64>,
     covered: Vec<bool>,
-    /// The data-space solve's Φ rows (centre, φ) and their starts, G = ΦB⁻¹ and I + GΦᵀ.
+    /// Φ's rows (centre, φ) at the points' true positions and their starts: the coverage
+    /// and the residual.
     rows: Vec<(usize, f64)>,
     starts: Vec<usize>,
-    g: Vec<f64>,
+    /// (node, point) of every point, sorted, and the occupied nodes (node, n_b, Σh).
+    keys: Vec<(u32, u32)>,
+    bins: Vec<(usize, f64, f64)>,
+    /// (node, weight) of the solution's combination.
+    rows_w: Vec<(usize, f64)>,
     k: Vec<f64>,
-    /// Supports up to this size take the data-space solve.
+    /// Supports of up to this many nodes take the data-space solve.
     woodbury_max: usize,
 }
 
@@ -176,7 +252,9 @@ impl Fitter {
             covered: vec![false; n],
             rows: Vec::new(),
             starts: Vec::new(),
-            g: Vec::new(),
+            keys: Vec::new(),
+            bins: Vec::new(),
+            rows_w: Vec::new(),
             k: Vec::new(),
             woodbury_max: if n <= WOODBURY_MAX_CENTRES {
                 WOODBURY_MAX_POINTS
@@ -187,9 +265,16 @@ impl Fitter {
     }
 
     /// Calls `f(centre index, φ)` for every centre within 2W of `(u, v)` (input units).
-    #[inline]
+    #[cfg(test)]
     fn each(&self, u: f64, v: f64, f: impl FnMut(usize, f64)) {
         self.prior.basis.each(u / self.r, v / self.r, f);
+    }
+
+    /// The coordinates (units of R) of lattice node `node`.
+    #[inline]
+    fn node_uv(&self, node: usize) -> (f64, f64) {
+        let side = lattice_side(self.prior.basis.grid());
+        (self.prior.node(node % side), self.prior.node(node / side))
     }
 
     /// Fits heights `h` at tangent coordinates `uv` (input units).
@@ -197,24 +282,24 @@ impl Fitter {
         let n = self.prior.basis.len();
         let b = &self.prior.basis;
         self.covered.fill(false);
-        // Φ's rows (centre, φ) once: the solves and the residual below all need them, and
-        // the exponentials are a sizeable part of a small support's fit. The coverage
-        // comes from the same distances.
+        // Φ's rows (centre, φ) at the true positions: the residual below needs them, and
+        // the coverage comes from the same distances.
         self.rows.clear();
         self.starts.clear();
         for p in uv {
             self.starts.push(self.rows.len());
             let (rows, covered) = (&mut self.rows, &mut self.covered);
-            b.each_within(p[0] / self.r, p[1] / self.r, |c, phi, near| {
+            b.each_within_separable(p[0] / self.r, p[1] / self.r, |c, phi, near| {
                 rows.push((c, phi));
                 covered[c] |= near;
             });
         }
         self.starts.push(self.rows.len());
+        self.bin(uv, h);
         let c = if self.smoothness > 0.0 {
-            self.solve_smooth(uv, h)
+            self.solve_smooth(uv.len())
         } else {
-            self.solve_ridge(uv, h)
+            self.solve_ridge(uv.len())
         };
         let mut sse = 0.0;
         for (w, &hv) in self.starts.windows(2).zip(h) {
@@ -235,99 +320,116 @@ impl Fitter {
         }
     }
 
-    /// `c = B⁻¹Φᵀ(I + ΦB⁻¹Φᵀ)⁻¹h`, B = μT + λI, for a support of N points.
-    fn solve_data_space(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+    /// The occupied lattice nodes, ascending, each with its points' count and height sum
+    /// (summed in point order, so the bits do not depend on anything but the support).
+    fn bin(&mut self, uv: &[[f64; 2]], h: &[f64]) {
+        let side = lattice_side(self.prior.basis.grid());
+        self.keys.clear();
+        for (i, p) in uv.iter().enumerate() {
+            let (a, b) = (
+                self.prior.snap(p[0] / self.r),
+                self.prior.snap(p[1] / self.r),
+            );
+            self.keys.push(((b * side + a) as u32, i as u32));
+        }
+        self.keys.sort_unstable();
+        self.bins.clear();
+        for &(node, i) in &self.keys {
+            let hv = h[i as usize];
+            match self.bins.last_mut() {
+                Some(last) if last.0 == node as usize => {
+                    last.1 += 1.0;
+                    last.2 += hv;
+                }
+                _ => self.bins.push((node as usize, 1.0, hv)),
+            }
+        }
+    }
+
+    /// `c = B₀⁻¹Φᵀ(ΦB₀⁻¹Φᵀ + (N/π)W⁻¹)⁻¹h̄` from the lattice tables, for `np` points.
+    fn solve_data_space(&mut self, np: usize) -> Vec<f64> {
         let n = self.prior.basis.len();
-        let np = uv.len();
-        let mu = self.smoothness * np as f64 / std::f64::consts::PI;
-        let binv = self.prior.inverse(mu, self.lambda);
-        // G = ΦB⁻¹, N × G², over whatever the buffer held (phi_times writes every entry).
-        if self.g.len() < np * n {
-            self.g.resize(np * n, 0.0);
-        }
-        let g = &mut self.g[..np * n];
-        phi_times(g, &self.rows, &self.starts, &binv, n);
-        // K = I + GΦᵀ (symmetric; the lower triangle is filled, then factorised). Column q
-        // is made four rows at a time: four independent sums share each (centre, φ) of q,
-        // instead of one chain of dependent additions; each sum keeps its own order.
+        let lat = self.prior.lattice(self.smoothness, self.lambda);
+        let scale = np as f64 / std::f64::consts::PI;
+        let m = self.bins.len();
+        // The lower triangle of K, which is all the factorisation reads.
         self.k.clear();
-        self.k.resize(np * np, 0.0);
-        for q in 0..np {
-            let rq = &self.rows[self.starts[q]..self.starts[q + 1]];
-            let mut p = q;
-            while p + 4 <= np {
-                let mut s = [0.0; 4];
-                s[0] = f64::from(u8::from(p == q));
-                for &(c, phi) in rq {
-                    for (t, st) in s.iter_mut().enumerate() {
-                        *st += self.g[(p + t) * n + c] * phi;
-                    }
-                }
-                for (t, st) in s.iter().enumerate() {
-                    self.k[(p + t) * np + q] = *st;
-                }
-                p += 4;
+        self.k.resize(m * m, 0.0);
+        let mut hbar = Vec::with_capacity(m);
+        for (x, &(node, count, sum)) in self.bins.iter().enumerate() {
+            // The bins ascend, so every node of this row's triangle is ≤ this one.
+            let qx = &lat.q[tri(node)..tri(node) + node + 1];
+            let kx = &mut self.k[x * m..x * m + x + 1];
+            for (kv, &(other, _, _)) in kx.iter_mut().zip(&self.bins) {
+                *kv = qx[other];
             }
-            for p in p..np {
-                let mut s = f64::from(u8::from(p == q));
-                for &(c, phi) in rq {
-                    s += self.g[p * n + c] * phi;
-                }
-                self.k[p * np + q] = s;
-            }
+            kx[x] += scale / count;
+            hbar.push(sum / count);
         }
-        let w = solve_dense_spd(&mut self.k, h, np);
-        // c = B⁻¹Φᵀw = Gᵀw.
+        let w = solve_dense_spd(&mut self.k, &hbar, m);
+        // c = B₀⁻¹Φᵀw: the rows of Φ_L B₀⁻¹ at the nodes, weighted.
+        // That is one sparse row (node, w) times the table, the product `phi_times` makes.
+        self.rows_w.clear();
+        self.rows_w
+            .extend(self.bins.iter().zip(&w).map(|(b, &wv)| (b.0, wv)));
         let mut c = vec![0.0; n];
-        combine_rows(&mut c, &w, &self.g[..np * n]);
+        phi_times(&mut c, &self.rows_w, &[0, m], &lat.p, n);
         c
     }
 
-    /// `(ΦᵀΦ + μT + λI)c = Φᵀh` over all G² centres (the prior couples every centre).
-    fn solve_smooth(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
-        if !uv.is_empty() && uv.len() <= self.woodbury_max {
-            return self.solve_data_space(uv, h);
+    /// `(ΦᵀWΦ + (N/π)(κT + λI))c = ΦᵀWh̄` over all G² centres (the prior couples every
+    /// centre), for `np` points.
+    fn solve_smooth(&mut self, np: usize) -> Vec<f64> {
+        if !self.bins.is_empty() && self.bins.len() <= self.woodbury_max {
+            return self.solve_data_space(np);
         }
         let t = &self.prior.thin_plate;
         let (n, band) = (t.n, t.band);
         let bw = band + 1;
-        let mu = self.smoothness * uv.len() as f64 / std::f64::consts::PI;
+        let scale = np as f64 / std::f64::consts::PI;
+        let (mu, ridge) = (scale * self.smoothness, scale * self.lambda);
         self.a.clear();
         self.a.extend(t.a.iter().map(|&v| mu * v));
         for k in 0..n {
-            self.a[k * bw] += self.lambda;
+            self.a[k * bw] += ridge;
         }
         self.rhs.clear();
         self.rhs.resize(n, 0.0);
-        for (w, &hv) in self.starts.windows(2).zip(h) {
-            let idx = &self.rows[w[0]..w[1]];
+        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
+        for &(node, count, sum) in &self.bins {
+            let (u, v) = self.node_uv(node);
+            idx.clear();
+            self.prior.basis.each(u, v, |c, phi| idx.push((c, phi)));
             for (x, &(ci, pi)) in idx.iter().enumerate() {
-                self.rhs[ci] += pi * hv;
+                self.rhs[ci] += pi * sum;
                 for &(cj, pj) in &idx[x..] {
-                    self.a[ci * bw + (cj - ci)] += pi * pj;
+                    self.a[ci * bw + (cj - ci)] += count * pi * pj;
                 }
             }
         }
         solve_banded(&mut self.a, &self.rhs, n, band)
     }
 
-    /// `(ΦᵀΦ + λI)c = Φᵀh`. Only centres within 2W of some point enter the system: any
-    /// other centre's row is `λ` on the diagonal with a zero right-hand side, so its
-    /// coefficient is exactly 0. A sparse patch then solves a system of tens of unknowns
-    /// instead of G².
-    fn solve_ridge(&mut self, uv: &[[f64; 2]], h: &[f64]) -> Vec<f64> {
+    /// `(ΦᵀWΦ + (N/π)λI)c = ΦᵀWh̄`, for `np` points. Only centres within 2W of some node
+    /// enter the system: any other centre's row is the ridge on the diagonal with a zero
+    /// right-hand side, so its coefficient is exactly 0. A sparse patch then solves a
+    /// system of tens of unknowns instead of G².
+    fn solve_ridge(&mut self, np: usize) -> Vec<f64> {
         let n = self.prior.basis.len();
-        // Pass 1: which centres are touched, and by which point (first and last index).
+        let ridge = np as f64 / std::f64::consts::PI * self.lambda;
+        // Each node's Φ row, once.
+        let mut rows: Vec<(usize, f64)> = Vec::new();
+        let mut starts = Vec::with_capacity(self.bins.len() + 1);
+        for &(node, _, _) in &self.bins {
+            let (u, v) = self.node_uv(node);
+            starts.push(rows.len());
+            self.prior.basis.each(u, v, |c, phi| rows.push((c, phi)));
+        }
+        starts.push(rows.len());
+        // Which centres are touched, and the band of the compacted system.
         let mut touched = vec![false; n];
-        let mut spans: Vec<(usize, usize)> = Vec::with_capacity(uv.len());
-        for p in uv {
-            let (mut lo, mut hi) = (usize::MAX, 0);
-            self.each(p[0], p[1], |c, _| {
-                touched[c] = true;
-                lo = lo.min(c);
-                hi = hi.max(c);
-            });
-            spans.push((lo, hi));
+        for &(c, _) in &rows {
+            touched[c] = true;
         }
         let mut pos = vec![usize::MAX; n];
         let mut m = 0;
@@ -337,10 +439,10 @@ impl Fitter {
                 m += 1;
             }
         }
-        let band = spans
-            .iter()
-            .filter(|(lo, _)| *lo != usize::MAX)
-            .map(|&(lo, hi)| pos[hi] - pos[lo])
+        let band = starts
+            .windows(2)
+            .filter(|w| w[1] > w[0])
+            .map(|w| pos[rows[w[1] - 1].0] - pos[rows[w[0]].0])
             .max()
             .unwrap_or(0)
             .min(self.prior.basis.band());
@@ -350,18 +452,16 @@ impl Fitter {
         self.rhs.clear();
         self.rhs.resize(m, 0.0);
         for k in 0..m {
-            self.a[k * bw] = self.lambda;
+            self.a[k * bw] = ridge;
         }
-        // Pass 2: accumulate the compact banded normal equations.
-        let mut idx: Vec<(usize, f64)> = Vec::with_capacity(64);
-        for (p, &hv) in uv.iter().zip(h) {
-            idx.clear();
-            self.each(p[0], p[1], |c, phi| idx.push((pos[c], phi)));
+        for (w, &(_, count, sum)) in starts.windows(2).zip(&self.bins) {
+            let idx = &rows[w[0]..w[1]];
             for (x, &(ci, pi)) in idx.iter().enumerate() {
-                self.rhs[ci] += pi * hv;
+                let pc = pos[ci];
+                self.rhs[pc] += pi * sum;
                 for &(cj, pj) in &idx[x..] {
-                    // idx is ascending, so cj ≥ ci, and cj − ci ≤ band by construction.
-                    self.a[ci * bw + (cj - ci)] += pi * pj;
+                    // A row is ascending, so pos[cj] ≥ pc, within the band by construction.
+                    self.a[pc * bw + (pos[cj] - pc)] += count * pi * pj;
                 }
             }
         }
@@ -380,8 +480,9 @@ impl Fitter {
 mod tests {
     use super::*;
 
-    /// Solves `(a + ΦᵀΦ)x = Φᵀh` densely, with `f`'s truncated kernel: the reference the
-    /// banded solves are checked against.
+    /// Solves `(a + ΦᵀΦ)x = Φᵀh` densely, with `f`'s truncated kernel at each point's
+    /// lattice node, point by point (no merging): the reference the solves are checked
+    /// against.
     fn dense_solve(
         f: &Fitter,
         uv: &[[f64; 2]],
@@ -392,7 +493,10 @@ mod tests {
         let mut b = nalgebra::DVector::<f64>::zeros(n);
         for (p, &hv) in uv.iter().zip(h) {
             let mut row = vec![0.0; n];
-            f.each(p[0], p[1], |c, phi| row[c] = phi);
+            let q = snapped(f, *p);
+            assert!((q[0] - p[0]).abs() <= f.prior.basis.step() * f.r / 4.0 + 1e-12);
+            assert!((q[1] - p[1]).abs() <= f.prior.basis.step() * f.r / 4.0 + 1e-12);
+            f.each(q[0], q[1], |c, phi| row[c] = phi);
             for i in 0..n {
                 b[i] += row[i] * hv;
                 for j in 0..n {
@@ -401,6 +505,12 @@ mod tests {
             }
         }
         a.cholesky().unwrap().solve(&b)
+    }
+
+    /// `p` (input units) moved to its lattice node.
+    fn snapped(f: &Fitter, p: [f64; 2]) -> [f64; 2] {
+        let pr = &f.prior;
+        [0, 1].map(|a| pr.node(pr.snap(p[a] / f.r)) * f.r)
     }
 
     #[test]
@@ -422,7 +532,8 @@ mod tests {
         let fit = f.fit(&uv, &h);
         // Dense reference with the same truncated kernel.
         let n = g * g;
-        let a = nalgebra::DMatrix::<f64>::identity(n, n) * l;
+        let scale = uv.len() as f64 / std::f64::consts::PI;
+        let a = nalgebra::DMatrix::<f64>::identity(n, n) * (scale * l);
         let x = dense_solve(&f, &uv, &h, a);
         for i in 0..n {
             assert!(
@@ -447,16 +558,24 @@ mod tests {
         };
         let mut uv = Vec::new();
         let mut h = Vec::new();
-        for _ in 0..60 {
+        for k in 0..60 {
             let (u, v) = (rnd() * r * 0.7, rnd() * r * 0.7);
             uv.push([u, v]);
             h.push(0.3 * (u * u - v) / r);
+            if k % 3 == 0 {
+                // A second point on the same node, with another height: merged into one
+                // weighted datum, which must be the same minimiser.
+                uv.push([u + 1e-7, v]);
+                h.push(0.3 * (u * u - v) / r + 0.05);
+            }
         }
         let fit = f.fit(&uv, &h);
+        assert!(f.bins.len() < uv.len(), "{} nodes", f.bins.len());
         let n = g * g;
         let t = &prior.thin_plate;
-        let mu = kappa * uv.len() as f64 / std::f64::consts::PI;
-        let mut a = nalgebra::DMatrix::<f64>::identity(n, n) * l;
+        let scale = uv.len() as f64 / std::f64::consts::PI;
+        let mu = kappa * scale;
+        let mut a = nalgebra::DMatrix::<f64>::identity(n, n) * (scale * l);
         for i in 0..n {
             for j in i..(i + t.band + 1).min(n) {
                 let v = mu * t.a[i * (t.band + 1) + (j - i)];

@@ -1,6 +1,7 @@
 //! The RBF fit's linear algebra (paper §II.B, [`super::fit`]): banded Cholesky solves of
-//! the G² normal equations, the dense Cholesky solve of the data-space N×N system, and the
-//! sparse-times-dense products that form G = ΦB⁻¹ and c = Gᵀw. Every kernel here keeps a
+//! the G² normal equations, the dense Cholesky solve of the data-space m×m system, and the
+//! sparse-times-dense product that makes the fit's lattice table Φ_L B₀⁻¹ and combines a
+//! solution from its rows. Every kernel here keeps a
 //! fixed order of operations per result (no FMA), so its AVX2 and plain builds give the same
 //! bits. The column Cholesky and the four-term products are checked bit for bit against the
 //! plain forms they replaced (the tests below).
@@ -27,8 +28,8 @@ fn axpy4<const FIRST: bool>(y: &mut [f64], a: [f64; 4], x: [&[f64]; 4]) {
 
 multiversion! {
     /// `g` (N rows of `n`) = Φ·`m` for the sparse rows of Φ (`rows[starts[p]..starts[p + 1]]`
-    /// for point p) and the dense `n`×`n` row-major `m`: N·(touched centres) AXPYs of `n`
-    /// doubles into zeros, the data-space solve's main cost, run four centres at a time
+    /// for row p, as (row of `m`, weight)) and the dense row-major `m` of rows
+    /// of `n`: AXPYs of `n` doubles into zeros, run four rows of `m` at a time
     /// ([`axpy4`], the same bits). `g` is written, not read: its earlier contents do not
     /// matter. Compiled for AVX2 where the CPU has it (no FMA: the same bits either way).
     pub(super) fn phi_times(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f64], n: usize) => phi_times_body
@@ -63,31 +64,6 @@ fn phi_times_body(g: &mut [f64], rows: &[(usize, f64)], starts: &[usize], m: &[f
         if first {
             gp.fill(0.0);
         }
-    }
-}
-
-multiversion! {
-    /// `c` += Σ_p `w[p]`·(row p of the row-major `g`, rows of `c.len()`): AXPYs of G²
-    /// doubles, four rows at a time ([`axpy4`], the same bits), compiled for AVX2 where
-    /// the CPU has it (no FMA: the same bits).
-    pub(super) fn combine_rows(c: &mut [f64], w: &[f64], g: &[f64]) => combine_rows_body
-}
-
-#[inline(always)]
-fn combine_rows_body(c: &mut [f64], w: &[f64], g: &[f64]) {
-    let n = c.len();
-    let mut rows = g.chunks_exact(n);
-    let mut weights = w.chunks_exact(4);
-    for q in &mut weights {
-        let (Some(r0), Some(r1), Some(r2), Some(r3)) =
-            (rows.next(), rows.next(), rows.next(), rows.next())
-        else {
-            return;
-        };
-        axpy4::<false>(c, [q[0], q[1], q[2], q[3]], [r0, r1, r2, r3]);
-    }
-    for (&wp, row) in weights.remainder().iter().zip(rows) {
-        crate::dict::simd::axpy_f64(c, wp, row);
     }
 }
 
@@ -348,14 +324,6 @@ mod tests {
             phi_times(&mut got, &rows, &starts, &m, n);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "phi_times n {n} np {np}");
-            let w: Vec<f64> = (0..np).map(|_| rnd()).collect();
-            let mut want_c = vec![0.0; n];
-            for (&wp, row) in w.iter().zip(want.chunks_exact(n)) {
-                crate::dict::simd::axpy_f64(&mut want_c, wp, row);
-            }
-            let mut got_c = vec![0.0; n];
-            combine_rows(&mut got_c, &w, &want);
-            assert_eq!(bits(&got_c), bits(&want_c), "combine_rows n {n} np {np}");
         }
     }
 }

@@ -26,8 +26,10 @@ pub const MAX_ROTATIONS: usize = 360;
 pub const DEFAULT_KNN: usize = 16;
 /// The fewest neighbours a PCA normal can use.
 pub const MIN_KNN: usize = 3;
-/// The default ridge λ of the RBF fit.
-pub const DEFAULT_LAMBDA: f64 = 1e-3;
+/// The default ridge λ of the RBF fit (see [`super::fit::Fitter`]): the fit adds
+/// (N/π)·λ‖c‖², so 1e-4 is the 1e-3 of an unscaled ridge at the median support of 31 points
+/// (R = 1 m on a 10 pts/m² scan).
+pub const DEFAULT_LAMBDA: f64 = 1e-4;
 /// The default thin-plate weight κ of the RBF fit (see [`super::fit::Fitter`]): μ = κ·N/π
 /// in units of R. Measured with `benches/signals.py` (G = 16, W = Δ, the energy over the
 /// square of centres, heights from the support's mean plane): the median sphere cap's
@@ -346,7 +348,8 @@ pub struct PatchParams {
     /// the disc (u, v in units of R; N support points), a scale-free weight. 0: ridge only.
     #[arg(long, default_value_t = DEFAULT_SMOOTHNESS)]
     pub smoothness: f64,
-    /// Ridge λ of the least-squares fit (ΦᵀΦ + μT + λI)c = Φᵀh.
+    /// Ridge λ of the fit: it adds (N/π)·λ‖c‖², scale-free like the smoothness, and holds
+    /// the affine surfaces where no point constrains them.
     #[arg(long, default_value_t = DEFAULT_LAMBDA)]
     pub lambda: f64,
     /// About this many rows a shard: a shard is a fixed group of consecutive tiles, closed
