@@ -161,12 +161,18 @@ pub fn process(
     // the same cells, so a cell's block of seeds is found by the same keys.
     let near = CellGrid::new(&points, p.radius * (1.0 + 1e-6));
     let seed_grid = near.same_cells(&seed_pts);
+    // The points in that grid's cell order, for the scans below (28 bytes a point, while
+    // the normals' structures are gone: within the stage's per-point budget): a cell is
+    // then one contiguous run, not a gather from the tile's order.
+    let index = near.indices();
+    let cell_order: Vec<[f64; 3]> = index.par_iter().map(|&i| points[i as usize]).collect();
     // Nearest seed within R for every point (§II.A: "the sampled points are included in
     // the nearest bounding sphere"); ties go to the seed with the smaller source index.
     let owner = nearest_seed(
         &near,
         &seed_grid,
-        &points,
+        &cell_order,
+        &index,
         &seed_pts,
         |s| sources[seeds[s]],
         r2,
@@ -191,7 +197,7 @@ pub fn process(
             Support::Cell => Vec::new(),
             Support::Ball => batch
                 .par_iter()
-                .map(|&s| ball(&near, &points, &points[seeds[s]], r2, &sources))
+                .map(|&s| ball(&near, &cell_order, &index, &points[seeds[s]], r2, &sources))
                 .collect(),
         };
         let support_of = |x: usize| -> &[u32] {
@@ -276,17 +282,23 @@ pub(super) fn index(path: &Path, points: &[[f64; 3]]) -> Result<ImmutableKdTree<
 
 /// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that
 /// the fit's sums, and so its bits, do not depend on the tiling.
+/// The points within `r2` (squared) of `centre`, by source index: a scan of the block of
+/// `centre`'s cell in `cell_order`, the tile's points as `near` orders them (`index` maps a
+/// position back to the point).
 fn ball(
     near: &CellGrid,
-    points: &[[f64; 3]],
+    cell_order: &[[f64; 3]],
+    index: &[u32],
     centre: &[f64; 3],
     r2: f64,
     sources: &[u64],
 ) -> Vec<u32> {
     let mut found = Vec::new();
-    near.block(near.cell_of(centre), |j| {
-        if dist2(&points[j as usize], centre) <= r2 {
-            found.push(j);
+    near.block_ranges(near.cell_of(centre), |s, e| {
+        for (p, &i) in cell_order[s..e].iter().zip(&index[s..e]) {
+            if dist2(p, centre) <= r2 {
+                found.push(i);
+            }
         }
     });
     found.sort_by_key(|&i| sources[i as usize]);
@@ -297,11 +309,14 @@ fn ball(
 /// smaller `source(seed)`; `u32::MAX` where none is. `near` holds the points on cells at
 /// least R wide and `seed_grid` the seeds on the same cells, so a point's candidates are
 /// the seeds of its cell's 3×3×3 block, gathered once per cell: a scan of a few tens of
-/// seeds instead of a tree descent per point.
+/// seeds instead of a tree descent per point. The points come as `near` orders them
+/// (`cell_order`, with `index` mapping a position back to the point).
+#[allow(clippy::too_many_arguments)]
 fn nearest_seed(
     near: &CellGrid,
     seed_grid: &CellGrid,
-    points: &[[f64; 3]],
+    cell_order: &[[f64; 3]],
+    index: &[u32],
     seed_pts: &[[f64; 3]],
     source: impl Fn(usize) -> u64 + Sync,
     r2: f64,
@@ -314,9 +329,11 @@ fn nearest_seed(
             seed_grid.block(near.key_of(run), |s| {
                 cand.push((seed_pts[s as usize], source(s as usize), s));
             });
-            near.points_of(run)
-                .map(|i| {
-                    let q = &points[i as usize];
+            let (s, e) = (run.0 as usize, run.1 as usize);
+            cell_order[s..e]
+                .iter()
+                .zip(&index[s..e])
+                .map(|(q, &i)| {
                     let mut best = (f64::INFINITY, u64::MAX, u32::MAX);
                     for &(sp, src, s) in cand.iter() {
                         let d = dist2(&sp, q);
@@ -329,7 +346,7 @@ fn nearest_seed(
                 .collect()
         })
         .collect();
-    let mut owner = vec![u32::MAX; points.len()];
+    let mut owner = vec![u32::MAX; index.len()];
     for (i, s) in per_cell.into_iter().flatten() {
         owner[i as usize] = s;
     }

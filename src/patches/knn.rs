@@ -47,6 +47,15 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     // An outlier beyond the widest block: a scan of the whole tile (n distances) is far
     // cheaper than building the tree for a handful of them.
     let brute_left = AtomicUsize::new(BRUTE_QUERIES);
+    // The points and sources in the grid's cell order (32 bytes a point, within the stage's
+    // per-point budget: the k-d tree it counts is rarely built): a cell's block is then a
+    // few contiguous runs to copy instead of one gather a point from the tile's order,
+    // which was the scan's largest line in `perf annotate`.
+    let (spts, ssrc): (Vec<[f64; 3]>, Vec<u64>) = grid
+        .indices()
+        .par_iter()
+        .map(|&i| (points[i as usize], sources[i as usize]))
+        .unzip();
     let per_cell: Vec<Vec<(u32, T)>> = grid
         .runs()
         .par_iter()
@@ -54,9 +63,9 @@ pub fn for_each_knn<T: Send + Clone + Default>(
             let c = grid.key_of(run);
             sc.pts.clear();
             sc.src.clear();
-            grid.block(c, |j| {
-                sc.pts.push(points[j as usize]);
-                sc.src.push(sources[j as usize]);
+            grid.block_ranges(c, |s, e| {
+                sc.pts.extend_from_slice(&spts[s..e]);
+                sc.src.extend_from_slice(&ssrc[s..e]);
             });
             let (lo, hi) = grid.block_bounds(c);
             let mut out = Vec::with_capacity((run.1 - run.0) as usize);
@@ -210,8 +219,8 @@ pub struct CellGrid {
     origin: [f64; 3],
     /// (packed cell key, point index), sorted.
     order: Vec<(u64, u32)>,
-    /// Packed cell key → index of its run in `runs`.
-    cells: HashMap<u64, u32, BuildHasherDefault<KeyHasher>>,
+    /// Cell → index of its run in `runs`.
+    cells: Cells,
     runs: Vec<(u32, u32)>,
 }
 
@@ -230,6 +239,107 @@ fn unpack(k: u64) -> [i64; 3] {
         ((k >> AXIS_BITS) & m) as i64,
         (k & m) as i64,
     ]
+}
+
+/// Which run holds a cell. Keys sort by x, then y, then z, so the runs of one (x, y)
+/// column are consecutive: where the columns of the grid's xy span are few enough (at most
+/// about eight a run, as on a terrain or a facade's tile), a dense table of each column's
+/// first run answers a lookup with one index and a search of the column's few z cells,
+/// instead of a hash probe (the 27 probes of a block were a tenth of the kNN scan). A
+/// sparse span keeps the hash map.
+enum Cells {
+    Columns {
+        x0: i64,
+        y0: i64,
+        nx: i64,
+        ny: i64,
+        /// `nx·ny + 1` entries: column `(x − x0)·ny + (y − y0)` holds runs
+        /// `start[col]..start[col + 1]`.
+        start: Vec<u32>,
+        /// The z cell of every run.
+        z: Vec<u32>,
+    },
+    Map(HashMap<u64, u32, BuildHasherDefault<KeyHasher>>),
+}
+
+impl Cells {
+    fn new(order: &[(u64, u32)], runs: &[(u32, u32)]) -> Cells {
+        let key = |r: &(u32, u32)| unpack(order[r.0 as usize].0);
+        let (Some(first), Some(last)) = (runs.first(), runs.last()) else {
+            return Cells::Map(HashMap::default());
+        };
+        let (x0, x1) = (key(first)[0], key(last)[0]);
+        let (mut y0, mut y1) = (i64::MAX, i64::MIN);
+        for r in runs {
+            let y = key(r)[1];
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        let (nx, ny) = (x1 - x0 + 1, y1 - y0 + 1);
+        let columns = nx.saturating_mul(ny);
+        if columns > 8 * runs.len() as i64 + 4096 {
+            let mut m = HashMap::default();
+            for (i, r) in runs.iter().enumerate() {
+                m.insert(order[r.0 as usize].0, i as u32);
+            }
+            return Cells::Map(m);
+        }
+        let mut start = vec![0u32; columns as usize + 1];
+        let mut z = Vec::with_capacity(runs.len());
+        // start[col] = the first run whose column is ≥ col: runs ascend by column.
+        let mut col = 0usize;
+        for (i, r) in runs.iter().enumerate() {
+            let k = key(r);
+            let c = ((k[0] - x0) * ny + (k[1] - y0)) as usize;
+            while col <= c {
+                start[col] = i as u32;
+                col += 1;
+            }
+            z.push(k[2] as u32);
+        }
+        for s in &mut start[col..] {
+            *s = runs.len() as u32;
+        }
+        Cells::Columns {
+            x0,
+            y0,
+            nx,
+            ny,
+            start,
+            z,
+        }
+    }
+
+    /// The run of cell `c`, if it holds points.
+    #[inline]
+    fn get(&self, c: [i64; 3]) -> Option<u32> {
+        match self {
+            Cells::Columns {
+                x0,
+                y0,
+                nx,
+                ny,
+                start,
+                z,
+            } => {
+                let (x, y) = (c[0] - x0, c[1] - y0);
+                if x < 0 || y < 0 || x >= *nx || y >= *ny || c[2] < 0 {
+                    return None;
+                }
+                let col = (x * ny + y) as usize;
+                let (s, e) = (start[col] as usize, start[col + 1] as usize);
+                let zs = &z[s..e];
+                let at = zs.partition_point(|&v| i64::from(v) < c[2]);
+                (at < zs.len() && i64::from(zs[at]) == c[2]).then_some((s + at) as u32)
+            }
+            Cells::Map(m) => {
+                if c.iter().any(|&v| !(0..1 << AXIS_BITS).contains(&v)) {
+                    return None;
+                }
+                m.get(&pack(c)).copied()
+            }
+        }
+    }
 }
 
 impl CellGrid {
@@ -271,7 +381,6 @@ impl CellGrid {
             .map(|(i, p)| (key(p), i as u32))
             .collect();
         order.par_sort_unstable();
-        let mut cells = HashMap::default();
         let mut runs = Vec::new();
         let mut i = 0;
         while i < order.len() {
@@ -280,10 +389,10 @@ impl CellGrid {
             while j < order.len() && order[j].0 == c {
                 j += 1;
             }
-            cells.insert(c, runs.len() as u32);
             runs.push((i as u32, j as u32));
             i = j;
         }
+        let cells = Cells::new(&order, &runs);
         CellGrid {
             cell,
             origin,
@@ -317,6 +426,17 @@ impl CellGrid {
             for o in &self.order[s as usize..e as usize] {
                 f(o.1);
             }
+        });
+    }
+
+    /// Calls `f(s, e)` with the positions (in cell order, see [`CellGrid::indices`]) of
+    /// every non-empty cell of the 3×3×3 block around cell `c`, in [`CellGrid::block`]'s
+    /// order: for scans over a copy of the points in cell order, which reads each cell as
+    /// one contiguous run instead of gathering its points from the input's order.
+    pub fn block_ranges(&self, c: [i64; 3], mut f: impl FnMut(usize, usize)) {
+        self.block_runs(c, |r| {
+            let (s, e) = self.runs[r as usize];
+            f(s as usize, e as usize);
         });
     }
 
@@ -364,7 +484,7 @@ impl CellGrid {
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    if let Some(&r) = self.cells.get(&pack([c[0] + dx, c[1] + dy, c[2] + dz])) {
+                    if let Some(r) = self.cells.get([c[0] + dx, c[1] + dy, c[2] + dz]) {
                         f(r);
                     }
                 }
@@ -415,7 +535,7 @@ impl CellGrid {
                         if cell.iter().any(|&v| v < 0 || v > limit) {
                             continue;
                         }
-                        if let Some(&run) = self.cells.get(&pack(cell)) {
+                        if let Some(run) = self.cells.get(cell) {
                             let (s, e) = self.runs[run as usize];
                             for o in &self.order[s as usize..e as usize] {
                                 wide.push((dist2(&points[o.1 as usize], &q), o.1));
@@ -652,27 +772,83 @@ mod tests {
     }
 
     #[test]
+    fn cell_lookups_agree_on_both_tables() {
+        let mut s = 9u64;
+        let mut rnd = || {
+            s = crate::hash::lcg(s);
+            crate::hash::unit(s)
+        };
+        // A diagonal line on cells far smaller than its span: the columns would be
+        // millions for a few hundred cells, so the hash map. A terrain-like sheet: the
+        // column table.
+        let line: Vec<[f64; 3]> = (0..400)
+            .map(|_| {
+                let t = rnd() * 100.0;
+                [t, t, 0.5 * t]
+            })
+            .collect();
+        let sheet: Vec<[f64; 3]> = (0..4000)
+            .map(|_| [rnd() * 20.0, rnd() * 20.0, rnd() * 2.0])
+            .collect();
+        for (name, pts, cell, dense) in [("line", line, 0.05, false), ("sheet", sheet, 0.5, true)] {
+            let grid = CellGrid::new(&pts, cell);
+            assert_eq!(matches!(grid.cells, Cells::Columns { .. }), dense, "{name}");
+            let want: HashMap<[i64; 3], u32> = grid
+                .runs()
+                .iter()
+                .enumerate()
+                .map(|(i, &r)| (grid.key_of(r), i as u32))
+                .collect();
+            for &r in grid.runs() {
+                let c = grid.key_of(r);
+                for dz in -2..=2 {
+                    for dy in -2..=2 {
+                        for dx in -2..=2 {
+                            let q = [c[0] + dx, c[1] + dy, c[2] + dz];
+                            assert_eq!(grid.cells.get(q), want.get(&q).copied(), "{name} {q:?}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn grid_knn_equals_brute_force() {
         let mut s = 5u64;
         let mut rnd = || {
             s = crate::hash::lcg(s);
             crate::hash::unit(s)
         };
-        // A plane with a few far outliers (these take the fallback).
-        let mut pts: Vec<[f64; 3]> = (0..3000)
+        // A plane; the same plane with a few far outliers (which take the fallback); a thick
+        // slab, columns of many z cells. (The cell size follows the span, so all three use
+        // the column table; `cell_lookups_agree_on_both_tables` covers the map.)
+        let plane: Vec<[f64; 3]> = (0..3000)
             .map(|_| [rnd() * 10.0, rnd() * 10.0, rnd() * 0.1])
             .collect();
-        pts.extend((0..20).map(|i| [50.0 + i as f64 * 7.0, -30.0, 9.0]));
-        let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
-        let tree = LazyTree::new(&pts);
-        let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
-        let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
-        for (i, (mut want, want_kth)) in brute(&pts, &src, 16).into_iter().enumerate() {
-            let mut have = got[i].0.clone();
-            want.sort_by_key(key);
-            have.sort_by_key(key);
-            assert_eq!(have, want, "point {i}");
-            assert_eq!(got[i].1, want_kth);
+        let mut outliers = plane.clone();
+        outliers.extend((0..20).map(|i| [50.0 + i as f64 * 7.0, -30.0, 9.0]));
+        let slab: Vec<[f64; 3]> = (0..3000)
+            .map(|_| [rnd() * 4.0, rnd() * 4.0, rnd() * 3.0])
+            .collect();
+        for (name, pts, dense) in [
+            ("plane", plane, true),
+            ("outliers", outliers, true),
+            ("slab", slab, true),
+        ] {
+            let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
+            let grid = CellGrid::new(&pts, cell_size(&pts, 16));
+            assert_eq!(matches!(grid.cells, Cells::Columns { .. }), dense, "{name}");
+            let tree = LazyTree::new(&pts);
+            let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
+            let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
+            for (i, (mut want, want_kth)) in brute(&pts, &src, 16).into_iter().enumerate() {
+                let mut have = got[i].0.clone();
+                want.sort_by_key(key);
+                have.sort_by_key(key);
+                assert_eq!(have, want, "{name}: point {i}");
+                assert_eq!(got[i].1, want_kth, "{name}: point {i}");
+            }
         }
     }
 }
