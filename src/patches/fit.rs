@@ -233,6 +233,9 @@ pub struct Fitter {
     /// (node, weight) of the solution's combination.
     rows_w: Vec<(usize, f64)>,
     k: Vec<f64>,
+    /// This fitter's lattice tables, taken from the prior on first use (one lock a
+    /// fitter, not one a fit).
+    lattice: Option<Arc<Lattice>>,
     /// Supports of up to this many nodes take the data-space solve.
     woodbury_max: usize,
 }
@@ -256,6 +259,7 @@ impl Fitter {
             bins: Vec::new(),
             rows_w: Vec::new(),
             k: Vec::new(),
+            lattice: None,
             woodbury_max: if n <= WOODBURY_MAX_CENTRES {
                 WOODBURY_MAX_POINTS
             } else {
@@ -349,7 +353,11 @@ impl Fitter {
     /// `c = B₀⁻¹Φᵀ(ΦB₀⁻¹Φᵀ + (N/π)W⁻¹)⁻¹h̄` from the lattice tables, for `np` points.
     fn solve_data_space(&mut self, np: usize) -> Vec<f64> {
         let n = self.prior.basis.len();
-        let lat = self.prior.lattice(self.smoothness, self.lambda);
+        // Taken out and put back, so no reference count moves between the threads.
+        let lat = match self.lattice.take() {
+            Some(l) => l,
+            None => self.prior.lattice(self.smoothness, self.lambda),
+        };
         let scale = np as f64 / std::f64::consts::PI;
         let m = self.bins.len();
         // The lower triangle of K, which is all the factorisation reads.
@@ -374,6 +382,7 @@ impl Fitter {
             .extend(self.bins.iter().zip(&w).map(|(b, &wv)| (b.0, wv)));
         let mut c = vec![0.0; n];
         phi_times(&mut c, &self.rows_w, &[0, m], &lat.p, n);
+        self.lattice = Some(lat);
         c
     }
 
