@@ -18,6 +18,10 @@
 /// weights' own tolerance.
 pub const QUADRATURE_PER_STEP: usize = 8;
 
+/// The most grid indices per axis that [`Basis::each_within_separable`] takes from its
+/// factors (a span of 2⌈2w/Δ⌉ + 1; wider bases take the direct path).
+const MAX_SPAN: usize = 17;
+
 /// A G×G basis of width `w` (in units of R).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Basis {
@@ -158,35 +162,68 @@ impl Basis {
     }
 
     /// [`Basis::each_within`] with φ formed as `exp(−du²/w²)·exp(−dv²/w²)`: the same
-    /// function to rounding, from one exponential per grid column and row of the span
-    /// (10 at the default width) instead of one per centre (about 21). What a fit's
-    /// residual and coverage use, where the exponentials were a fifth of a small fit.
+    /// function to rounding, from the factors of each grid column and row of the span
+    /// ([`Basis::axis_factors`], two exponentials an axis) instead of one exponential per
+    /// centre (about 21 at the default width). What a fit's residual and coverage use,
+    /// where the exponentials were a fifth of a small fit.
     #[inline]
     pub fn each_within_separable(&self, u: f64, v: f64, mut f: impl FnMut(usize, f64, bool)) {
-        const MAX_SPAN: usize = 17;
         let (su, sv) = (self.span(u), self.span(v));
-        if su.clone().count() > MAX_SPAN || sv.clone().count() > MAX_SPAN {
+        let mut eu = [(0.0, 0.0); MAX_SPAN];
+        let mut ev = [(0.0, 0.0); MAX_SPAN];
+        if !self.axis_factors(u, su.clone(), &mut eu) || !self.axis_factors(v, sv.clone(), &mut ev)
+        {
             return self.each_within(u, v, f);
         }
         let w2 = self.w * self.w;
-        let (inv, cut) = (1.0 / w2, 4.0 * w2);
-        let u0 = *su.start();
-        let mut eu = [(0.0, 0.0); MAX_SPAN];
-        for i in su.clone() {
-            let du = u - self.centre(i);
-            eu[i - u0] = (du * du, (-du * du * inv).exp());
-        }
+        let cut = 4.0 * w2;
+        let (u0, v0) = (*su.start(), *sv.start());
         for j in sv {
-            let dv = v - self.centre(j);
-            let (dv2, ev) = (dv * dv, (-dv * dv * inv).exp());
+            let (dv2, fv) = ev[j - v0];
             for i in su.clone() {
-                let (du2, e) = eu[i - u0];
+                let (du2, fu) = eu[i - u0];
                 let r2 = du2 + dv2;
                 if r2 <= cut {
-                    f(j * self.g + i, e * ev, r2 <= w2);
+                    f(j * self.g + i, fu * fv, r2 <= w2);
                 }
             }
         }
+    }
+
+    /// `(d², exp(−d²/w²))` for the offsets `d = x − centre(i)` of the indices in `span`,
+    /// into `out`, by the ratio of consecutive factors: `e_{k+1} = e_k·r_k` with
+    /// `r_k = exp((2d_kΔ − Δ²)/w²)` and `r_{k+1} = r_k·exp(−2Δ²/w²)`, so two exponentials
+    /// and a constant instead of one each (relative error a few ulp per step). False (and
+    /// `out` unusable) for a span longer than [`MAX_SPAN`] or ratios that could overflow (a
+    /// width far below the spacing).
+    #[inline]
+    fn axis_factors(
+        &self,
+        x: f64,
+        span: std::ops::RangeInclusive<usize>,
+        out: &mut [(f64, f64); MAX_SPAN],
+    ) -> bool {
+        let (lo, hi) = (*span.start(), *span.end());
+        if hi < lo || hi - lo >= MAX_SPAN {
+            return hi < lo;
+        }
+        let inv = 1.0 / (self.w * self.w);
+        let step = self.step;
+        let d0 = x - self.centre(lo);
+        let t = (2.0 * d0 * step - step * step) * inv;
+        if t.abs() > 600.0 || d0 * d0 * inv > 600.0 {
+            return false;
+        }
+        let mut e = (-d0 * d0 * inv).exp();
+        let mut r = t.exp();
+        let q = (-2.0 * step * step * inv).exp();
+        for (k, o) in out.iter_mut().take(hi - lo + 1).enumerate() {
+            let d = x - self.centre(lo + k);
+            *o = (d * d, e);
+            e *= r;
+            r *= q;
+        }
+        true
     }
 
     /// Calls `f(centre index, [φ_uu, φ_uv, φ_vv])` for every centre within 2w of `(u, v)`.
@@ -368,6 +405,42 @@ mod tests {
                     (an[q] - fd[q]).abs() < 1e-3 * (1.0 + an[q].abs()),
                     "{q}: {an:?} vs {fd:?}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn separable_factors_equal_the_direct_kernel() {
+        // Widths from a fraction of the spacing (the overflow guard) to beyond MAX_SPAN
+        // (the direct path), points inside, on the edge of and outside the square.
+        let mut st = 17u64;
+        let mut rnd = || {
+            st = crate::hash::lcg(st);
+            crate::hash::unit(st) * 2.4 - 1.2
+        };
+        for (g, w_over_step) in [(16, 1.0), (16, 0.3), (16, 0.02), (9, 2.5), (16, 6.0)] {
+            let b = Basis::new(g, w_over_step * 2.0 / (g - 1) as f64);
+            for _ in 0..500 {
+                let (u, v) = (rnd(), rnd());
+                let mut direct = Vec::new();
+                b.each_within(u, v, |i, phi, near| direct.push((i, phi, near)));
+                let mut fast = Vec::new();
+                b.each_within_separable(u, v, |i, phi, near| fast.push((i, phi, near)));
+                assert_eq!(
+                    direct.len(),
+                    fast.len(),
+                    "g {g} w/Δ {w_over_step} at ({u}, {v})"
+                );
+                for (a, c) in direct.iter().zip(&fast) {
+                    assert_eq!((a.0, a.2), (c.0, c.2));
+                    assert!(
+                        (a.1 - c.1).abs() <= 1e-13 * a.1.abs().max(1e-300),
+                        "g {g} w/Δ {w_over_step} centre {}: {} vs {}",
+                        a.0,
+                        a.1,
+                        c.1
+                    );
+                }
             }
         }
     }
