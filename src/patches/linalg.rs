@@ -137,30 +137,65 @@ pub(super) fn substitute_banded(a: &[f64], rhs: &[f64], n: usize, band: usize) -
 /// Solves the `n`×`n` SPD system whose lower triangle is in `k` (row-major; overwritten
 /// by its Cholesky factor L) for `rhs`.
 ///
-/// The factorisation runs column by column (right-looking): once column c of L is known,
-/// every later entry subtracts its term `L_ic·L_jc` at once, in independent, vectorisable
-/// row updates. Each entry still subtracts its terms in ascending c from `a_ij` and then
-/// divides by `L_jj`, exactly the operations of the row-by-row (left-looking) form, so the
-/// bits are the same; the row form's entries waited on one another in a single chain of
-/// dependent subtractions and divisions (`fit_kernel`: N = 96 fits about 15 % faster, N = 31
-/// a few per cent). The forward substitution runs by columns for the same reason and with
-/// the same bits.
+/// The factorisation runs two columns at a time (right-looking): once columns c and c + 1
+/// of L are known, every later entry subtracts both their terms in one pass, in
+/// independent, vectorisable row updates. Each entry still subtracts its terms in ascending
+/// c from `a_ij` and then divides by `L_jj`, exactly the operations of the row-by-row
+/// (left-looking) form, so the bits are the same; the row form's entries waited on one
+/// another in a single chain of dependent subtractions and divisions, and one column a pass
+/// read and wrote the trailing triangle twice as often. The forward substitution runs by
+/// columns for the same reason and with the same bits. Compiled for AVX2 where the CPU has
+/// it (no FMA: the same bits).
 pub(super) fn solve_dense_spd(k: &mut [f64], rhs: &[f64], n: usize) -> Vec<f64> {
+    factor_dense(k, n);
+    substitute_dense(k, rhs, n)
+}
+
+multiversion! {
+    /// The Cholesky factor of [`solve_dense_spd`], in place.
+    fn factor_dense(k: &mut [f64], n: usize) => factor_dense_body
+}
+
+#[inline(always)]
+fn factor_dense_body(k: &mut [f64], n: usize) {
     let mut col = vec![0.0; n];
-    for c in 0..n {
+    let mut next = vec![0.0; n];
+    let mut c = 0;
+    while c < n {
         let d = k[c * n + c].max(f64::MIN_POSITIVE).sqrt();
         k[c * n + c] = d;
         for i in c + 1..n {
             col[i] = k[i * n + c] / d;
             k[i * n + c] = col[i];
         }
-        for i in c + 1..n {
-            let lic = col[i];
-            for (kij, &ljc) in k[i * n + c + 1..=i * n + i].iter_mut().zip(&col[c + 1..=i]) {
-                *kij -= lic * ljc;
+        let c1 = c + 1;
+        if c1 == n {
+            break;
+        }
+        // Column c's terms into column c + 1 (its diagonal included), then that column.
+        for i in c1..n {
+            k[i * n + c1] -= col[i] * col[c1];
+        }
+        let d1 = k[c1 * n + c1].max(f64::MIN_POSITIVE).sqrt();
+        k[c1 * n + c1] = d1;
+        for i in c1 + 1..n {
+            next[i] = k[i * n + c1] / d1;
+            k[i * n + c1] = next[i];
+        }
+        // Both columns' terms into the rest, column c's first.
+        for i in c + 2..n {
+            let (a, b) = (col[i], next[i]);
+            let row = &mut k[i * n + c + 2..=i * n + i];
+            for ((kij, &x), &y) in row.iter_mut().zip(&col[c + 2..=i]).zip(&next[c + 2..=i]) {
+                *kij = (*kij - a * x) - b * y;
             }
         }
+        c += 2;
     }
+}
+
+/// The two triangular solves of [`solve_dense_spd`] with its factor.
+fn substitute_dense(k: &[f64], rhs: &[f64], n: usize) -> Vec<f64> {
     let mut x = rhs.to_vec();
     for m in 0..n {
         let xm = x[m] / k[m * n + m];
