@@ -163,7 +163,7 @@ impl Basis {
 
     /// [`Basis::each_within`] with φ formed as `exp(−du²/w²)·exp(−dv²/w²)`: the same
     /// function to rounding, from the factors of each grid column and row of the span
-    /// ([`Basis::axis_factors`], two exponentials an axis) instead of one exponential per
+    /// (`axis_factors`, two exponentials an axis) instead of one exponential per
     /// centre (about 21 at the default width). What a fit's residual and coverage use,
     /// where the exponentials were a fifth of a small fit.
     #[inline]

@@ -32,7 +32,7 @@ pub const LATTICE_PER_STEP: usize = 2;
 
 /// Bytes the fit's shared tables take in one run (the patch stage's memory check counts
 /// them): the data-space lattice tables of one (κ, λ) at G ≤ 16, nothing beyond.
-pub fn inverse_cache_bytes(g: usize) -> u64 {
+pub fn table_bytes(g: usize) -> u64 {
     if g * g <= WOODBURY_MAX_CENTRES {
         let nodes = lattice_side(g) * lattice_side(g);
         ((tri(nodes) + nodes * g * g) * 8) as u64

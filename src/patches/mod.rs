@@ -304,7 +304,7 @@ pub fn run_on(
         let need = (t.core.saturating_add(t.halo))
             .saturating_mul(BYTES_PER_POINT)
             .saturating_add(OUTPUT_RESERVE)
-            .saturating_add(fit::inverse_cache_bytes(params.grid));
+            .saturating_add(fit::table_bytes(params.grid));
         if need.saturating_add(64 << 20) > budget.bytes() {
             return Err(Error::Usage(format!(
                 "tile {} ({} points) needs about {} MiB, more than the memory budget of {} MiB allows; retile with a smaller tile size or give more memory",
