@@ -706,6 +706,15 @@ fn cell_size(points: &[[f64; 3]], k: usize) -> f64 {
 mod tests {
     use super::*;
 
+    /// Uniform values in [0, 1) from the LCG, seeded.
+    fn unit_source(seed: u64) -> impl FnMut() -> f64 {
+        let mut st = seed;
+        move || {
+            st = crate::hash::lcg(st);
+            crate::hash::unit(st)
+        }
+    }
+
     /// The k nearest of every point by brute force, ties by source: (points, k-th d²).
     fn brute(pts: &[[f64; 3]], src: &[u64], k: usize) -> Vec<(Vec<[f64; 3]>, f64)> {
         pts.iter()
@@ -723,11 +732,7 @@ mod tests {
 
     #[test]
     fn wider_blocks_the_scan_and_the_tree_agree_where_density_varies() {
-        let mut s = 11u64;
-        let mut rnd = || {
-            s = crate::hash::lcg(s);
-            crate::hash::unit(s)
-        };
+        let mut rnd = unit_source(11);
         // A dense plane (30 pts/m²) beside a sparse one (0.5 pts/m²): the cells suit
         // neither, so the sparse points need blocks of r = 3 or 4, more of them than the
         // budget for those (the rest take the tree); far outliers take the scan, then the
@@ -773,11 +778,7 @@ mod tests {
 
     #[test]
     fn cell_lookups_agree_on_both_tables() {
-        let mut s = 9u64;
-        let mut rnd = || {
-            s = crate::hash::lcg(s);
-            crate::hash::unit(s)
-        };
+        let mut rnd = unit_source(9);
         // A diagonal line on cells far smaller than its span: the columns would be
         // millions for a few hundred cells, so the hash map. A terrain-like sheet: the
         // column table.
@@ -815,11 +816,7 @@ mod tests {
 
     #[test]
     fn grid_knn_equals_brute_force() {
-        let mut s = 5u64;
-        let mut rnd = || {
-            s = crate::hash::lcg(s);
-            crate::hash::unit(s)
-        };
+        let mut rnd = unit_source(5);
         // A plane; the same plane with a few far outliers (which take the fallback); a thick
         // slab, columns of many z cells. (The cell size follows the span, so all three use
         // the column table; `cell_lookups_agree_on_both_tables` covers the map.)
