@@ -44,7 +44,7 @@ fn main() {
             })
             .collect();
         let mut fitter = Fitter::new(prior.clone(), 1.0, DEFAULT_LAMBDA, DEFAULT_SMOOTHNESS);
-        // Warm: makes this N's prior inverse.
+        // Warm: makes the lattice tables.
         fitter.fit(&supports[0].0, &supports[0].1);
         let mut times = Vec::new();
         let mut sum = 0u64;

@@ -345,7 +345,8 @@ pub struct PatchParams {
     #[arg(long, default_value_t = DEFAULT_MIN_POINTS)]
     pub min_points: usize,
     /// Thin-plate smoothness κ: the fit adds κ·N/π times the surface's bending energy over
-    /// the disc (u, v in units of R; N support points), a scale-free weight. 0: ridge only.
+    /// the square of centres (u, v in units of R; N support points), a scale-free weight.
+    /// 0: ridge only.
     #[arg(long, default_value_t = DEFAULT_SMOOTHNESS)]
     pub smoothness: f64,
     /// Ridge λ of the fit: it adds (N/π)·λ‖c‖², scale-free like the smoothness, and holds
@@ -412,7 +413,7 @@ pub struct ValidPatchParams {
     pub min_points: usize,
     /// κ: the thin-plate weight is μ = κ·N/π.
     pub smoothness: f64,
-    /// λ.
+    /// λ: the ridge's weight is λ·N/π.
     pub lambda: f64,
     /// About this many rows a shard (the shard plan's target: [`super::plan`](mod@super::plan)).
     pub shard_rows: u64,
