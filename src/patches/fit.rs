@@ -363,7 +363,8 @@ impl Fitter {
         // The lower triangle of K, which is all the factorisation reads.
         self.k.clear();
         self.k.resize(m * m, 0.0);
-        let mut hbar = Vec::with_capacity(m);
+        // The nodes' mean heights, in the buffer the banded path's right-hand side uses.
+        self.rhs.clear();
         for (x, &(node, count, sum)) in self.bins.iter().enumerate() {
             // The bins ascend, so every node of this row's triangle is ≤ this one.
             let qx = &lat.q[tri(node)..tri(node) + node + 1];
@@ -372,9 +373,9 @@ impl Fitter {
                 *kv = qx[other];
             }
             kx[x] += scale / count;
-            hbar.push(sum / count);
+            self.rhs.push(sum / count);
         }
-        let w = solve_dense_spd(&mut self.k, &hbar, m);
+        let w = solve_dense_spd(&mut self.k, &self.rhs, m);
         // c = B₀⁻¹Φᵀw: the rows of Φ_L B₀⁻¹ at the nodes, weighted.
         // That is one sparse row (node, w) times the table, the product `phi_times` makes.
         self.rows_w.clear();
