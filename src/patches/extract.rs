@@ -164,8 +164,7 @@ pub fn process(
     // The points in that grid's cell order, for the scans below (28 bytes a point, while
     // the normals' structures are gone: within the stage's per-point budget): a cell is
     // then one contiguous run, not a gather from the tile's order.
-    let index = near.indices();
-    let cell_order: Vec<[f64; 3]> = index.par_iter().map(|&i| points[i as usize]).collect();
+    let (index, cell_order) = (near.indices(), near.in_cell_order(&points));
     // Nearest seed within R for every point (§II.A: "the sampled points are included in
     // the nearest bounding sphere"); ties go to the seed with the smaller source index.
     let owner = nearest_seed(
@@ -612,11 +611,15 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     // test reads coordinates, priorities and states in sequence instead of gathering them
     // from the tile's order for every pass and round. The grid itself (16 bytes a point
     // and its map) is dropped once those are made.
-    let (order, runs, blocks) = {
+    let (order, pts, runs, blocks) = {
         let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
-        (grid.indices(), grid.runs().to_vec(), grid.neighbour_runs())
+        (
+            grid.indices(),
+            grid.in_cell_order(points),
+            grid.runs().to_vec(),
+            grid.neighbour_runs(),
+        )
     };
-    let pts: Vec<[f64; 3]> = order.par_iter().map(|&i| points[i as usize]).collect();
     let prio: Vec<(u64, u64)> = order
         .par_iter()
         .map(|&i| {

@@ -51,11 +51,7 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     // per-point budget: the k-d tree it counts is rarely built): a cell's block is then a
     // few contiguous runs to copy instead of one gather a point from the tile's order,
     // which was the scan's largest line in `perf annotate`.
-    let (spts, ssrc): (Vec<[f64; 3]>, Vec<u64>) = grid
-        .indices()
-        .par_iter()
-        .map(|&i| (points[i as usize], sources[i as usize]))
-        .unzip();
+    let (spts, ssrc) = (grid.in_cell_order(points), grid.in_cell_order(sources));
     let per_cell: Vec<Vec<(u32, T)>> = grid
         .runs()
         .par_iter()
@@ -248,18 +244,37 @@ fn unpack(k: u64) -> [i64; 3] {
 /// instead of a hash probe (the 27 probes of a block were a tenth of the kNN scan). A
 /// sparse span keeps the hash map.
 enum Cells {
-    Columns {
-        x0: i64,
-        y0: i64,
-        nx: i64,
-        ny: i64,
-        /// `nx·ny + 1` entries: column `(x − x0)·ny + (y − y0)` holds runs
-        /// `start[col]..start[col + 1]`.
-        start: Vec<u32>,
-        /// The z cell of every run.
-        z: Vec<u32>,
-    },
+    Columns(Columns),
     Map(HashMap<u64, u32, BuildHasherDefault<KeyHasher>>),
+}
+
+/// The dense table of [`Cells`]: the xy span's columns from `(x0, y0)`, `nx` by `ny`.
+struct Columns {
+    x0: i64,
+    y0: i64,
+    nx: i64,
+    ny: i64,
+    /// `nx·ny + 1` entries: column `(x − x0)·ny + (y − y0)` holds runs
+    /// `start[col]..start[col + 1]`.
+    start: Vec<u32>,
+    /// The z cell of every run.
+    z: Vec<u32>,
+}
+
+impl Columns {
+    /// The run of cell `c`, if it holds points.
+    #[inline]
+    fn get(&self, c: [i64; 3]) -> Option<u32> {
+        let (x, y) = (c[0] - self.x0, c[1] - self.y0);
+        if x < 0 || y < 0 || x >= self.nx || y >= self.ny || c[2] < 0 {
+            return None;
+        }
+        let col = (x * self.ny + y) as usize;
+        let (s, e) = (self.start[col] as usize, self.start[col + 1] as usize);
+        let zs = &self.z[s..e];
+        let at = zs.partition_point(|&v| i64::from(v) < c[2]);
+        (at < zs.len() && i64::from(zs[at]) == c[2]).then_some((s + at) as u32)
+    }
 }
 
 impl Cells {
@@ -300,38 +315,21 @@ impl Cells {
         for s in &mut start[col..] {
             *s = runs.len() as u32;
         }
-        Cells::Columns {
+        Cells::Columns(Columns {
             x0,
             y0,
             nx,
             ny,
             start,
             z,
-        }
+        })
     }
 
     /// The run of cell `c`, if it holds points.
     #[inline]
     fn get(&self, c: [i64; 3]) -> Option<u32> {
         match self {
-            Cells::Columns {
-                x0,
-                y0,
-                nx,
-                ny,
-                start,
-                z,
-            } => {
-                let (x, y) = (c[0] - x0, c[1] - y0);
-                if x < 0 || y < 0 || x >= *nx || y >= *ny || c[2] < 0 {
-                    return None;
-                }
-                let col = (x * ny + y) as usize;
-                let (s, e) = (start[col] as usize, start[col + 1] as usize);
-                let zs = &z[s..e];
-                let at = zs.partition_point(|&v| i64::from(v) < c[2]);
-                (at < zs.len() && i64::from(zs[at]) == c[2]).then_some((s + at) as u32)
-            }
+            Cells::Columns(t) => t.get(c),
             Cells::Map(m) => {
                 if c.iter().any(|&v| !(0..1 << AXIS_BITS).contains(&v)) {
                     return None;
@@ -444,6 +442,16 @@ impl CellGrid {
     /// `indices()[p]`.
     pub fn indices(&self) -> Vec<u32> {
         self.order.par_iter().map(|o| o.1).collect()
+    }
+
+    /// `values` (one per point) in cell order, as [`CellGrid::indices`] orders the points:
+    /// a copy whose cells are contiguous runs, for scans that would otherwise gather every
+    /// point of a block from the input's order.
+    pub fn in_cell_order<T: Copy + Send + Sync>(&self, values: &[T]) -> Vec<T> {
+        self.order
+            .par_iter()
+            .map(|o| values[o.1 as usize])
+            .collect()
     }
 
     /// For every run, the runs (indices into [`CellGrid::runs`]) of the 3×3×3 block
@@ -793,7 +801,7 @@ mod tests {
             .collect();
         for (name, pts, cell, dense) in [("line", line, 0.05, false), ("sheet", sheet, 0.5, true)] {
             let grid = CellGrid::new(&pts, cell);
-            assert_eq!(matches!(grid.cells, Cells::Columns { .. }), dense, "{name}");
+            assert_eq!(matches!(grid.cells, Cells::Columns(_)), dense, "{name}");
             let want: HashMap<[i64; 3], u32> = grid
                 .runs()
                 .iter()
@@ -835,7 +843,7 @@ mod tests {
         ] {
             let src: Vec<u64> = (0..pts.len() as u64).map(|i| i * 3 + 1).collect();
             let grid = CellGrid::new(&pts, cell_size(&pts, 16));
-            assert_eq!(matches!(grid.cells, Cells::Columns { .. }), dense, "{name}");
+            assert_eq!(matches!(grid.cells, Cells::Columns(_)), dense, "{name}");
             let tree = LazyTree::new(&pts);
             let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
             let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
