@@ -36,7 +36,7 @@ fn main() {
             let t = Instant::now();
             let tree = LazyTree::new(&pts);
             let kth = pool
-                .install(|| for_each_knn(&pts, &sources, &tree, 16, |_, _, kth| kth))
+                .install(|| for_each_knn(&pts, &sources, &tree, 16, |_, _, _, kth| kth))
                 .expect("knn");
             times.push(t.elapsed().as_secs_f64());
             assert!(kth.iter().all(|d| d.is_finite()));

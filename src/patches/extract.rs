@@ -489,14 +489,17 @@ fn normals(
         return Ok((all, 0, 0));
     }
     // (normal, flags: 1 = core point at the halo edge, 2 = estimated here)
-    let out: Vec<([f32; 3], u8)> =
-        super::knn::for_each_knn(points, sources, tree, k.get(), |i, nb: &[[f64; 3]], kth| {
+    let out: Vec<([f32; 3], u8)> = super::knn::for_each_knn(
+        points,
+        sources,
+        tree,
+        k.get(),
+        |i, &q, nb: &[[f64; 3]], kth| {
             if p.normals != NormalSource::Pca {
                 if let Some(n) = input(i) {
                     return (narrow(n), 0);
                 }
             }
-            let q = points[i];
             let mut mean = Vector3::zeros();
             for &v in nb {
                 mean += Vector3::from(v);
@@ -522,8 +525,9 @@ fn normals(
                 (0..p.dims).any(|a| q[a] - r < min[a] - p.halo || q[a] + r > max[a] + p.halo)
             };
             (narrow(n.into()), 2 | u8::from(edge))
-        })
-        .map_err(|e| Error::malformed(path, Location::File, e))?;
+        },
+    )
+    .map_err(|e| Error::malformed(path, Location::File, e))?;
     let at_edge = out.iter().filter(|(_, e)| e & 1 != 0).count() as u64;
     let estimated = out.iter().filter(|(_, e)| e & 2 != 0).count() as u64;
     Ok((

@@ -1,7 +1,8 @@
 //! Exact k-nearest neighbours of every point of a tile, by a uniform hash grid processed
 //! cell by cell: the points of one cell share their candidate set (the 3×3×3 block of
 //! cells around it), copied once into a contiguous local array, so a query is a
-//! sequential scan of ~50–150 candidates and a selection, instead of a tree descent. A
+//! sequential scan of ~50–150 candidates and a selection by counting (no quickselect's
+//! unpredictable branches), instead of a tree descent. A
 //! query whose k-th neighbour lies farther than the block reaches (the distance from the
 //! point to the block's boundary) tries the 5³, 7³ and 9³ blocks around its cell, then a
 //! scan of the whole tile (for a few outliers), and only then the k-d tree, which is
@@ -10,6 +11,7 @@
 //! Ties are broken by the points' source index, which every tiling shares, so a point's
 //! neighbourhood, hence its normal, does not depend on the tile it is computed in.
 
+use crate::dict::simd::multiversion;
 use crate::hash::KeyHasher;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
@@ -20,9 +22,11 @@ use std::num::NonZeroUsize;
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 use std::sync::OnceLock;
 
-/// Calls `f(i, neighbours, kth²)` for every point `i`, in parallel, where `neighbours` are
-/// the k nearest points' coordinates (the point itself included, in no particular order)
-/// and `kth²` the squared distance of the farthest, and returns the results in point order.
+/// Calls `f(i, p, neighbours, kth²)` for every point `i` at `p`, in parallel, where
+/// `neighbours` are the k nearest points' coordinates (the point itself included, in no
+/// particular order) and `kth²` the squared distance of the farthest, and returns the
+/// results in point order. (`p` is handed over because the scan reads the points in its
+/// own order: `points[i]` would be a cache miss a point.)
 ///
 /// Fails only when the k-d tree a fallback query needs cannot be built (its message).
 pub fn for_each_knn<T: Send + Clone + Default>(
@@ -30,7 +34,7 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     sources: &[u64],
     tree: &LazyTree<'_>,
     k: usize,
-    f: impl Fn(usize, &[[f64; 3]], f64) -> T + Sync,
+    f: impl Fn(usize, &[f64; 3], &[[f64; 3]], f64) -> T + Sync,
 ) -> Result<Vec<T>, String> {
     let n = points.len();
     let k = k.min(n).max(1);
@@ -38,11 +42,11 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     // The 3×3×3 block misses about 2.5 % of a terrain's points (near a cell's corner, with
     // a far k-th neighbour), and a k-d tree of the whole tile built for them alone cost a
     // tenth of the normals' time: wider blocks answer them. A block of r ≥ 3 costs several
-    // tree queries (343 or 729 cell lookups on top of r = 2's 125), so where many points
-    // need one (a tile much sparser in places than its mean density) the tree takes over
-    // after a budget of such queries. Either
-    // path gives the same neighbours in the same order, so the switch, whenever a race
-    // makes it, changes no bit.
+    // tree queries (49 or 81 column lookups, and their points, on top of r = 2's 25), so
+    // where many points need one (a tile much sparser in places than its mean density) the
+    // tree takes over after a budget of such queries. Either path gives the same
+    // neighbours in the same order, so the switch, whenever a race makes it, changes no
+    // bit.
     let wide_left = AtomicUsize::new(n / 200 + 64);
     // An outlier beyond the widest block: a scan of the whole tile (n distances) is far
     // cheaper than building the tree for a handful of them.
@@ -52,68 +56,57 @@ pub fn for_each_knn<T: Send + Clone + Default>(
     // few contiguous runs to copy instead of one gather a point from the tile's order,
     // which was the scan's largest line in `perf annotate`.
     let (spts, ssrc) = (grid.in_cell_order(points), grid.in_cell_order(sources));
-    let per_cell: Vec<Vec<(u32, T)>> = grid
-        .runs()
+    // The results in cell order, each run's slice filled by its own task: no list a cell
+    // (a quarter of a million allocations on a 2M tile), then one scatter to point order.
+    let mut in_cells = vec![T::default(); n];
+    let mut slices: Vec<&mut [T]> = Vec::with_capacity(grid.runs().len());
+    let mut rest = in_cells.as_mut_slice();
+    for &(s, e) in grid.runs() {
+        let (here, after) = std::mem::take(&mut rest).split_at_mut((e - s) as usize);
+        slices.push(here);
+        rest = after;
+    }
+    grid.runs()
         .par_iter()
-        .map_init(Scratch::default, |sc, &run| {
+        .zip(slices)
+        .for_each_init(Scratch::default, |sc, (&run, out)| {
             let c = grid.key_of(run);
-            sc.pts.clear();
-            sc.src.clear();
-            grid.block_ranges(c, |s, e| {
-                sc.pts.extend_from_slice(&spts[s..e]);
-                sc.src.extend_from_slice(&ssrc[s..e]);
-            });
+            sc.load_block(&grid, c, &spts, &ssrc);
             let (lo, hi) = grid.block_bounds(c);
-            let mut out = Vec::with_capacity((run.1 - run.0) as usize);
             // The previous query of the cell and its k-th distance: its k neighbours lie
             // within `d + |q − q_prev|` of q (the triangle inequality), so the k nearest
             // of q do too, and candidates beyond that bound cannot be among them. Only the
-            // survivors are kept and selected (about a third of the block on a surface).
+            // survivors are selected (about half of the block on a surface).
             let mut prev: Option<([f64; 3], f64)> = None;
-            for qi in grid.points_of(run) {
-                let q = points[qi as usize];
+            let here = &spts[run.0 as usize..run.1 as usize];
+            for ((qi, &q), slot) in grid.points_of(run).zip(here).zip(out.iter_mut()) {
                 let bound = prev.map_or(f64::INFINITY, |(p, d)| {
                     let t = d + dist2(&p, &q).sqrt();
                     // A relative margin for the rounding of the distances and the root.
                     t * t * (1.0 + 1e-9)
                 });
-                sc.fill(q, bound);
-                if sc.best.len() < k && bound.is_finite() {
-                    // The bound's k points were the tree's, outside the block: scan it all.
-                    sc.fill(q, f64::INFINITY);
-                }
-                let src = &sc.src;
-                let by = |a: &(f64, u32), b: &(f64, u32)| -> Ordering {
-                    a.0.total_cmp(&b.0)
-                        .then(src[a.1 as usize].cmp(&src[b.1 as usize]))
-                };
-                // The k nearest as a set (PCA needs no order): select on distance alone,
-                // with no source lookups in the hot comparisons; only a tie straddling the
-                // k-th place needs the full order.
-                if sc.best.len() > k {
-                    sc.best
-                        .select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-                    let kth = sc.best[k - 1].0;
-                    if sc.best[k..].iter().any(|b| b.0 == kth) {
-                        sc.best.select_nth_unstable_by(k - 1, by);
-                    }
-                    sc.best.truncate(k);
+                sc.distances_to(q);
+                let mut found = sc.nearest_within(bound, k);
+                if found.is_none() && bound.is_finite() {
+                    // The bound's k points were the tree's, outside the block: take it all.
+                    found = sc.nearest_within(f64::INFINITY, k);
                 }
                 // The block holds every point within `reach` of q.
                 let reach = (0..3)
                     .map(|a| (q[a] - lo[a]).min(hi[a] - q[a]))
                     .fold(f64::INFINITY, f64::min);
-                sc.nb.clear();
-                let far = sc.best.iter().fold(0.0f64, |m, b| m.max(b.0));
                 // A relative margin: the block's bounds and a point's cell come from
                 // separately rounded products.
                 let reach = reach - 1e-9 * grid.cell.max(reach.abs());
-                let kth = if sc.best.len() == k && reach > 0.0 && far < reach * reach {
-                    sc.nb.extend(sc.best.iter().map(|b| sc.pts[b.1 as usize]));
+                let accepted = found.filter(|&far| reach > 0.0 && far < reach * reach);
+                if accepted.is_none() {
+                    sc.nb.clear();
+                }
+                let kth = if let Some(far) = accepted {
                     far
                 } else if let Some((kth, r)) = grid.wider_knn(
-                    points,
-                    sources,
+                    &spts,
+                    &ssrc,
                     c,
                     q,
                     k,
@@ -139,8 +132,8 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     // apply the same tie rule.
                     let more = NonZeroUsize::new((2 * k).min(n)).unwrap_or(NonZeroUsize::MIN);
                     let Ok(tree) = tree.get() else {
-                        // Reported after the scan (the tree's error is kept).
-                        out.push((qi, T::default()));
+                        // Reported after the scan (the tree's error is kept); the slot
+                        // keeps its default.
                         continue;
                     };
                     sc.wide.clear();
@@ -155,19 +148,15 @@ pub fn for_each_knn<T: Send + Clone + Default>(
                     sorted_into(&mut sc.wide, sources, points, &mut sc.nb)
                 };
                 prev = Some((q, kth.sqrt()));
-                out.push((qi, f(qi as usize, &sc.nb, kth)));
+                *slot = f(qi as usize, &q, &sc.nb, kth);
             }
-            out
-        })
-        .collect();
+        });
     if let Some(Err(e)) = tree.tree.get() {
         return Err(e.clone());
     }
     let mut all = vec![T::default(); n];
-    for v in per_cell {
-        for (i, t) in v {
-            all[i as usize] = t;
-        }
+    for (o, t) in grid.order.iter().zip(in_cells) {
+        all[o.1 as usize] = t;
     }
     Ok(all)
 }
@@ -265,15 +254,23 @@ impl Columns {
     /// The run of cell `c`, if it holds points.
     #[inline]
     fn get(&self, c: [i64; 3]) -> Option<u32> {
+        self.z_span(c, 0).map(|(run, _)| run)
+    }
+
+    /// The first and last runs of column `(c[0], c[1])` whose z cell is within `r` of
+    /// `c[2]` (consecutive runs: a column's cells are sorted by z), if any.
+    #[inline]
+    fn z_span(&self, c: [i64; 3], r: i64) -> Option<(u32, u32)> {
         let (x, y) = (c[0] - self.x0, c[1] - self.y0);
-        if x < 0 || y < 0 || x >= self.nx || y >= self.ny || c[2] < 0 {
+        if x < 0 || y < 0 || x >= self.nx || y >= self.ny {
             return None;
         }
         let col = (x * self.ny + y) as usize;
         let (s, e) = (self.start[col] as usize, self.start[col + 1] as usize);
         let zs = &self.z[s..e];
-        let at = zs.partition_point(|&v| i64::from(v) < c[2]);
-        (at < zs.len() && i64::from(zs[at]) == c[2]).then_some((s + at) as u32)
+        let lo = zs.partition_point(|&v| i64::from(v) < c[2] - r);
+        let hi = zs.partition_point(|&v| i64::from(v) <= c[2] + r);
+        (lo < hi).then(|| ((s + lo) as u32, (s + hi - 1) as u32))
     }
 }
 
@@ -428,14 +425,40 @@ impl CellGrid {
     }
 
     /// Calls `f(s, e)` with the positions (in cell order, see [`CellGrid::indices`]) of
-    /// every non-empty cell of the 3×3×3 block around cell `c`, in [`CellGrid::block`]'s
-    /// order: for scans over a copy of the points in cell order, which reads each cell as
-    /// one contiguous run instead of gathering its points from the input's order.
-    pub fn block_ranges(&self, c: [i64; 3], mut f: impl FnMut(usize, usize)) {
-        self.block_runs(c, |r| {
-            let (s, e) = self.runs[r as usize];
-            f(s as usize, e as usize);
-        });
+    /// the points of the 3×3×3 block around cell `c`, column by column (x, then y; z
+    /// within a column): for scans over a copy of the points in cell order, which reads
+    /// each column's cells as one contiguous run instead of gathering their points from
+    /// the input's order. The dense column table finds a column's three cells with one
+    /// lookup, nine for the block instead of 27 (the lookups were a tenth of the kNN).
+    pub fn block_ranges(&self, c: [i64; 3], f: impl FnMut(usize, usize)) {
+        self.ranges_within(c, 1, f);
+    }
+
+    /// [`CellGrid::block_ranges`] for the (2r + 1)³ block around cell `c`.
+    fn ranges_within(&self, c: [i64; 3], r: i64, mut f: impl FnMut(usize, usize)) {
+        for dx in -r..=r {
+            for dy in -r..=r {
+                let col = [c[0] + dx, c[1] + dy, c[2]];
+                let mut emit = |first: u32, last: u32| {
+                    let (s, e) = (self.runs[first as usize].0, self.runs[last as usize].1);
+                    f(s as usize, e as usize);
+                };
+                match &self.cells {
+                    Cells::Columns(t) => {
+                        if let Some((first, last)) = t.z_span(col, r) {
+                            emit(first, last);
+                        }
+                    }
+                    Cells::Map(_) => {
+                        for dz in -r..=r {
+                            if let Some(run) = self.cells.get([col[0], col[1], c[2] + dz]) {
+                                emit(run, run);
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// The point indices in cell order: position `p` of a run `(s, e)` (s ≤ p < e) holds
@@ -516,16 +539,17 @@ impl CellGrid {
 
     /// The k nearest points of `q` (in cell `c`) with ties by source index, searched in
     /// the (2r + 1)³ blocks around `c` for r = 2 up to `max_r`: the first block whose
-    /// reach exceeds the k-th distance holds them all. `nb` gets them ordered by
-    /// (distance, source, index), the order of the k-d tree's path, so a normal's bits do
-    /// not depend on which path found its neighbours; returns the k-th squared distance and
-    /// the r that answered, or `None` (the tree decides) for a neighbourhood wider than the
-    /// largest block.
+    /// reach exceeds the k-th distance holds them all. `pts` and `src` are the points and
+    /// their sources in cell order ([`CellGrid::in_cell_order`]). `nb` gets them ordered
+    /// by (distance, source), the order of the k-d tree's path, so a normal's bits do not
+    /// depend on which of these paths found its neighbours; returns the k-th squared
+    /// distance and the r that answered, or `None` (the tree decides) for a neighbourhood
+    /// wider than the largest block.
     #[allow(clippy::too_many_arguments)]
     fn wider_knn(
         &self,
-        points: &[[f64; 3]],
-        sources: &[u64],
+        pts: &[[f64; 3]],
+        src: &[u64],
         c: [i64; 3],
         q: [f64; 3],
         k: usize,
@@ -533,36 +557,24 @@ impl CellGrid {
         wide: &mut Vec<(f64, u32)>,
         nb: &mut Vec<[f64; 3]>,
     ) -> Option<(f64, i64)> {
-        let limit = (1i64 << AXIS_BITS) - 1;
         for r in 2..=max_r {
             wide.clear();
-            for dz in -r..=r {
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let cell = [c[0] + dx, c[1] + dy, c[2] + dz];
-                        if cell.iter().any(|&v| v < 0 || v > limit) {
-                            continue;
-                        }
-                        if let Some(run) = self.cells.get(cell) {
-                            let (s, e) = self.runs[run as usize];
-                            for o in &self.order[s as usize..e as usize] {
-                                wide.push((dist2(&points[o.1 as usize], &q), o.1));
-                            }
-                        }
-                    }
+            self.ranges_within(c, r, |s, e| {
+                for (x, p) in pts[s..e].iter().zip(s..) {
+                    wide.push((dist2(x, &q), p as u32));
                 }
-            }
+            });
             if wide.len() < k {
                 continue;
             }
-            let far = nearest_k(wide, k, sources);
+            let far = nearest_k(wide, k, src);
             let (lo, hi) = self.bounds_within(c, r);
             let reach = (0..3)
                 .map(|a| (q[a] - lo[a]).min(hi[a] - q[a]))
                 .fold(f64::INFINITY, f64::min);
             let reach = reach - 1e-9 * self.cell.max(reach.abs());
             if reach > 0.0 && far < reach * reach {
-                return Some((sorted_into(wide, sources, points, nb), r));
+                return Some((sorted_into(wide, src, pts, nb), r));
             }
         }
         None
@@ -628,8 +640,8 @@ fn by_distance_source(a: &(f64, u32), b: &(f64, u32), sources: &[u64]) -> Orderi
 /// Outliers per tile answered by a scan of all its points before the k-d tree is built.
 const BRUTE_QUERIES: usize = 16;
 
-/// The widest block tried before the k-d tree: 9×9×9 cells (1,197 lookups for the three
-/// rings), beyond which a neighbourhood is an outlier's.
+/// The widest block tried before the k-d tree: 9×9×9 cells (155 column lookups for the
+/// three rings), beyond which a neighbourhood is an outlier's.
 const WIDEST_RING: i64 = 4;
 
 /// The runs of every run's 3×3×3 block ([`CellGrid::neighbour_runs`]), 4 bytes each.
@@ -649,31 +661,154 @@ impl NeighbourRuns {
 /// Per-thread buffers.
 #[derive(Default)]
 struct Scratch {
+    /// The block's points, as they are handed out in a neighbourhood, and their
+    /// coordinates axis by axis, for the distance loop.
     pts: Vec<[f64; 3]>,
+    axes: [Vec<f64>; 3],
     src: Vec<u64>,
-    best: Vec<(f64, u32)>,
+    /// The squared distances of the query to the block's points.
+    d: Vec<f64>,
+    /// Positions in the block nearer than the k-th's interval and inside it
+    /// ([`Scratch::nearest_within`]); only their first entries are meaningful.
+    inside: Vec<u32>,
+    ties: Vec<u32>,
     nb: Vec<[f64; 3]>,
     /// (squared distance, point index) of a wider block's points.
     wide: Vec<(f64, u32)>,
 }
 
 impl Scratch {
-    /// `best` = (squared distance to `q`, index) of the block's points within `bound`
-    /// (squared).
-    #[inline]
-    fn fill(&mut self, q: [f64; 3], bound: f64) {
-        // Branch-free: every candidate is written at the next free place, which only
-        // advances for a survivor. About a third survive, in no predictable pattern, so a
-        // branch per candidate mispredicted often (it was the scan's main cost).
-        self.best.clear();
-        self.best.resize(self.pts.len(), (0.0, 0));
-        let mut m = 0;
-        for (x, p) in self.pts.iter().enumerate() {
-            let d = dist2(p, &q);
-            self.best[m] = (d, x as u32);
-            m += usize::from(d <= bound);
+    /// Copies the 3×3×3 block around cell `c` from the points and sources in cell order.
+    fn load_block(&mut self, grid: &CellGrid, c: [i64; 3], pts: &[[f64; 3]], src: &[u64]) {
+        self.pts.clear();
+        self.src.clear();
+        grid.block_ranges(c, |s, e| {
+            self.pts.extend_from_slice(&pts[s..e]);
+            self.src.extend_from_slice(&src[s..e]);
+        });
+        for (a, axis) in self.axes.iter_mut().enumerate() {
+            axis.clear();
+            axis.extend(self.pts.iter().map(|p| p[a]));
         }
-        self.best.truncate(m);
+    }
+
+    /// `d` = the squared distances of `q` to the block's points.
+    #[inline]
+    fn distances_to(&mut self, q: [f64; 3]) {
+        self.d.resize(self.pts.len(), 0.0);
+        let [x, y, z] = &self.axes;
+        distances(x, y, z, q, &mut self.d);
+    }
+
+    /// The k nearest of the block's points within `bound` (squared) of the query whose
+    /// distances [`Scratch::distances_to`] took, ties by source: into `nb` (those nearer
+    /// than the k-th's neighbourhood in block order, then the rest by distance and source),
+    /// with the k-th squared distance; `None` (and `nb` untouched) when fewer than k lie
+    /// within `bound`.
+    ///
+    /// A selection by counting instead of a quickselect, whose unpredictable branches cost
+    /// 180 ns over the ~40 points within the bound, a fifth of a query: the interval
+    /// (lo, hi] of squared distance that holds the k-th is narrowed by counting the block's
+    /// points at most a trial value (a branch-free pass, four at a time), the trial
+    /// interpolated as if the count grew linearly with the squared distance, as it does on
+    /// a surface, so two or three passes leave a handful of points in the interval; those
+    /// at most lo are in, and the few inside are sorted.
+    #[inline]
+    fn nearest_within(&mut self, bound: f64, k: usize) -> Option<f64> {
+        let d = &self.d;
+        let mut hi = if bound.is_finite() {
+            bound
+        } else {
+            d.iter().copied().fold(0.0, f64::max)
+        };
+        let mut c_hi = count_at_most(d, hi);
+        if c_hi < k {
+            return None;
+        }
+        // count(d ≤ lo) = c_lo < k ≤ c_hi = count(d ≤ hi).
+        let (mut lo, mut c_lo) = (-1.0f64, 0usize);
+        for pass in 0..MAX_PASSES {
+            if c_hi - c_lo <= SORTED {
+                break;
+            }
+            let base = lo.max(0.0);
+            // Aim half a point past the k-th; every other pass bisects, in case the counts
+            // do not grow as assumed (a few points far apart, or many at one distance).
+            let f = if pass % 2 == 0 {
+                ((k - c_lo) as f64 + 0.5) / (c_hi - c_lo) as f64
+            } else {
+                0.5
+            };
+            let mid = base + (hi - base) * f.min(0.99);
+            if !(mid > lo && mid < hi) {
+                break;
+            }
+            let c = count_at_most(d, mid);
+            if c >= k {
+                (hi, c_hi) = (mid, c);
+            } else {
+                (lo, c_lo) = (mid, c);
+            }
+        }
+        // Branch-free: each position is written at the next free place of both lists,
+        // which advances only for a point that belongs there.
+        let n = d.len();
+        if self.inside.len() < n {
+            self.inside.resize(n, 0);
+            self.ties.resize(n, 0);
+        }
+        let (mut a, mut t) = (0, 0);
+        for (j, &v) in d.iter().enumerate() {
+            self.inside[a] = j as u32;
+            self.ties[t] = j as u32;
+            a += usize::from(v <= lo);
+            t += usize::from(v > lo && v <= hi);
+        }
+        let (pts, src) = (&self.pts, &self.src);
+        self.nb.clear();
+        self.nb
+            .extend(self.inside[..a].iter().map(|&j| pts[j as usize]));
+        let ties = &mut self.ties[..t];
+        ties.sort_unstable_by(|&x, &y| {
+            let (x, y) = (x as usize, y as usize);
+            d[x].total_cmp(&d[y])
+                .then(src[x].cmp(&src[y]))
+                .then(x.cmp(&y))
+        });
+        let need = k - a;
+        self.nb
+            .extend(ties[..need].iter().map(|&j| pts[j as usize]));
+        Some(d[ties[need - 1] as usize])
+    }
+}
+
+/// The most counting passes of [`Scratch::nearest_within`], and the interval's count at
+/// which it sorts instead.
+const MAX_PASSES: usize = 8;
+const SORTED: usize = 6;
+
+multiversion! {
+    /// The number of `d` at most `t` (never NaN), four at a time with AVX2 where the CPU
+    /// has it.
+    fn count_at_most(d: &[f64], t: f64) -> usize => count_at_most_body
+}
+
+#[inline(always)]
+fn count_at_most_body(d: &[f64], t: f64) -> usize {
+    d.iter().map(|&v| u64::from(v <= t)).sum::<u64>() as usize
+}
+
+multiversion! {
+    /// `d[j]` = the squared distance of `q` to point j, given axis by axis: [`dist2`]'s
+    /// sum in its order, so the same bits, four points at a time with AVX2 where the CPU
+    /// has it (no FMA: Rust does not contract the products).
+    fn distances(x: &[f64], y: &[f64], z: &[f64], q: [f64; 3], d: &mut [f64]) => distances_body
+}
+
+#[inline(always)]
+fn distances_body(x: &[f64], y: &[f64], z: &[f64], q: [f64; 3], d: &mut [f64]) {
+    for (((d, &x), &y), &z) in d.iter_mut().zip(x).zip(y).zip(z) {
+        *d = (x - q[0]).powi(2) + (y - q[1]).powi(2) + (z - q[2]).powi(2);
     }
 }
 
@@ -753,7 +888,7 @@ mod tests {
         let src: Vec<u64> = (0..pts.len() as u64).rev().collect();
         let k = 16;
         let tree = LazyTree::new(&pts);
-        let got = for_each_knn(&pts, &src, &tree, k, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
+        let got = for_each_knn(&pts, &src, &tree, k, |_, _, nb, kth| (nb.to_vec(), kth)).unwrap();
         assert!(
             tree.is_built(),
             "the outliers beyond the scan's budget need the tree"
@@ -763,12 +898,13 @@ mod tests {
         // The wider blocks alone: whenever they answer, the neighbours are the tree's, in
         // its order (distance, then source), so a normal's sums do not depend on the path.
         let grid = CellGrid::new(&pts, cell_size(&pts, k));
+        let (spts, ssrc) = (grid.in_cell_order(&pts), grid.in_cell_order(&src));
         let (mut wide, mut nb, mut answered) = (Vec::new(), Vec::new(), 0);
         for (q, (want, want_kth)) in pts.iter().zip(&want_all) {
             nb.clear();
             let c = grid.cell_of(q);
             if let Some((kth, _)) =
-                grid.wider_knn(&pts, &src, c, *q, k, WIDEST_RING, &mut wide, &mut nb)
+                grid.wider_knn(&spts, &ssrc, c, *q, k, WIDEST_RING, &mut wide, &mut nb)
             {
                 assert_eq!((&nb, kth), (want, *want_kth));
                 answered += 1;
@@ -845,7 +981,8 @@ mod tests {
             let grid = CellGrid::new(&pts, cell_size(&pts, 16));
             assert_eq!(matches!(grid.cells, Cells::Columns(_)), dense, "{name}");
             let tree = LazyTree::new(&pts);
-            let got = for_each_knn(&pts, &src, &tree, 16, |_, nb, kth| (nb.to_vec(), kth)).unwrap();
+            let got =
+                for_each_knn(&pts, &src, &tree, 16, |_, _, nb, kth| (nb.to_vec(), kth)).unwrap();
             let key = |p: &[f64; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
             for (i, (mut want, want_kth)) in brute(&pts, &src, 16).into_iter().enumerate() {
                 let mut have = got[i].0.clone();
