@@ -2,10 +2,11 @@
 //! `cargo bench --bench knn_kernel`.
 //! The 2M-point terrain of `datasets-tools terrain` (10 pts/m², zig-zag scan order, hills,
 //! buildings and trees), written to a temporary LAS file and read back; k = 16 as the
-//! normals take them, and the seeds at the spacing for R = 1. Prints the median of 5 runs
-//! for 1 and for all threads, whether any query needed the k-d tree, and the seed count.
+//! normals take them, alone and with the PCA normal of every neighbourhood (the normals'
+//! kernel), and the seeds at the spacing for R = 1. Prints the median of 5 runs for 1 and
+//! for all threads, whether any query needed the k-d tree, and the seed count.
 
-use patchdict::patches::extract::seeds;
+use patchdict::patches::extract::{pca_normal, seeds};
 use patchdict::patches::knn::{for_each_knn, LazyTree};
 use std::time::Instant;
 
@@ -45,6 +46,23 @@ fn main() {
         times.sort_by(f64::total_cmp);
         println!(
             "knn k=16, {} points: {threads} thread(s): median {:.2} M points/s (k-d tree built: {tree_built})",
+            pts.len(),
+            pts.len() as f64 / times[2] / 1e6,
+        );
+        // The normals' kernel: the same scan with the PCA of every neighbourhood.
+        let mut times = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            let tree = LazyTree::new(&pts);
+            let normals = pool
+                .install(|| for_each_knn(&pts, &sources, &tree, 16, |_, _, nb, _| pca_normal(nb)))
+                .expect("knn");
+            times.push(t.elapsed().as_secs_f64());
+            assert!(normals.iter().all(|n| (n.norm() - 1.0).abs() < 1e-9));
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "knn k=16 + PCA normal, {} points: {threads} thread(s): median {:.2} M points/s",
             pts.len(),
             pts.len() as f64 / times[2] / 1e6,
         );

@@ -500,17 +500,7 @@ fn normals(
                     return (narrow(n), 0);
                 }
             }
-            let mut mean = Vector3::zeros();
-            for &v in nb {
-                mean += Vector3::from(v);
-            }
-            mean /= nb.len() as f64;
-            let mut cov = Matrix3::zeros();
-            for &v in nb {
-                let d = Vector3::from(v) - mean;
-                cov += d * d.transpose();
-            }
-            let mut n = smallest_eigenvector(&cov);
+            let mut n = pca_normal(nb);
             let flip = match p.orient {
                 Orient::Up => n.z < 0.0,
                 Orient::Outward(c) => n.dot(&(Vector3::from(q) - Vector3::from(c))) < 0.0,
@@ -537,45 +527,98 @@ fn normals(
     ))
 }
 
+/// The PCA normal of a neighbourhood (unoriented): the eigenvector of the smallest
+/// eigenvalue of the points' covariance about their mean. The covariance's six distinct
+/// sums are taken in plain arrays, one pass after the mean's (the two passes keep its
+/// precision for points far from the origin).
+pub fn pca_normal(nb: &[[f64; 3]]) -> Vector3<f64> {
+    let mut s = [0.0f64; 3];
+    for v in nb {
+        for a in 0..3 {
+            s[a] += v[a];
+        }
+    }
+    let inv = 1.0 / nb.len().max(1) as f64;
+    let m = s.map(|v| v * inv);
+    let mut c = [0.0f64; 6];
+    for v in nb {
+        let d = [v[0] - m[0], v[1] - m[1], v[2] - m[2]];
+        c[0] += d[0] * d[0];
+        c[1] += d[0] * d[1];
+        c[2] += d[0] * d[2];
+        c[3] += d[1] * d[1];
+        c[4] += d[1] * d[2];
+        c[5] += d[2] * d[2];
+    }
+    smallest_eigenvector(&Matrix3::new(
+        c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5],
+    ))
+}
+
 /// The unit eigenvector of a symmetric 3×3 matrix's smallest eigenvalue: the eigenvalues
 /// in closed form (the trigonometric solution of the characteristic cubic), then the
 /// eigenvector as the largest cross product of two rows of `A − λI`. A hundred flops
 /// instead of an iterative decomposition; when the smallest eigenvalue is (nearly)
 /// repeated, so the cross products vanish, nalgebra's `symmetric_eigen` decides.
 pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
-    let scale = a.abs().max();
+    // Plain scalars over the six distinct entries (nalgebra's generic matrix arithmetic
+    // was half of the normals' PCA): [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]].
+    let e = [
+        a[(0, 0)],
+        a[(0, 1)],
+        a[(0, 2)],
+        a[(1, 1)],
+        a[(1, 2)],
+        a[(2, 2)],
+    ];
+    let scale = e.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     if !(scale > 0.0 && scale.is_finite()) {
         return Vector3::z();
     }
-    let m = a / scale;
-    let p1 = m[(0, 1)].powi(2) + m[(0, 2)].powi(2) + m[(1, 2)].powi(2);
-    let q = m.trace() / 3.0;
-    let p2 = (m[(0, 0)] - q).powi(2) + (m[(1, 1)] - q).powi(2) + (m[(2, 2)] - q).powi(2) + 2.0 * p1;
-    let p = (p2 / 6.0).sqrt();
+    // Products by constants, not divisions: the chain from the entries to the normal is
+    // latency-bound, and each division was 13 cycles of it.
+    const THIRD: f64 = 1.0 / 3.0;
+    let inv = 1.0 / scale;
+    let [xx, xy, xz, yy, yz, zz] = e.map(|v| v * inv);
+    let p1 = xy * xy + xz * xz + yz * yz;
+    let q = (xx + yy + zz) * THIRD;
+    let (dx, dy, dz) = (xx - q, yy - q, zz - q);
+    let p2 = dx * dx + dy * dy + dz * dz + 2.0 * p1;
+    let p = (p2 * (0.5 * THIRD)).sqrt();
     let lambda = if p < 1e-12 {
         q
     } else {
-        let b = (m - Matrix3::identity() * q) / p;
-        let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
-        let phi = r.acos() / 3.0;
+        // det((M − qI)/p) / 2, the determinant of the symmetric matrix expanded by its
+        // first row.
+        let det = dx * (dy * dz - yz * yz) - xy * (xy * dz - yz * xz) + xz * (xy * yz - dy * xz);
+        let r = (det / (2.0 * p * p * p)).clamp(-1.0, 1.0);
+        let phi = r.acos() * THIRD;
         // Eigenvalues q + 2p·cos(φ + 2πk/3); k = 1 gives the smallest.
         q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos()
     };
-    let c = m - Matrix3::identity() * lambda;
-    let (r0, r1, r2) = (
-        c.row(0).transpose(),
-        c.row(1).transpose(),
-        c.row(2).transpose(),
-    );
-    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
-    let mut best = cands[0];
-    for v in &cands[1..] {
-        if v.norm_squared() > best.norm_squared() {
-            best = *v;
+    // The rows of M − λI; the eigenvector is orthogonal to all three, so the largest of
+    // their cross products is the best conditioned.
+    let r0 = [xx - lambda, xy, xz];
+    let r1 = [xy, yy - lambda, yz];
+    let r2 = [xz, yz, zz - lambda];
+    let cross = |u: [f64; 3], v: [f64; 3]| {
+        [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ]
+    };
+    let norm2 = |v: &[f64; 3]| v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    let mut best = cross(r0, r1);
+    for v in [cross(r0, r2), cross(r1, r2)] {
+        if norm2(&v) > norm2(&best) {
+            best = v;
         }
     }
-    if best.norm_squared() > 1e-20 {
-        return best.normalize();
+    let n2 = norm2(&best);
+    if n2 > 1e-20 {
+        let s = 1.0 / n2.sqrt();
+        return Vector3::new(best[0] * s, best[1] * s, best[2] * s);
     }
     let eig = a.symmetric_eigen();
     let mut k = 0;
