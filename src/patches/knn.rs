@@ -638,7 +638,11 @@ fn by_distance_source(a: &(f64, u32), b: &(f64, u32), sources: &[u64]) -> Orderi
 }
 
 /// Outliers per tile answered by a scan of all its points before the k-d tree is built.
-const BRUTE_QUERIES: usize = 16;
+/// A scan of a 4M-point tile costs a few milliseconds; the tree for it most of a second
+/// on one core, while the other waits for it. The 10M terrain's largest tile (3.9M points)
+/// has 23 such outliers: with 16 allowed, the tree was built for the last 7, and that
+/// tile's normals took 2.4 s instead of 1.8.
+const BRUTE_QUERIES: usize = 64;
 
 /// The widest block tried before the k-d tree: 9×9×9 cells (155 column lookups for the
 /// three rings), beyond which a neighbourhood is an outlier's.
@@ -884,7 +888,8 @@ mod tests {
             .map(|_| [rnd() * 10.0, rnd() * 10.0, rnd() * 0.05])
             .collect();
         pts.extend((0..200).map(|_| [10.0 + rnd() * 20.0, rnd() * 20.0, rnd() * 0.05]));
-        pts.extend((0..30).map(|i| [80.0 + i as f64 * 13.0, -40.0, 7.0]));
+        let outliers = BRUTE_QUERIES + 14;
+        pts.extend((0..outliers).map(|i| [80.0 + i as f64 * 13.0, -40.0, 7.0]));
         let src: Vec<u64> = (0..pts.len() as u64).rev().collect();
         let k = 16;
         let tree = LazyTree::new(&pts);
