@@ -161,9 +161,10 @@ pub fn process(
     // the same cells, so a cell's block of seeds is found by the same keys.
     let near = CellGrid::new(&points, p.radius * (1.0 + 1e-6));
     let seed_grid = near.same_cells(&seed_pts);
-    // The points in that grid's cell order, for the scans below (28 bytes a point, while
-    // the normals' structures are gone: within the stage's per-point budget): a cell is
-    // then one contiguous run, not a gather from the tile's order.
+    // The points in that grid's cell order, for the scans below (28 bytes a point, and 8
+    // more for the balls' sources further down, while the normals' structures are gone:
+    // within the stage's per-point budget): a cell is then one contiguous run, not a
+    // gather from the tile's order.
     let (index, cell_order) = (near.indices(), near.in_cell_order(&points));
     // Nearest seed within R for every point (§II.A: "the sampled points are included in
     // the nearest bounding sphere"); ties go to the seed with the smaller source index.
@@ -191,27 +192,32 @@ pub fn process(
     result.patches = core_seeds.len() as u64;
     let row_bytes = p.prior.basis().len() * 4 + 128;
     let per_batch = (BATCH_BYTES / (row_bytes * p.rotations)).clamp(1, SEEDS_PER_BATCH);
+    // Each support is found by the task that fits it, right before the fit reads its
+    // points: no separate pass over the batch (a barrier and a list a seed), and the
+    // points are still in cache.
+    let cell_sources = match p.support {
+        Support::Cell => Vec::new(),
+        Support::Ball => near.in_cell_order(&sources),
+    };
     for batch in core_seeds.chunks(per_batch) {
-        let balls: Vec<Vec<u32>> = match p.support {
-            Support::Cell => Vec::new(),
-            Support::Ball => batch
-                .par_iter()
-                .map(|&s| ball(&near, &cell_order, &index, &points[seeds[s]], r2, &sources))
-                .collect(),
-        };
-        let support_of = |x: usize| -> &[u32] {
-            match p.support {
-                Support::Cell => &members[batch[x]],
-                Support::Ball => &balls[x],
-            }
-        };
         let fitted: Vec<(usize, Option<Vec<Row>>)> = (0..batch.len())
             .into_par_iter()
             .map_init(
-                || Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness),
-                |fitter, x| {
+                || {
+                    let fitter = Fitter::new(p.prior.clone(), p.radius, p.lambda, p.smoothness);
+                    (fitter, Vec::new(), Vec::new())
+                },
+                |(fitter, pairs, found), x| {
                     let s = batch[x];
-                    let support = support_of(x);
+                    let support: &[u32] = match p.support {
+                        Support::Cell => &members[s],
+                        Support::Ball => {
+                            let centre = &points[seeds[s]];
+                            let at = (&cell_order[..], &index[..], &cell_sources[..]);
+                            ball(&near, at, centre, r2, pairs, found);
+                            found
+                        }
+                    };
                     if support.len() < p.min_points {
                         return (support.len(), None);
                     }
@@ -280,28 +286,36 @@ pub(super) fn index(path: &Path, points: &[[f64; 3]]) -> Result<ImmutableKdTree<
 }
 
 /// Every point within R of `centre` (the bounding sphere, §II.A), in source order so that
-/// the fit's sums, and so its bits, do not depend on the tiling.
-/// The points within `r2` (squared) of `centre`, by source index: a scan of the block of
-/// `centre`'s cell in `cell_order`, the tile's points as `near` orders them (`index` maps a
-/// position back to the point).
+/// the fit's sums, and so its bits, do not depend on the tiling: into `found`, the points
+/// within `r2` (squared) of `centre`. A scan of the block of `centre`'s cell in `at`, the
+/// tile's points as `near` orders them, with the map from a position back to the point and
+/// the sources in the same order: the sort by source reads them in sequence, not one
+/// cache miss a comparison. `pairs` is scratch.
 fn ball(
     near: &CellGrid,
-    cell_order: &[[f64; 3]],
-    index: &[u32],
+    at: (&[[f64; 3]], &[u32], &[u64]),
     centre: &[f64; 3],
     r2: f64,
-    sources: &[u64],
-) -> Vec<u32> {
-    let mut found = Vec::new();
+    pairs: &mut Vec<(u64, u32)>,
+    found: &mut Vec<u32>,
+) {
+    let (cell_order, index, cell_sources) = at;
+    pairs.clear();
     near.block_ranges(near.cell_of(centre), |s, e| {
-        for (p, &i) in cell_order[s..e].iter().zip(&index[s..e]) {
+        for ((p, &i), &src) in cell_order[s..e]
+            .iter()
+            .zip(&index[s..e])
+            .zip(&cell_sources[s..e])
+        {
             if dist2(p, centre) <= r2 {
-                found.push(i);
+                pairs.push((src, i));
             }
         }
     });
-    found.sort_by_key(|&i| sources[i as usize]);
-    found
+    // Sources are unique, so the order is total.
+    pairs.sort_unstable();
+    found.clear();
+    found.extend(pairs.iter().map(|&(_, i)| i));
 }
 
 /// For every point, the index of its nearest seed within `r2` (squared), ties to the
