@@ -575,8 +575,8 @@ pub fn pca_normal(nb: &[[f64; 3]]) -> Vector3<f64> {
 /// instead of an iterative decomposition; when the smallest eigenvalue is (nearly)
 /// repeated, so the cross products vanish, nalgebra's `symmetric_eigen` decides.
 pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Vector3<f64> {
-    // Plain scalars over the six distinct entries (nalgebra's generic matrix arithmetic
-    // was half of the normals' PCA): [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]].
+    // Plain scalars over the six distinct entries, [[xx, xy, xz], [xy, yy, yz],
+    // [xz, yz, zz]], instead of nalgebra's 3×3 arithmetic over nine.
     let e = [
         a[(0, 0)],
         a[(0, 1)],
