@@ -109,6 +109,16 @@ pub fn unit(state: u64) -> f64 {
     (state >> 11) as f64 / (1u64 << 53) as f64
 }
 
+/// Uniform values in [0, 1) from the LCG, seeded: the tests' point clouds.
+#[cfg(test)]
+pub fn unit_source(seed: u64) -> impl FnMut() -> f64 {
+    let mut st = seed;
+    move || {
+        st = lcg(st);
+        unit(st)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

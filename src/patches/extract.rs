@@ -5,7 +5,8 @@
 //! run in tile order, which differs between tilings: ~1e-16 relative).
 
 use super::fit::{Fit, Fitter, Prior};
-use super::knn::{CellGrid, LazyTree};
+use super::grid::CellGrid;
+use super::knn::LazyTree;
 use super::params::Support;
 use crate::error::{Error, Location, Result};
 use crate::params::ParamError;
@@ -673,7 +674,7 @@ pub fn seeds(points: &[[f64; 3]], sources: &[u64], spacing: f64) -> Vec<usize> {
     // from the tile's order for every pass and round. The grid itself (16 bytes a point
     // and its map) is dropped once those are made.
     let (order, pts, runs, blocks) = {
-        let grid = super::knn::CellGrid::new(points, spacing * (1.0 + 1e-6));
+        let grid = CellGrid::new(points, spacing * (1.0 + 1e-6));
         (
             grid.indices(),
             grid.in_cell_order(points),

@@ -16,6 +16,7 @@ pub mod auto;
 pub mod basis;
 pub mod extract;
 pub mod fit;
+pub mod grid;
 pub mod knn;
 mod linalg;
 pub mod manifest;
